@@ -1,0 +1,54 @@
+"""Writing files so that nothing half-written is ever left behind.
+
+Every output goes to a temporary file in the destination's directory and is renamed over
+the destination only when complete (os.replace is atomic on POSIX).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+
+class OutputError(OSError):
+    """An output path cannot be written (one-line message naming it)."""
+
+
+def check_writable(path) -> Path:
+    """Raise OutputError unless `path` could be created (its directory exists and is writable)."""
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise OutputError(f"{p}: is a directory")
+    if not parent.is_dir():
+        raise OutputError(f"{p}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(f"{p}: directory {parent} is not writable")
+    return p
+
+
+@contextlib.contextmanager
+def atomic_path(path, suffix: str | None = None):
+    """Yield a temporary path next to `path`; on success rename it to `path`."""
+    p = check_writable(path)
+    suffix = suffix if suffix is not None else "".join(p.suffixes[-1:])
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part" + suffix, dir=p.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path, text: str) -> None:
+    """Write text atomically, with an fsync before the rename."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())

@@ -1,0 +1,201 @@
+"""Exact shortest collision-free path for the robot's disc: a reduced visibility graph.
+
+The robot is a disc of radius r (robot radius + margin).  Growing every box by r turns the
+problem into the shortest path of a point among rounded rectangles; each rounded corner is
+replaced by the circumscribed polygon of its arc (`geometry.inflated_box_polygon`), so the
+result is collision-free and at most about 0.3 % longer than the exact rounded-corner path.
+
+A shortest path among convex polygons bends only at polygon vertices and leaves each
+vertex along a line tangent to its polygon, so the graph keeps only tangent segments
+(bitangents between polygons, tangents from start and goal, and polygon sides), drops
+vertices that lie inside another polygon or outside the arena, checks each segment
+against every polygon (Cyrus-Beck clipping), and solves it with scipy's Dijkstra.
+
+The goal is a disc of the scenario's goal radius: the path ends where it first enters it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from .geometry import ARC_STEP, inflated_box_polygon, point_in_rect, polygon_halfplanes
+
+_TOL = 1e-7  # metres: touching a polygon's boundary is allowed, entering it is not
+
+
+@dataclass(frozen=True)
+class PlannedPath:
+    """A shortest path: its length (m) and its waypoints (K, 2) from start to the goal disc."""
+
+    length: float
+    waypoints: np.ndarray
+    radius: float
+
+    def __len__(self):
+        return len(self.waypoints)
+
+
+def shortest_path(scenario, radius: float | None = None, arc_step: float = ARC_STEP):
+    """Shortest path for a scenario (robot radius + margin by default), or None if unreachable."""
+    r = scenario.plan_radius if radius is None else float(radius)
+    boxes = [(b.center, b.half, b.yaw) for b in scenario.boxes]
+    return plan(scenario.bounds, boxes, scenario.start[:2], scenario.goal,
+                scenario.goal_radius, r, arc_step)
+
+
+def plan(bounds, boxes, start, goal, goal_radius, radius, arc_step=ARC_STEP):
+    """Shortest path from `start` into the disc (goal, goal_radius) for a disc of `radius`.
+
+    bounds: (xmin, ymin, xmax, ymax) the disc must stay inside; boxes: iterable of
+    (center, half, yaw).  Returns a PlannedPath or None when the goal cannot be reached.
+    """
+    start = np.asarray(start, float)
+    goal = np.asarray(goal, float)
+    if np.hypot(*(goal - start)) <= goal_radius:
+        return PlannedPath(0.0, np.stack([start]), radius)
+
+    polys = [inflated_box_polygon(c, h, y, radius, arc_step) for c, h, y in boxes]
+    if any(_inside_any(p[None], polys, skip=None)[0] for p in (start, goal)):
+        return None
+    if not (point_in_rect(start, bounds, radius - _TOL)[0]
+            and point_in_rect(goal, bounds, radius - _TOL)[0]):
+        return None
+
+    # Nodes: 0 = start, 1 = goal, then polygon vertices that lie in free space.
+    verts, owner, prev, nxt = [], [], [], []
+    for k, p in enumerate(polys):
+        verts.append(p)
+        owner.append(np.full(len(p), k))
+        prev.append(np.roll(p, 1, axis=0))
+        nxt.append(np.roll(p, -1, axis=0))
+    if polys:
+        verts = np.concatenate(verts)
+        owner = np.concatenate(owner)
+        prev = np.concatenate(prev)
+        nxt = np.concatenate(nxt)
+        keep = point_in_rect(verts, bounds, radius - _TOL)
+        keep &= ~_inside_any(verts, polys, skip=owner)
+        verts, owner, prev, nxt = verts[keep], owner[keep], prev[keep], nxt[keep]
+    else:
+        verts = np.zeros((0, 2))
+        owner = np.zeros(0, int)
+        prev = nxt = verts
+    nodes = np.concatenate([start[None], goal[None], verts])
+    n = len(nodes)
+    # Free endpoints (start, goal) have no polygon: every direction is "tangent" there.
+    node_prev = np.concatenate([nodes[:2], prev])
+    node_next = np.concatenate([nodes[:2], nxt])
+    node_owner = np.concatenate([[-1, -1], owner])
+
+    halfplanes = [polygon_halfplanes(p) for p in polys]
+    aabbs = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()]
+                      for p in polys]) if polys else np.zeros((0, 4))
+
+    rows, cols, weights = [], [], []
+    chunk = max(1, 2_000_000 // max(n, 1))
+    for i0 in range(0, n, chunk):
+        i1 = min(n, i0 + chunk)
+        ii, jj = np.meshgrid(np.arange(i0, i1), np.arange(n), indexing="ij")
+        m = jj > ii
+        ii, jj = ii[m], jj[m]
+        if not len(ii):
+            continue
+        a, b = nodes[ii], nodes[jj]
+        d = b - a
+        ok = _tangent(d, a, node_prev[ii], node_next[ii], node_owner[ii] >= 0)
+        ok &= _tangent(-d, b, node_prev[jj], node_next[jj], node_owner[jj] >= 0)
+        ii, jj, a, b = ii[ok], jj[ok], a[ok], b[ok]
+        free = _segments_free(a, b, halfplanes, aabbs)
+        ii, jj, a, b = ii[free], jj[free], a[free], b[free]
+        rows.append(ii)
+        cols.append(jj)
+        weights.append(np.maximum(np.hypot(*(b - a).T), 1e-12))
+    if not rows:
+        return None
+    rows = np.concatenate(rows)
+    cols = np.concatenate(cols)
+    weights = np.concatenate(weights)
+    graph = coo_matrix((weights, (rows, cols)), shape=(n, n)).tocsr()
+    dist, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)
+    if not np.isfinite(dist[1]):
+        return None
+    order = [1]
+    while order[-1] != 0:
+        order.append(int(pred[order[-1]]))
+    pts = nodes[order[::-1]]
+    return _clip_to_goal(pts, goal, goal_radius, radius)
+
+
+def _clip_to_goal(pts, goal, goal_radius, radius):
+    """Cut the path where it first enters the goal disc."""
+    total = 0.0
+    out = [pts[0]]
+    for p, q in zip(pts[:-1], pts[1:]):
+        seg = q - p
+        L = float(np.hypot(*seg))
+        # Does this segment enter the goal disc?  Solve |p + t seg - goal| = goal_radius.
+        f = p - goal
+        A = L * L
+        B = 2 * float(f @ seg)
+        C = float(f @ f) - goal_radius ** 2
+        disc = B * B - 4 * A * C
+        if A > 0 and disc >= 0:
+            t = (-B - np.sqrt(disc)) / (2 * A)
+            if 0.0 <= t <= 1.0:
+                out.append(p + t * seg)
+                total += t * L
+                return PlannedPath(total, np.array(out), radius)
+        out.append(q)
+        total += L
+    return PlannedPath(total, np.array(out), radius)
+
+
+def _tangent(d, a, prev, nxt, constrained):
+    """Mask: direction d leaves vertex a without entering its (convex) polygon."""
+    c1 = d[:, 0] * (prev[:, 1] - a[:, 1]) - d[:, 1] * (prev[:, 0] - a[:, 0])
+    c2 = d[:, 0] * (nxt[:, 1] - a[:, 1]) - d[:, 1] * (nxt[:, 0] - a[:, 0])
+    scale = np.hypot(*d.T) * np.maximum(np.hypot(*(nxt - a).T), 1e-12)
+    return ~constrained | (c1 * c2 >= -1e-12 * scale * scale)
+
+
+def _inside_any(points, polys, skip):
+    """Mask of points strictly inside any polygon (other than their own, `skip`)."""
+    inside = np.zeros(len(points), bool)
+    for k, p in enumerate(polys):
+        nrm, off = polygon_halfplanes(p)
+        s = points @ nrm.T - off  # (P, M): < 0 inside each half-plane
+        hit = np.all(s < -_TOL, axis=1)
+        if skip is not None:
+            hit &= skip != k
+        inside |= hit
+    return inside
+
+
+def _segments_free(a, b, halfplanes, aabbs):
+    """Mask of segments a->b that enter no polygon's interior (Cyrus-Beck clipping)."""
+    free = np.ones(len(a), bool)
+    if not len(halfplanes):
+        return free
+    lo = np.minimum(a, b)
+    hi = np.maximum(a, b)
+    d = b - a
+    for (nrm, off), box in zip(halfplanes, aabbs):
+        cand = np.flatnonzero(free & (hi[:, 0] >= box[0]) & (lo[:, 0] <= box[2])
+                              & (hi[:, 1] >= box[1]) & (lo[:, 1] <= box[3]))
+        if not len(cand):
+            continue
+        num = (off - _TOL)[None, :] - a[cand] @ nrm.T  # (S, M)
+        den = d[cand] @ nrm.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = num / den
+        parallel = np.abs(den) < 1e-15
+        outside_parallel = np.any(parallel & (num <= 0), axis=1)
+        t_lo = np.max(np.where(den < -1e-15, t, 0.0), axis=1, initial=0.0)
+        t_hi = np.min(np.where(den > 1e-15, t, 1.0), axis=1, initial=1.0)
+        blocked = (t_hi - t_lo > 1e-12) & ~outside_parallel
+        free[cand[blocked]] = False
+    return free

@@ -1,0 +1,276 @@
+"""The navigation task in the dm_control suite style: a Physics with named accessors and a
+base.Task, assembled by `load` from a scenario file and models/robot.xml.
+
+Episode protocol (paper sec. 2.5, Step 5): every episode starts at the scenario's start
+pose; a collision (any MuJoCo contact between a robot geom and an obstacle or wall, or the
+robot's centre leaving the floor) ends it with discount 0, and the next episode starts at
+the start again; entering the goal disc ends it with discount 0 and counts as success; the
+time limit cuts it with discount 1.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import mujoco as mj
+import numpy as np
+from dm_control import mujoco
+from dm_control.mujoco.wrapper import core as mjcore
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+
+from . import reward as rw
+from .geometry import ClearanceTracker
+from .robot import DEFAULT_BEAMS, DEFAULT_CUTOFF, DEFAULT_FOV, PREFIX, robot_info, robot_spec
+from .scenario import Scenario, load_scenario
+
+DEFAULT_TIME_LIMIT = 60.0  # seconds
+DEFAULT_CONTROL_TIMESTEP = 0.1  # seconds (20 physics steps of 5 ms)
+
+
+def build_model(scenario: Scenario, n_beams: int = DEFAULT_BEAMS, fov: float = DEFAULT_FOV,
+                cutoff: float = DEFAULT_CUTOFF) -> mj.MjModel:
+    """Compile the scenario with the robot attached at the start pose (prefix 'robot/')."""
+    arena = mj.MjSpec.from_file(str(scenario.path))
+    robot = robot_spec(n_beams, fov, cutoff)
+    # Physics options are the robot's (they were tuned together); the arena's are ignored.
+    arena.option.timestep = robot.option.timestep
+    arena.option.integrator = robot.option.integrator
+    arena.option.cone = robot.option.cone
+    arena.option.impratio = robot.option.impratio
+    arena.compiler.autolimits = True
+    # Every non-floor geom of the arena is a solid obstacle for the robot.
+    for g in arena.geoms:
+        if g.type != mj.mjtGeom.mjGEOM_PLANE:
+            g.contype = 1
+            g.conaffinity = 1
+    x, y, yaw = scenario.start
+    frame = arena.worldbody.add_frame(pos=[x, y, 0.0],
+                                      quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+    frame.attach_body(robot.body("chassis"), PREFIX, "")
+    # A camera for the top-down view and a chase camera behind the robot.
+    _add_cameras(arena, scenario)
+    return arena.compile()
+
+
+def _add_cameras(spec, scenario):
+    xmin, ymin, xmax, ymax = scenario.bounds
+    cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+    if not any(c.name == "top" for c in spec.cameras):
+        # Height that frames the arena for a 45 degree vertical field of view, 4:3 frame.
+        span = max(xmax - xmin, (ymax - ymin) * 4 / 3) / 2 + 0.5
+        h = span / math.tan(math.radians(45 * 4 / 3 / 2))
+        h = max(h, (ymax - ymin) / 2 / math.tan(math.radians(22.5)) + 0.5)
+        spec.worldbody.add_camera(name="top", pos=[cx, cy, h], quat=[1, 0, 0, 0], fovy=45)
+    chassis = spec.body(PREFIX + "chassis")
+    chassis.add_camera(name="chase", pos=[-1.2, 0, 0.8], xyaxes=[0, -1, 0, 0.55, 0, 0.83],
+                       fovy=60, mode=mj.mjtCamLight.mjCAMLIGHT_TRACKCOM)
+
+
+class Physics(mujoco.Physics):
+    """Physics with named accessors for the robot and the arena."""
+
+    def _ix(self):
+        ix = self.__dict__.get("_index")
+        if ix is None:
+            ix = self.__dict__["_index"] = _Index(self.model.ptr)
+        return ix
+
+    def robot_pose(self) -> np.ndarray:
+        """(x, y, yaw) of the chassis on the floor."""
+        ix = self._ix()
+        q = self.data.ptr.qpos
+        a = ix.qpos
+        w, z = q[a + 3], q[a + 6]
+        qx, qy = q[a + 4], q[a + 5]
+        yaw = math.atan2(2 * (w * z + qx * qy), 1 - 2 * (qy * qy + z * z))
+        return np.array([q[a], q[a + 1], yaw])
+
+    def ranges(self) -> np.ndarray:
+        """Raw rangefinder readings in metres, one per beam; -1 means no hit within cutoff."""
+        ix = self._ix()
+        return self.data.ptr.sensordata[ix.ranges].copy()
+
+    def goal_position(self) -> np.ndarray:
+        return self._ix().goal.copy()
+
+    def goal_vector(self) -> np.ndarray:
+        """Goal position relative to the robot, in the robot's frame (x forward, y left)."""
+        x, y, yaw = self.robot_pose()
+        gx, gy = self._ix().goal
+        dx, dy = gx - x, gy - y
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([c * dx + s * dy, -s * dx + c * dy])
+
+    def goal_distance(self) -> float:
+        return float(np.hypot(*self.goal_vector()))
+
+    def in_collision(self) -> bool:
+        """True if any robot geom touches an obstacle or wall geom (a MuJoCo contact)."""
+        ix = self._ix()
+        d = self.data.ptr
+        if d.ncon == 0:
+            return False
+        g = d.contact.geom
+        return bool(np.any(ix.pair[g[:, 0], g[:, 1]]))
+
+    def wheel_speeds(self) -> np.ndarray:
+        """Measured wheel angular velocities (left, right) in rad/s."""
+        return self.data.ptr.qvel[self._ix().wheels].copy()
+
+    def set_robot_pose(self, x: float, y: float, yaw: float) -> None:
+        """Place the robot on the floor at (x, y) facing yaw, at rest."""
+        ix = self._ix()
+        d = self.data.ptr
+        a = ix.qpos
+        d.qpos[a:a + 7] = [x, y, ix.rest_z, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
+        d.qvel[:] = 0.0
+
+
+class _Index:
+    """Addresses into MjModel/MjData arrays, computed once per model."""
+
+    def __init__(self, m: mj.MjModel):
+        root = m.joint(PREFIX + "root")
+        self.qpos = int(m.jnt_qposadr[root.id])
+        chassis = m.body(PREFIX + "chassis").id
+        self.rest_z = float(m.body_pos[chassis][2]) if m.body_parentid[chassis] == 0 else 0.04
+        self.wheels = np.array([m.jnt_dofadr[m.joint(PREFIX + n).id]
+                                for n in ("wheel_left", "wheel_right")])
+        rf = [i for i in range(m.nsensor) if m.sensor_type[i] == mj.mjtSensor.mjSENS_RANGEFINDER]
+        self.ranges = np.array([m.sensor_adr[i] for i in rf], int)
+        if len(self.ranges) and np.all(np.diff(self.ranges) == 1):
+            self.ranges = slice(int(self.ranges[0]), int(self.ranges[-1]) + 1)
+        self.cutoff = float(m.sensor_cutoff[rf[0]]) if rf else DEFAULT_CUTOFF
+        self.n_beams = len(rf)
+        self.goal = np.array(m.site_pos[m.site("goal").id][:2], float)
+        robot_geom = m.body_rootid[m.geom_bodyid] == chassis
+        obstacle = ~robot_geom & (m.geom_type != mj.mjtGeom.mjGEOM_PLANE)
+        self.pair = (robot_geom[:, None] & obstacle[None, :]) | (obstacle[:, None] & robot_geom[None, :])
+
+
+class Navigation(base.Task):
+    """Drive from the start to the goal without touching an obstacle (paper sec. 4.1)."""
+
+    def __init__(self, scenario: Scenario, influence: float = rw.DEFAULT_INFLUENCE,
+                 dead_band: float = rw.DEFAULT_DEAD_BAND, start_noise: float = 0.0,
+                 heading_noise: float = 0.0, random=None):
+        super().__init__(random=random)
+        self.scenario = scenario
+        self.influence = float(influence)
+        self.dead_band = float(dead_band)
+        self.start_noise = float(start_noise)
+        self.heading_noise = float(heading_noise)
+        self._robot = robot_info()
+        self._tracker = ClearanceTracker(scenario.box_set(), horizon=self.influence
+                                         + self._robot.radius)
+        self._xmin, self._ymin, self._xmax, self._ymax = scenario.bounds
+        self._gx, self._gy = scenario.goal
+        self.outcome = None  # None while running, then "success" or "collision"
+        self._state = None
+
+    # -- dm_control Task API ------------------------------------------------------------
+
+    def initialize_episode(self, physics: Physics):
+        x, y, yaw = self.scenario.start
+        if self.start_noise > 0:
+            x += self.random.uniform(-self.start_noise, self.start_noise)
+            y += self.random.uniform(-self.start_noise, self.start_noise)
+        if self.heading_noise > 0:
+            yaw += self.random.uniform(-self.heading_noise, self.heading_noise)
+        physics.set_robot_pose(x, y, yaw)
+        self.outcome = None
+        self._reward = 0.0
+        self._state = self._measure(physics, x, y, yaw)
+        super().initialize_episode(physics)
+
+    def before_step(self, action, physics: Physics):
+        a = np.asarray(action, dtype=float)
+        lim = self._robot.max_wheel_speed
+        ctrl = physics.data.ptr.ctrl
+        ctrl[0] = min(max(a[0], -lim), lim)
+        ctrl[1] = min(max(a[1], -lim), lim)
+
+    def after_step(self, physics: Physics):
+        x, y, yaw = physics.robot_pose()
+        before = self._state
+        now = self._measure(physics, x, y, yaw)
+        collided = now[3]
+        self._reward = rw.paper_reward(before[1], now[1], collided, before[2], now[2],
+                                       self.influence, self.dead_band)
+        if collided:
+            self.outcome = "collision"
+        elif now[2] <= self.scenario.goal_radius:
+            self.outcome = "success"
+        self._state = now
+
+    def _measure(self, physics, x, y, yaw):
+        clearance = self._tracker.query(x, y) - self._robot.radius
+        goal_dist = math.hypot(self._gx - x, self._gy - y)
+        off_floor = not (self._xmin < x < self._xmax and self._ymin < y < self._ymax)
+        collided = off_floor or physics.in_collision()
+        return (x, y, yaw), clearance, goal_dist, collided
+
+    def get_observation(self, physics: Physics):
+        ix = physics._ix()
+        r = physics.data.ptr.sensordata[ix.ranges]
+        ranges = np.where(r < 0, 1.0, r / ix.cutoff)
+        (x, y, yaw), _, dist, _ = self._state
+        bearing = math.atan2(self._gy - y, self._gx - x) - yaw
+        obs = collections.OrderedDict()
+        obs["ranges"] = np.minimum(ranges, 1.0)
+        obs["goal"] = np.array([dist, math.sin(bearing), math.cos(bearing)])
+        return obs
+
+    def observation_spec(self, physics: Physics):
+        n = physics._ix().n_beams
+        return collections.OrderedDict(
+            ranges=specs.BoundedArray((n,), np.float64, 0.0, 1.0, name="ranges"),
+            goal=specs.Array((3,), np.float64, name="goal"),
+        )
+
+    def action_spec(self, physics: Physics):
+        lim = self._robot.max_wheel_speed
+        return specs.BoundedArray((2,), np.float64, -lim, lim, name="wheel_speeds")
+
+    def get_reward(self, physics: Physics) -> float:
+        return self._reward
+
+    def get_termination(self, physics: Physics):
+        if self.outcome is not None:
+            return 0.0
+        return None
+
+    # -- for training loops and renderers -------------------------------------------------
+
+    @property
+    def clearance(self) -> float:
+        return self._state[1]
+
+    @property
+    def goal_distance(self) -> float:
+        return self._state[2]
+
+
+def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_LIMIT,
+         control_timestep: float = DEFAULT_CONTROL_TIMESTEP, n_beams: int = DEFAULT_BEAMS,
+         fov: float = DEFAULT_FOV, cutoff: float = DEFAULT_CUTOFF,
+         influence: float = rw.DEFAULT_INFLUENCE, dead_band: float = rw.DEFAULT_DEAD_BAND,
+         start_noise: float = 0.0, heading_noise: float = 0.0,
+         legacy_step: bool = True) -> control.Environment:
+    """The navigation task as a dm_control `rl.control.Environment` (a `dm_env.Environment`).
+
+    scenario: a shipped scenario name (see `qoselm-mj list`) or a path to an MJCF file, or
+    an already loaded `Scenario`.  seed: seeds the task's RandomState (start noise only;
+    the default episode start is deterministic).  n_beams / fov / cutoff: the rangefinder
+    fan.  influence / dead_band: the reward's definition (see qoselm_mj.reward).
+    """
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    model = build_model(sc, n_beams, fov, cutoff)
+    physics = Physics.from_model(mjcore.MjModel(model))
+    task = Navigation(sc, influence=influence, dead_band=dead_band, start_noise=start_noise,
+                      heading_noise=heading_noise, random=seed)
+    return control.Environment(physics, task, time_limit=time_limit,
+                               control_timestep=control_timestep, legacy_step=legacy_step)
