@@ -28,6 +28,7 @@ from .scenario import Scenario, load_scenario
 
 DEFAULT_TIME_LIMIT = 60.0  # seconds
 DEFAULT_CONTROL_TIMESTEP = 0.1  # seconds (20 physics steps of 5 ms)
+_CONTACT_CHECK_CLEARANCE = 0.05  # metres
 
 
 def build_model(scenario: Scenario, n_beams: int = DEFAULT_BEAMS, fov: float = DEFAULT_FOV,
@@ -80,13 +81,12 @@ class Physics(mujoco.Physics):
 
     def robot_pose(self) -> np.ndarray:
         """(x, y, yaw) of the chassis on the floor."""
+        return np.array(self._pose())
+
+    def _pose(self) -> tuple[float, float, float]:
         ix = self._ix()
-        q = self.data.ptr.qpos
-        a = ix.qpos
-        w, z = q[a + 3], q[a + 6]
-        qx, qy = q[a + 4], q[a + 5]
-        yaw = math.atan2(2 * (w * z + qx * qy), 1 - 2 * (qy * qy + z * z))
-        return np.array([q[a], q[a + 1], yaw])
+        x, y, _, w, qx, qy, z = self.data.ptr.qpos[ix.qpos:ix.qpos + 7].tolist()
+        return x, y, math.atan2(2 * (w * z + qx * qy), 1 - 2 * (qy * qy + z * z))
 
     def ranges(self) -> np.ndarray:
         """Raw rangefinder readings in metres, one per beam; -1 means no hit within cutoff."""
@@ -187,14 +187,14 @@ class Navigation(base.Task):
         super().initialize_episode(physics)
 
     def before_step(self, action, physics: Physics):
-        a = np.asarray(action, dtype=float)
         lim = self._robot.max_wheel_speed
+        left, right = np.asarray(action, dtype=float).tolist()
         ctrl = physics.data.ptr.ctrl
-        ctrl[0] = min(max(a[0], -lim), lim)
-        ctrl[1] = min(max(a[1], -lim), lim)
+        ctrl[0] = min(max(left, -lim), lim)
+        ctrl[1] = min(max(right, -lim), lim)
 
     def after_step(self, physics: Physics):
-        x, y, yaw = physics.robot_pose()
+        x, y, yaw = physics._pose()
         before = self._state
         now = self._measure(physics, x, y, yaw)
         collided = now[3]
@@ -210,17 +210,21 @@ class Navigation(base.Task):
         clearance = self._tracker.query(x, y) - self._robot.radius
         goal_dist = math.hypot(self._gx - x, self._gy - y)
         off_floor = not (self._xmin < x < self._xmax and self._ymin < y < self._ymax)
-        collided = off_floor or physics.in_collision()
+        # Contacts are only possible when the footprint is near a box: every robot geom lies
+        # inside its disc, so with 5 cm of clearance no contact can exist (saves the scan).
+        collided = off_floor or (clearance < _CONTACT_CHECK_CLEARANCE
+                                 and physics.in_collision())
         return (x, y, yaw), clearance, goal_dist, collided
 
     def get_observation(self, physics: Physics):
         ix = physics._ix()
         r = physics.data.ptr.sensordata[ix.ranges]
-        ranges = np.where(r < 0, 1.0, r / ix.cutoff)
+        ranges = r * (1.0 / ix.cutoff)  # a new array; readings are clamped to the cutoff
+        ranges[r < 0] = 1.0  # no hit within the cutoff
         (x, y, yaw), _, dist, _ = self._state
         bearing = math.atan2(self._gy - y, self._gx - x) - yaw
         obs = collections.OrderedDict()
-        obs["ranges"] = np.minimum(ranges, 1.0)
+        obs["ranges"] = ranges
         obs["goal"] = np.array([dist, math.sin(bearing), math.cos(bearing)])
         return obs
 
