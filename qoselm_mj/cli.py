@@ -148,6 +148,35 @@ def cmd_scenario_edit(args):
     return 0
 
 
+def cmd_demo(args):
+    """Run the environment on the default scenario and write a preview image."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from .render import preview_scenario
+    from .task import load
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env = load("paper_fig7", seed=args.seed)
+    rng = np.random.default_rng(args.seed)
+    lim = env.action_spec().maximum
+    outcomes = []
+    for ep in range(args.episodes):
+        ts = env.reset()
+        ret = 0.0
+        while not ts.last():
+            ts = env.step(rng.uniform(0.2, 1.0, 2) * lim)
+            ret += ts.reward
+        outcomes.append(env.task.outcome or "timeout")
+        print(f"episode {ep}: random policy, return {ret:+.1f}, {outcomes[-1]}")
+    png = out / "preview.png"
+    preview_scenario(env.task.scenario, png)
+    print(f"wrote {png}")
+    return 0
+
+
 def cmd_bench(args):
     from . import bench
 
@@ -226,6 +255,12 @@ def build_parser() -> argparse.ArgumentParser:
     for e in esub.choices.values():
         e.add_argument("-o", "--output", help="write here instead of editing in place")
     ed.set_defaults(func=cmd_scenario_edit)
+
+    s = sub.add_parser("demo", help="the main job: run the default scenario, write outputs")
+    s.add_argument("--out", default="runs/demo")
+    s.add_argument("--episodes", type=_nonneg_int, default=3)
+    s.add_argument("--seed", type=_nonneg_int, default=0)
+    s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
     s.add_argument("which", choices=["env", "learn", "render", "all"])

@@ -83,7 +83,7 @@ def _elements(data: bytes) -> list[_Element]:
 
 
 def _fmt(v: float) -> str:
-    return f"{v:.6g}"
+    return f"{v:.10g}"
 
 
 def _set_attr(tag_text: str, name: str, value: str | None) -> str:

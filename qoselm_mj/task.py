@@ -237,7 +237,8 @@ class Navigation(base.Task):
 
     def action_spec(self, physics: Physics):
         lim = self._robot.max_wheel_speed
-        return specs.BoundedArray((2,), np.float64, -lim, lim, name="wheel_speeds")
+        return specs.BoundedArray((2,), np.float64, np.full(2, -lim), np.full(2, lim),
+                                  name="wheel_speeds")
 
     def get_reward(self, physics: Physics) -> float:
         return self._reward

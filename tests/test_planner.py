@@ -1,0 +1,109 @@
+"""The shortest-path reference against hand-computed lengths."""
+
+import math
+
+import numpy as np
+import pytest
+
+from qoselm_mj.geometry import BoxSet
+from qoselm_mj.planner import plan, shortest_path
+from qoselm_mj.scenario import load_scenario
+
+BIG = (-20.0, -20.0, 20.0, 20.0)
+
+
+def _tangent_and_arc(p, c, r, arc_end_angle, upper=True):
+    """Tangent length from p to the circle (c, r) and the arc from the tangent point to
+    the point of the circle at `arc_end_angle` (wrapping over the top when upper)."""
+    v = np.asarray(p, float) - np.asarray(c, float)
+    d = math.hypot(*v)
+    t = math.sqrt(d * d - r * r)
+    a = math.atan2(v[1], v[0])
+    cands = [a + math.acos(r / d), a - math.acos(r / d)]
+    pts = [np.asarray(c) + r * np.array([math.cos(x), math.sin(x)]) for x in cands]
+    at = cands[int(np.argmax([q[1] for q in pts]))] if upper else cands[int(np.argmin([q[1] for q in pts]))]
+    arc = r * ((at - arc_end_angle) % (2 * math.pi))
+    return t, arc
+
+
+def test_free_straight_line():
+    res = plan(BIG, [], (0, 0), (3, 4), 1e-9, 0.2)
+    assert res.length == pytest.approx(5.0, abs=1e-6)
+    assert len(res.waypoints) == 2
+
+
+def test_goal_radius_is_subtracted_on_the_final_segment():
+    res = plan(BIG, [], (0, 0), (3, 4), 0.5, 0.2)
+    assert res.length == pytest.approx(4.5, abs=1e-9)
+    assert np.hypot(*(res.waypoints[-1] - np.array([3, 4]))) == pytest.approx(0.5)
+
+
+def test_start_inside_goal_is_zero():
+    assert plan(BIG, [], (0, 0), (0.1, 0), 0.3, 0.2).length == 0.0
+
+
+@pytest.mark.parametrize("r", [0.1, 0.2, 0.5])
+def test_square_between_start_and_goal(r):
+    # Square of half-size 1 at the origin, start and goal at (-3, 0) and (3, 0).  The
+    # shortest path: tangent to the rounded top-left corner, an arc, the top side (2 m),
+    # an arc and a tangent down to the goal.
+    res = plan(BIG, [((0, 0), (1, 1), 0.0)], (-3, 0), (3, 0), 1e-9, r)
+    t, arc = _tangent_and_arc((-3, 0), (-1, 1), r, math.pi / 2)
+    exact = 2 * (t + arc) + 2.0
+    assert res.length == pytest.approx(exact, rel=5e-3)
+    assert res.length >= exact - 1e-9  # circumscribed corners: never shorter than exact
+
+
+def test_diamond_between_start_and_goal():
+    res = plan(BIG, [((0, 0), (1, 1), math.pi / 4)], (-3, 0), (3, 0), 1e-9, 0.2)
+    t, arc = _tangent_and_arc((-3, 0), (0, math.sqrt(2)), 0.2, math.pi / 2)
+    exact = 2 * (t + arc)
+    assert res.length == pytest.approx(exact, rel=5e-3)
+
+
+def test_large_inflation_is_within_half_a_percent():
+    # A big radius makes the rounded corner dominate the path: the worst case for the
+    # polygonal approximation.
+    res = plan(BIG, [((0, 0), (0.01, 0.01), 0.0)], (-3, 0), (3, 0), 1e-9, 1.5)
+    t, arc = _tangent_and_arc((-3, 0), (0, 0), 1.5, math.pi / 2)
+    exact = 2 * (t + arc)
+    assert res.length == pytest.approx(exact, rel=5e-3)
+
+
+def test_gap_too_narrow_is_unreachable_and_wide_enough_is_reachable():
+    # A wall across the arena (x = 0) with a 0.5 m gap around y = 0: a disc of radius 0.2
+    # (0.4 m wide) passes, one of radius 0.3 does not.
+    bounds = (-10, -10, 10, 10)
+    wall = [((0, 5.25), (0.1, 5.0), 0.0), ((0, -5.25), (0.1, 5.0), 0.0)]
+    through = plan(bounds, wall, (-5, 0), (5, 0), 0.3, 0.2)
+    assert through is not None and through.length == pytest.approx(9.7, abs=1e-6)
+    assert plan(bounds, wall, (-5, 0), (5, 0), 0.3, 0.3) is None
+
+
+def test_enclosed_goal_is_unreachable():
+    ring = [((0, 2), (2.2, 0.1), 0), ((0, -2), (2.2, 0.1), 0), ((2, 0), (0.1, 2.2), 0),
+            ((-2, 0), (0.1, 2.2), 0)]
+    assert plan(BIG, ring, (-5, -5), (0, 0), 0.3, 0.2) is None
+
+
+def test_overlapping_boxes_are_walked_around():
+    # Two overlapping boxes form an L; the path must not cut through their union.
+    boxes = [((0, 0), (1, 0.3), 0.0), ((0.7, 0.8), (0.3, 1.0), 0.0)]
+    res = plan(BIG, boxes, (-2, 0.5), (2.5, 0.5), 0.01, 0.15)
+    bs = BoxSet([b[0] for b in boxes], [b[1] for b in boxes], [b[2] for b in boxes])
+    pts = np.concatenate([np.linspace(a, b, 50) for a, b in zip(res.waypoints[:-1], res.waypoints[1:])])
+    assert min(bs.distance(p) for p in pts) >= 0.15 - 1e-6
+    assert res.length > 4.5
+
+
+@pytest.mark.parametrize("name", ["paper_fig7", "paper_pso10", "paper_pso14"])
+def test_shipped_paths_keep_the_disc_clear(name):
+    sc = load_scenario(name)
+    res = shortest_path(sc)
+    assert res is not None and res.length > 0
+    bs = sc.box_set()
+    pts = np.concatenate([np.linspace(a, b, 200) for a, b in zip(res.waypoints[:-1], res.waypoints[1:])])
+    assert min(bs.distance(p) for p in pts) >= sc.plan_radius - 1e-6
+    # No shorter than the straight line, and not absurdly longer.
+    straight = math.hypot(sc.goal[0] - sc.start[0], sc.goal[1] - sc.start[1]) - sc.goal_radius
+    assert straight - 1e-9 <= res.length < 1.5 * straight

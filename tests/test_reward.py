@@ -1,0 +1,50 @@
+"""Every case of the paper's two reward tables (sec. 4.1)."""
+
+import pytest
+
+from qoselm_mj import reward as rw
+
+INF = rw.DEFAULT_INFLUENCE
+EPS = rw.DEFAULT_DEAD_BAND
+
+
+@pytest.mark.parametrize("before,after,collided,expected", [
+    (0.50, 0.40, True, -1.0),  # collision with obstacles
+    (0.50, 0.60, True, -1.0),  # collision wins over moving away
+    (0.50, 0.45, False, -0.4),  # movement toward the obstacles
+    (INF + 0.5, INF - 0.1, False, -0.4),  # entering the influence radius is "toward"
+    (0.45, 0.50, False, 0.6),  # far from (away from) the obstacles
+    (INF - 0.1, INF + 0.5, False, 0.6),  # leaving the influence radius is "away"
+    (0.50, 0.50, False, 0.0),  # another movement state: no change
+    (0.50, 0.50 - EPS / 2, False, 0.0),  # inside the dead band
+    (0.50, 0.50 + EPS / 2, False, 0.0),
+    (INF + 0.2, INF + 0.1, False, 0.0),  # outside the influence radius: no obstacle term
+    (INF + 0.1, INF + 0.9, False, 0.0),
+])
+def test_obstacle_table(before, after, collided, expected):
+    assert rw.obstacle_reward(before, after, collided) == expected
+
+
+@pytest.mark.parametrize("before,after,expected", [
+    (5.0, 4.9, 0.5),  # close to the target point
+    (5.0, 5.1, -0.5),  # stay away from the target point
+    (5.0, 5.0, 0.0),  # another movement state
+    (5.0, 5.0 - EPS / 2, 0.0),
+    (5.0, 5.0 + EPS / 2, 0.0),
+])
+def test_goal_table(before, after, expected):
+    assert rw.goal_reward(before, after) == expected
+
+
+def test_total_is_the_sum_of_both_parts():
+    assert rw.paper_reward(0.5, 0.4, False, 5.0, 4.9) == pytest.approx(-0.4 + 0.5)
+    assert rw.paper_reward(0.4, 0.5, False, 5.0, 5.1) == pytest.approx(0.6 - 0.5)
+    assert rw.paper_reward(0.4, 0.3, True, 5.0, 4.9) == pytest.approx(-1.0 + 0.5)
+    assert rw.paper_reward(3.0, 3.0, False, 5.0, 5.0) == 0.0
+
+
+def test_dead_band_and_influence_are_parameters():
+    assert rw.obstacle_reward(0.5, 0.49, False, dead_band=0.02) == 0.0
+    assert rw.obstacle_reward(0.5, 0.49, False, dead_band=0.001) == -0.4
+    assert rw.obstacle_reward(2.0, 1.9, False, influence=1.0) == 0.0
+    assert rw.obstacle_reward(2.0, 1.9, False, influence=3.0) == -0.4
