@@ -1,0 +1,467 @@
+"""Tests of qoselm_mj.elm: batch ELM (eq. 4-6) and OS-ELM (eq. 7-20)."""
+
+import pickle
+import subprocess
+import sys
+import textwrap
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qoselm_mj import elm
+from qoselm_mj.elm import (
+    ELMRegressor,
+    NotFittedError,
+    OSELMRegressor,
+    hidden_layer,
+    make_pso_elm_objective,
+    oselm_update_chunk,
+    output_weights_ridge,
+    pack_weights,
+    ridge_fit_predict,
+    unpack_weights,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def rel(a, b):
+    return np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(np.asarray(b))
+
+
+@pytest.fixture(scope="module")
+def data():
+    rng = np.random.default_rng(0)
+    N, n, m = 400, 5, 3
+    X = rng.standard_normal((N, n))
+    Y = np.sin(X @ rng.standard_normal((n, m))) + 0.1 * rng.standard_normal((N, m))
+    return X, Y
+
+
+def ridge_closed_form(H, T, alpha):
+    L = H.shape[1]
+    return np.linalg.solve(H.T @ H + alpha * np.eye(L), H.T @ T)
+
+
+# ---------------------------------------------------------------------------
+# batch ELM
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh", "relu", "sin"])
+def test_hidden_layer_is_eq4(activation):
+    rng = np.random.default_rng(1)
+    X, W, b = rng.standard_normal((7, 3)), rng.standard_normal((3, 5)), rng.standard_normal(5)
+    Z = X @ W + b
+    expected = {
+        "sigmoid": 1.0 / (1.0 + np.exp(-Z)),
+        "tanh": np.tanh(Z),
+        "relu": np.maximum(Z, 0),
+        "sin": np.sin(Z),
+    }[activation]
+    np.testing.assert_allclose(hidden_layer(X, W, b, activation), expected, rtol=1e-14, atol=1e-15)
+
+
+def test_ridge_elm_matches_closed_form(data):
+    X, Y = data
+    est = ELMRegressor(n_hidden=30, alpha=1e-2, random_state=3).fit(X, Y)
+    H = hidden_layer(X, est.W_, est.b_, "sigmoid")
+    np.testing.assert_array_equal(est.hidden_matrix(X), H)
+    assert rel(est.beta_, ridge_closed_form(H, Y, 1e-2)) < 1e-10
+    np.testing.assert_allclose(est.predict(X), H @ est.beta_, rtol=1e-12)
+    assert est.predict(X).shape == Y.shape
+    y1 = ELMRegressor(n_hidden=30, alpha=1e-2, random_state=3).fit(X, Y[:, 0]).predict(X)
+    assert y1.shape == (len(X),)
+    np.testing.assert_allclose(y1, est.predict(X)[:, 0], rtol=1e-10)
+
+
+def test_alpha_zero_is_pseudo_inverse(data):
+    X, Y = data
+    for N, L in [(200, 20), (15, 40)]:  # over- and under-determined (min-norm) cases
+        est = ELMRegressor(n_hidden=L, alpha=0.0, activation="tanh", random_state=4).fit(X[:N], Y[:N])
+        H = hidden_layer(X[:N], est.W_, est.b_, "tanh")
+        assert rel(est.beta_, np.linalg.pinv(H) @ Y[:N]) < 1e-8
+
+
+def test_fit_with_weights_and_functional_helpers(data):
+    X, Y = data
+    rng = np.random.default_rng(5)
+    W, b = rng.uniform(-1, 1, (5, 16)), rng.uniform(-1, 1, 16)
+    est = ELMRegressor(n_hidden=16, alpha=1e-3).fit_with_weights(X[:300], Y[:300], W, b)
+    beta, pred = ridge_fit_predict(X[:300], Y[:300], X[300:], W, b, alpha=1e-3)
+    np.testing.assert_allclose(beta, est.beta_, rtol=1e-12)
+    np.testing.assert_allclose(pred, est.predict(X[300:]), rtol=1e-12)
+    theta = pack_weights(W, b)
+    W2, b2 = unpack_weights(theta, 5, 16)
+    np.testing.assert_array_equal(W2, W)
+    np.testing.assert_array_equal(b2, b)
+    with pytest.raises(ValueError):
+        unpack_weights(theta[:-1], 5, 16)
+    with pytest.raises(ValueError):
+        ELMRegressor(n_hidden=16).fit_with_weights(X, Y, W[:, :3], b)
+    obj = make_pso_elm_objective(X[:300], Y[:300], X[300:], Y[300:], 16, alpha=1e-3)
+    costs = obj(np.stack([theta, theta]))
+    rmse = np.sqrt(np.mean((pred - Y[300:]) ** 2))
+    np.testing.assert_allclose(costs, [rmse, rmse], rtol=1e-12)
+
+
+def test_ridge_fallback_when_cholesky_fails():
+    # exactly singular H'H with a tiny alpha that Cholesky may reject -> stacked lstsq
+    H = np.ones((10, 4))
+    T = np.arange(10.0)[:, None]
+    beta = output_weights_ridge(H, T, 1e-300)
+    assert np.isfinite(beta).all()
+    assert rel(H @ beta, H @ (np.linalg.pinv(H) @ T)) < 1e-8
+
+
+def test_seed_determinism_and_param_validation(data):
+    X, Y = data
+    a = ELMRegressor(n_hidden=8, random_state=7).fit(X, Y)
+    b = ELMRegressor(n_hidden=8, random_state=7).fit(X, Y)
+    c = ELMRegressor(n_hidden=8, random_state=8).fit(X, Y)
+    np.testing.assert_array_equal(a.W_, b.W_)
+    assert not np.array_equal(a.W_, c.W_)
+    for bad in [dict(n_hidden=0), dict(activation="nope"), dict(alpha=-1.0)]:
+        with pytest.raises(ValueError):
+            ELMRegressor(**bad).fit(X, Y)
+    with pytest.raises(NotFittedError):
+        ELMRegressor().predict(X)
+
+
+# ---------------------------------------------------------------------------
+# OS-ELM equals the batch ridge ELM after any split
+# ---------------------------------------------------------------------------
+
+
+def _run_split(X, Y, W, b, alpha, init, n0, sizes, activation):
+    est = OSELMRegressor(n_hidden=W.shape[1], alpha=alpha, init=init, activation=activation)
+    if n0:
+        est.fit_with_weights(X[:n0], Y[:n0], W, b)
+    else:
+        est.initialize(X.shape[1], Y.shape[1] if Y.ndim == 2 else 1, W, b)
+    i = n0
+    for k in sizes:
+        est.partial_fit(X[i:i + k], Y[i:i + k])
+        i += k
+    assert i == len(X)
+    return est
+
+
+@pytest.mark.parametrize("init", ["ridge", "paper"])
+@pytest.mark.parametrize("activation", ["sigmoid", "tanh", "relu"])
+def test_oselm_equals_batch_after_any_split(data, init, activation):
+    X, Y = data
+    N, L, alpha = len(X), 24, 1e-3
+    batch = ELMRegressor(n_hidden=L, alpha=alpha, activation=activation, random_state=11).fit(X, Y)
+    rng = np.random.default_rng(12)
+    splits = []
+    for _ in range(4):  # random initial batch + mixed chunk sizes (1 included)
+        n0 = int(rng.integers(L, 80)) if init == "paper" else int(rng.integers(0, 80))
+        sizes, left = [], N - n0
+        while left:
+            k = min(left, int(rng.choice([1, 1, 2, 3, 7, 30, 101])))
+            sizes.append(k)
+            left -= k
+        splits.append((n0, sizes))
+    n0 = L if init == "paper" else 0
+    splits.append((n0, [1] * (N - n0)))  # one sample at a time
+    splits.append((n0 + 1, [N - n0 - 1]))  # one large chunk (processed in blocks of L rows)
+    for n0, sizes in splits:
+        est = _run_split(X, Y, batch.W_, batch.b_, alpha, init, n0, sizes, activation)
+        assert rel(est.beta_, batch.beta_) < 1e-8, (n0, sizes[:5])
+        H = hidden_layer(X, batch.W_, batch.b_, activation)
+        P_batch = np.linalg.inv(H.T @ H + alpha * np.eye(L))
+        assert rel(est.P_, P_batch) < 1e-8
+
+
+def test_oselm_single_output_and_unfitted_partial_fit(data):
+    X, Y = data
+    y = Y[:, 1]
+    est = OSELMRegressor(n_hidden=16, alpha=1e-2, random_state=2)
+    for i in range(0, len(X), 5):  # starts from P0 = I/alpha on the first call
+        est.partial_fit(X[i:i + 5], y[i:i + 5])
+    batch = ELMRegressor(n_hidden=16, alpha=1e-2).fit_with_weights(X, y, est.W_, est.b_)
+    assert rel(est.beta_, batch.beta_) < 1e-8
+    assert est.predict(X).shape == y.shape
+    np.testing.assert_allclose(est.predict(X), batch.predict(X), rtol=1e-7, atol=1e-9)
+
+
+def test_paper_init_exact_eq7_and_requirements(data):
+    X, Y = data
+    L = 20
+    est = OSELMRegressor(n_hidden=L, alpha=0.0, init="paper", random_state=0).fit(X[:50], Y[:50])
+    for i in range(50, len(X), 10):
+        est.partial_fit(X[i:i + 10], Y[i:i + 10])
+    H = hidden_layer(X, est.W_, est.b_, "sigmoid")
+    assert rel(est.beta_, np.linalg.pinv(H) @ Y) < 1e-8
+    with pytest.raises(ValueError, match="N0 >= n_hidden"):
+        OSELMRegressor(n_hidden=L, init="paper").fit(X[: L - 1], Y[: L - 1])
+    with pytest.raises(ValueError, match="alpha > 0"):
+        OSELMRegressor(init="ridge", alpha=0.0).fit(X, Y)
+    with pytest.raises(ValueError):
+        OSELMRegressor(init="paper").initialize(5, 3)
+
+
+def test_chunk_and_one_sample_kernels_agree_with_forgetting(data):
+    X, Y = data
+    L, alpha, lam = 16, 1e-2, 0.97
+    ref = OSELMRegressor(n_hidden=L, alpha=alpha, forgetting=lam, max_trace=1e300, random_state=1)
+    ref.initialize(5, 3)
+    chunked = OSELMRegressor(n_hidden=L, alpha=alpha, forgetting=lam, max_trace=1e300)
+    chunked.initialize(5, 3, ref.W_, ref.b_)
+    N = 150
+    for i in range(N):
+        ref.partial_fit_one(X[i], Y[i])
+    for i in range(0, N, 10):
+        chunked.partial_fit(X[i:i + 10], Y[i:i + 10])
+    assert rel(chunked.beta_, ref.beta_) < 1e-8
+    assert rel(chunked.P_, ref.P_) < 1e-8
+    # both equal exponentially weighted ridge least squares with a fading prior
+    H = hidden_layer(X[:N], ref.W_, ref.b_, "sigmoid")
+    w = lam ** np.arange(N - 1, -1, -1)
+    A = lam**N * alpha * np.eye(L) + (H * w[:, None]).T @ H
+    beta = np.linalg.solve(A, (H * w[:, None]).T @ Y[:N])
+    assert rel(ref.beta_, beta) < 1e-8
+    assert rel(ref.P_, np.linalg.inv(A)) < 1e-8
+
+
+def test_oselm_update_chunk_is_eq16_eq20():
+    rng = np.random.default_rng(3)
+    L, k, m = 6, 3, 2
+    A = rng.standard_normal((L, L))
+    P = A @ A.T + np.eye(L)
+    beta = rng.standard_normal((L, m))
+    H, T = rng.standard_normal((k, L)), rng.standard_normal((k, m))
+    P1, beta1 = oselm_update_chunk(P, beta, H, T)
+    P_eq16 = P - P @ H.T @ np.linalg.inv(np.eye(k) + H @ P @ H.T) @ H @ P
+    beta_eq20 = beta + P_eq16 @ H.T @ (T - H @ beta)
+    np.testing.assert_allclose(P1, P_eq16, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(beta1, beta_eq20, rtol=1e-12, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------
+# the fast one-sample path
+# ---------------------------------------------------------------------------
+
+
+def test_fast_path_matches_estimator_and_updates_in_place(data):
+    X, Y = data
+    est = OSELMRegressor(n_hidden=12, alpha=1e-2, random_state=0).fit(X[:50], Y[:50])
+    P_obj, beta_obj = est._P, est.beta_
+    P_before = est.P_
+    np.testing.assert_allclose(
+        est.hidden(X[60]), hidden_layer(X[60:61], est.W_, est.b_, "sigmoid")[0], rtol=1e-14
+    )
+    np.testing.assert_allclose(est.predict_one(X[60]), est.predict(X[60:61])[0], rtol=1e-12)
+    h = est.hidden(X[60])
+    np.testing.assert_allclose(est.predict_hidden(h), est.predict_one(X[60]), rtol=1e-14)
+    est.partial_fit_one(X[60], Y[60])
+    assert est._P is P_obj and est.beta_ is beta_obj  # in place, no new arrays
+    assert not np.allclose(est.P_, P_before)
+    seen = np.r_[0:50, 60]
+    batch = ELMRegressor(n_hidden=12, alpha=1e-2).fit_with_weights(X[seen], Y[seen], est.W_, est.b_)
+    assert rel(est.beta_, batch.beta_) < 1e-8
+    # hidden-vector input gives the same update
+    other = pickle.loads(pickle.dumps(est))
+    est.partial_fit_one(X[61], Y[61])
+    other.partial_fit_one(other.hidden(X[61]), Y[61], is_hidden=True)
+    np.testing.assert_array_equal(est.beta_, other.beta_)
+    np.testing.assert_array_equal(est.P_, other.P_)
+
+
+def test_single_output_column_update_for_q_learning(data):
+    X, Y = data
+    est = OSELMRegressor(n_hidden=10, alpha=1e-2, random_state=0).fit(X[:40], Y[:40])
+    full = pickle.loads(pickle.dumps(est))
+    before = est.beta_.copy()
+    pred = est.predict_one(X[50])
+    target = pred.copy()
+    target[2] = 1.7
+    e = est.partial_fit_one(X[50], 1.7, output_index=2)
+    full.partial_fit_one(X[50], target)  # all outputs, others at their own prediction
+    np.testing.assert_allclose(e, 1.7 - pred[2], rtol=1e-12)
+    np.testing.assert_array_equal(est.beta_[:, :2], before[:, :2])  # other actions untouched
+    assert not np.allclose(est.beta_[:, 2], before[:, 2])
+    np.testing.assert_allclose(est.beta_, full.beta_, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(est.P_, full.P_, rtol=1e-12, atol=1e-15)  # P shared by outputs
+
+
+def test_checkpoint_pickle_and_state_continue_identically(data):
+    X, Y = data
+    for lam in (1.0, 0.9):
+        est = OSELMRegressor(n_hidden=10, alpha=1e-2, forgetting=lam, check_every=7,
+                             random_state=0).fit(X[:30], Y[:30])
+        for i in range(30, 60):
+            est.partial_fit_one(X[i], float(Y[i, 0]), 0)
+        clone_pickle = pickle.loads(pickle.dumps(est))
+        clone_state = OSELMRegressor().set_state(est.get_state())
+        for other in (clone_pickle, clone_state):
+            assert other.get_params() == est.get_params()
+        for i in range(60, 120):
+            for e in (est, clone_pickle, clone_state):
+                e.partial_fit_one(X[i], Y[i])
+        for other in (clone_pickle, clone_state):
+            np.testing.assert_array_equal(other.beta_, est.beta_)
+            np.testing.assert_array_equal(other.P_, est.P_)
+            np.testing.assert_array_equal(other.predict(X), est.predict(X))
+            assert other.n_updates_ == est.n_updates_
+
+
+# ---------------------------------------------------------------------------
+# numerical robustness: one million updates on badly conditioned inputs
+# ---------------------------------------------------------------------------
+
+
+def _standing_still_inputs(n_total, n_features, rng):
+    """Random moves, then a robot standing still (noise 1e-9), then collinear
+    inputs (one degree of freedom), then exactly constant inputs."""
+    base = rng.standard_normal(n_features)
+    X = np.empty((n_total, n_features))
+    X[:] = base + 1e-9 * rng.standard_normal((n_total, n_features))
+    X[:2000] = rng.standard_normal((2000, n_features))
+    a, b = n_total // 3, n_total // 2
+    X[a:b] = rng.standard_normal((b - a, 1)) * base + 1e-7 * rng.standard_normal((b - a, n_features))
+    X[-n_total // 4:] = base
+    return X
+
+
+@pytest.mark.parametrize("forgetting", [1.0, 0.95])
+def test_one_million_updates_keep_P_finite_symmetric_pd(forgetting):
+    n_updates, L, n = 1_000_000, 16, 8
+    rng = np.random.default_rng(0)
+    X = _standing_still_inputs(n_updates, n, rng)
+    T = np.sin(X.sum(axis=1)) + 0.1 * rng.standard_normal(n_updates)
+    est = OSELMRegressor(n_hidden=L, alpha=1e-3, forgetting=forgetting, random_state=0)
+    est.initialize(n, 1)
+    pf1 = est.partial_fit_one
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a repair would warn: none expected
+        for i in range(n_updates):
+            pf1(X[i], T[i])
+    assert est.n_updates_ == n_updates
+    P = est.P_
+    assert np.isfinite(P).all() and np.isfinite(est.beta_).all()
+    np.testing.assert_array_equal(P, P.T)
+    np.linalg.cholesky(P)  # raises if not positive definite
+    eig = np.linalg.eigvalsh(P)
+    assert eig[0] > 0
+    assert np.trace(P) <= L / 1e-3 * (1 + 1e-9)  # the trace guard (default cap L/alpha)
+    assert est.n_repairs_ == 0
+    if forgetting == 1.0:  # still the batch ridge solution after 1e6 updates
+        A, B = 1e-3 * np.eye(L), np.zeros(L)
+        for i in range(0, n_updates, 200_000):
+            H = hidden_layer(X[i:i + 200_000], est.W_, est.b_, "sigmoid")
+            A += H.T @ H
+            B += H.T @ T[i:i + 200_000]
+        assert rel(est.beta_.ravel(), np.linalg.solve(A, B)) < 1e-8
+        assert rel(P, np.linalg.inv(A)) < 1e-8
+
+
+def test_forgetting_without_guard_would_blow_up_and_guard_holds():
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal(4)
+    est = OSELMRegressor(n_hidden=8, alpha=1e-2, forgetting=0.9, random_state=0).initialize(4, 1)
+    for _ in range(20_000):  # constant input: 7 of 8 directions never excited
+        est.partial_fit_one(x, 0.5)
+    P = est.P_
+    assert np.isfinite(P).all() and np.linalg.eigvalsh(P)[0] > 0
+    assert np.trace(P) <= 8 / 1e-2 * (1 + 1e-9)
+    # (unguarded, the unexcited directions would have grown like 0.9**-20000 = inf)
+    np.testing.assert_allclose(est.predict_one(x), [0.5], rtol=1e-6)
+
+
+def test_repair_and_reset_guards():
+    rng = np.random.default_rng(2)
+    est = OSELMRegressor(n_hidden=6, alpha=1e-2, check_every=5, random_state=0).initialize(3, 1)
+    state = est.get_state()
+    state["_P"] = -np.asfortranarray(np.eye(6))  # indefinite: 1 + h'Ph < 0
+    est.set_state(state)
+    with pytest.warns(RuntimeWarning, match="positive definiteness"):
+        est.partial_fit_one(rng.standard_normal(3), 1.0)
+    assert est.n_repairs_ == 1
+    assert np.linalg.eigvalsh(est.P_)[0] > 0
+    est._P[0, 1] = np.nan  # non-finite P is reset to the prior at the periodic check
+    for _ in range(4):
+        est.partial_fit_one(rng.standard_normal(3), 1.0)
+    assert np.isfinite(est.P_).all() and np.linalg.eigvalsh(est.P_)[0] > 0
+    assert est.n_repairs_ >= 2
+    with pytest.raises(ValueError, match="non-finite"):
+        est.partial_fit_one(np.array([np.nan, 0.0, 0.0]), 1.0)
+
+
+# ---------------------------------------------------------------------------
+# scikit-learn compatibility (optional dependency)
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "estimator",
+    [ELMRegressor(), OSELMRegressor(), OSELMRegressor(forgetting=0.95, activation="tanh")],
+    ids=["ELM", "OSELM", "OSELM-forgetting"],
+)
+def test_check_estimator(estimator):
+    pytest.importorskip("sklearn")
+    from sklearn.utils.estimator_checks import check_estimator
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # SkipTestWarning for pandas/array-api checks
+        results = check_estimator(estimator, on_fail=None)
+    failed = [(r["check_name"], repr(r["exception"])) for r in results if r["status"] == "failed"]
+    assert not failed, failed
+    assert sum(r["status"] == "passed" for r in results) >= 40
+
+
+def test_works_without_sklearn():
+    code = textwrap.dedent(
+        """
+        import sys, pickle
+        sys.modules["sklearn"] = None  # make `import sklearn` fail
+        import numpy as np
+        from qoselm_mj import elm
+        assert not elm.HAVE_SKLEARN
+        rng = np.random.default_rng(0)
+        X, y = rng.standard_normal((60, 3)), rng.standard_normal(60)
+        for cls in (elm.ELMRegressor, elm.OSELMRegressor):
+            est = cls(n_hidden=8, random_state=0)
+            assert est.get_params()["n_hidden"] == 8
+            est.set_params(alpha=1e-2)
+            assert "alpha=0.01" in repr(est)
+            try:
+                est.predict(X)
+                raise AssertionError("expected NotFittedError")
+            except elm.NotFittedError:
+                pass
+            est.fit(X, y)
+            assert est.predict(X).shape == (60,)
+            assert -1.0 < est.score(X, y) <= 1.0
+            again = pickle.loads(pickle.dumps(est))
+            assert np.array_equal(again.predict(X), est.predict(X))
+        o = elm.OSELMRegressor(n_hidden=8, alpha=1e-2).fit(X[:10], y[:10])
+        o.partial_fit(X[10:], y[10:])
+        b = elm.ELMRegressor(n_hidden=8, alpha=1e-2).fit_with_weights(X, y, o.W_, o.b_)
+        assert np.linalg.norm(o.beta_ - b.beta_) < 1e-8 * np.linalg.norm(b.beta_)
+        print("ok")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
+
+
+def test_input_validation_messages(data):
+    X, Y = data
+    est = OSELMRegressor(n_hidden=8).fit(X, Y)
+    with pytest.raises(ValueError, match="X has 4 features, but OSELMRegressor is expecting 5"):
+        est.partial_fit(X[:, :4], Y)
+    with pytest.raises(ValueError, match="outputs"):
+        est.partial_fit(X, Y[:, :2])
+    with pytest.raises(ValueError, match="NaN"):
+        est.partial_fit(np.full((2, 5), np.nan), Y[:2])
+    with pytest.raises(ValueError, match="Reshape"):
+        est.predict(X[0])
+    with pytest.raises(ValueError, match="y to be passed"):
+        ELMRegressor().fit(X, None)
+    assert elm.activation_function("tanh") is elm.ACTIVATIONS["tanh"]
