@@ -1,0 +1,214 @@
+"""Tests of qoselm_mj.pso: global-best PSO (eq. 2-3, Steps 1-6)."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from qoselm_mj.pso import (
+    ParticleSwarm,
+    apply_bounds,
+    per_particle,
+    pso_inertia,
+    pso_position,
+    pso_velocity,
+    update_personal_best,
+)
+
+
+def sphere(X):
+    return np.sum(X**2, axis=1)
+
+
+def rosenbrock(X):
+    return np.sum(100.0 * (X[:, 1:] - X[:, :-1] ** 2) ** 2 + (1.0 - X[:, :-1]) ** 2, axis=1)
+
+
+def rastrigin(X):
+    return 10.0 * X.shape[1] + np.sum(X**2 - 10.0 * np.cos(2.0 * np.pi * X), axis=1)
+
+
+# ---------------------------------------------------------------------------
+# known optima (paper constants c1 = c2 = 2, inertia 0.9 -> 0.4)
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sphere_10d(seed):
+    r = ParticleSwarm(n_particles=30, bounds=(-5.12, 5.12), max_iter=300,
+                      random_state=seed).minimize(sphere, 10)
+    assert r.best_cost < 1e-6
+    assert np.abs(r.best_position).max() < 1e-2
+
+
+@pytest.mark.parametrize(
+    "dims, n_particles, max_iter, cost_tol, x_tol",
+    [(2, 30, 500, 1e-6, 1e-2), (3, 30, 1500, 1e-2, 0.1), (5, 40, 4000, 0.1, 0.5)],
+)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_rosenbrock(dims, n_particles, max_iter, cost_tol, x_tol, seed):
+    # 5-D: cost < 0.1 rules out the local minimum near (-1, 1, 1, 1, 1) (cost ~3.93); along
+    # the flat valley floor a cost of 0.04 still allows the last coordinate to be 0.3 off
+    r = ParticleSwarm(n_particles=n_particles, bounds=(-5.0, 5.0), max_iter=max_iter,
+                      random_state=seed).minimize(rosenbrock, dims)
+    assert r.best_cost < cost_tol
+    assert np.abs(r.best_position - 1.0).max() < x_tol
+
+
+@pytest.mark.parametrize(
+    "dims, n_particles, max_iter", [(2, 30, 300), (3, 40, 400), (5, 80, 500)]
+)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_rastrigin(dims, n_particles, max_iter, seed):
+    r = ParticleSwarm(n_particles=n_particles, bounds=(-5.12, 5.12), max_iter=max_iter,
+                      random_state=seed).minimize(rastrigin, dims)
+    assert r.best_cost < 1e-6  # the global minimum, not one of the integer-valued local ones
+    assert np.abs(r.best_position).max() < 1e-3
+
+
+# ---------------------------------------------------------------------------
+# behaviour
+# ---------------------------------------------------------------------------
+
+
+def test_seed_determinism():
+    kw = dict(n_particles=20, bounds=(-3.0, 3.0), max_iter=50)
+    a = ParticleSwarm(random_state=5, **kw).minimize(rastrigin, 4)
+    b = ParticleSwarm(random_state=5, **kw).minimize(rastrigin, 4)
+    c = ParticleSwarm(random_state=6, **kw).minimize(rastrigin, 4)
+    np.testing.assert_array_equal(a.best_position, b.best_position)
+    np.testing.assert_array_equal(a.history, b.history)
+    assert a.best_cost == b.best_cost
+    assert not np.array_equal(a.history, c.history)
+
+
+def test_result_history_and_target_stop():
+    r = ParticleSwarm(n_particles=20, bounds=(-5.0, 5.0), max_iter=500, target_cost=1e-3,
+                      random_state=0).minimize(sphere, 5)
+    assert r.reached_target and r.best_cost <= 1e-3
+    assert r.n_iter < 500
+    assert len(r.history) == r.n_iter
+    assert r.n_evaluations == 20 * r.n_iter
+    assert np.all(np.diff(r.history) <= 0)  # best cost never gets worse
+    assert r.history[-1] == r.best_cost
+    full = ParticleSwarm(n_particles=20, bounds=(-5.0, 5.0), max_iter=30,
+                         random_state=0).minimize(sphere, 5)
+    assert full.n_iter == 30 and not full.reached_target
+
+
+def test_objective_shape_is_validated():
+    swarm = ParticleSwarm(n_particles=10, max_iter=5, random_state=0)
+    with pytest.raises(ValueError, match="per-particle"):
+        swarm.minimize(lambda x: float(np.sum(x**2)), 3)  # per-particle function: scalar
+    with pytest.raises(ValueError, match=r"\(n_particles,\)"):
+        swarm.minimize(lambda X: np.sum(X**2, axis=1, keepdims=True), 3)  # (n, 1)
+    r = swarm.minimize(per_particle(lambda x: float(np.sum(x**2))), 3)  # wrapped: fine
+    assert r.n_iter == 5
+
+
+@pytest.mark.parametrize("boundary", ["reflect", "clip"])
+def test_bounds_and_velocity_clamp_respected(boundary):
+    lo = np.array([-1.0, 0.0, 2.0])
+    hi = np.array([1.0, 0.5, 10.0])
+
+    def linear(X):  # optimum on the lower wall
+        return X.sum(axis=1)
+
+    swarm = ParticleSwarm(n_particles=15, bounds=(lo, hi), boundary=boundary, max_iter=200,
+                          v_max_fraction=0.5, random_state=3)
+    v_max = 0.5 * (hi - lo)
+
+    def check(s):
+        X, V = s.positions, s.velocities
+        assert np.all(X >= lo) and np.all(X <= hi)
+        assert np.all(np.abs(V) <= v_max + 1e-12)
+        assert np.all(s.pbest_positions >= lo) and np.all(s.pbest_positions <= hi)
+
+    r = swarm.minimize(linear, 3, callback=check)
+    np.testing.assert_allclose(r.best_position, lo, atol=1e-3)
+
+
+def test_apply_bounds_semantics():
+    X = np.array([[-1.5, 0.5, 2.25]])
+    V = np.array([[-0.5, 0.1, 0.5]])
+    Xr, Vr = apply_bounds(X.copy(), V.copy(), -1.0, 2.0, "reflect")
+    np.testing.assert_allclose(Xr, [[-0.5, 0.5, 1.75]])
+    np.testing.assert_allclose(Vr, [[0.5, 0.1, -0.5]])
+    Xc, Vc = apply_bounds(X.copy(), V.copy(), -1.0, 2.0, "clip")
+    np.testing.assert_allclose(Xc, [[-1.0, 0.5, 2.0]])
+    np.testing.assert_allclose(Vc, [[0.0, 0.1, 0.0]])
+
+
+def test_personal_and_global_bests_are_copies():
+    X = np.zeros((2, 2))
+    pbest = np.ones((2, 2))
+    pc = np.array([1.0, 1.0])
+    update_personal_best(X, np.array([0.0, 2.0]), pbest, pc)
+    X += 5.0  # mutating positions afterwards must not move the personal best
+    np.testing.assert_array_equal(pbest, [[0.0, 0.0], [1.0, 1.0]])
+
+    evaluations = []
+
+    def f(Z):
+        evaluations.append(1)
+        return rastrigin(Z)
+
+    def check(s):
+        # every stored best is still the point that earned its cost
+        np.testing.assert_array_equal(s.pbest_costs, rastrigin(s.pbest_positions))
+        assert s.gbest_cost == rastrigin(s.gbest_position[None])[0]
+        assert s.gbest_cost == s.pbest_costs.min()
+        assert not np.shares_memory(s._state["pbest"], s._state["X"])
+        assert not np.shares_memory(s._state["gbest"], s._state["pbest"])
+
+    swarm = ParticleSwarm(n_particles=12, bounds=(-5.12, 5.12), max_iter=60, random_state=1)
+    r = swarm.minimize(f, 3, callback=check)
+    r.best_position[:] = 99.0  # the result is a copy too
+    assert swarm.gbest_position.max() < 99.0
+
+
+def test_ask_tell_checkpoint_continues_identically():
+    kw = dict(n_particles=16, bounds=(-5.0, 5.0), max_iter=40, random_state=9)
+    straight = ParticleSwarm(**kw).minimize(rosenbrock, 3)
+
+    swarm = ParticleSwarm(**kw).reset(3)
+    for _ in range(15):
+        X = swarm.ask()
+        swarm.tell(rosenbrock(X))
+    state = swarm.get_state()
+    resumed = ParticleSwarm().set_state(state)
+    pickled = pickle.loads(pickle.dumps(swarm))
+    for s in (swarm, resumed, pickled):
+        while not s.done:
+            s.step(rosenbrock)
+        r = s.result()
+        np.testing.assert_array_equal(r.history, straight.history)
+        np.testing.assert_array_equal(r.best_position, straight.best_position)
+        assert r.n_iter == straight.n_iter == 40
+    # the checkpoint itself was not changed by continuing
+    assert state["iteration"] == 15 and len(state["history"]) == 15
+
+
+def test_warm_start_and_inertia_schedule():
+    init = np.ones((1, 4))
+    r = ParticleSwarm(n_particles=10, bounds=(-5.0, 5.0), max_iter=3,
+                      random_state=0).minimize(rosenbrock, 4, init_positions=init)
+    assert r.history[0] == 0.0
+    np.testing.assert_array_equal(r.best_position, np.ones(4))
+    assert pso_inertia(0, 100) == pytest.approx(0.9)
+    assert pso_inertia(99, 100) == pytest.approx(0.4)
+    assert pso_inertia(49.5, 100) == pytest.approx(0.65)
+    assert pso_inertia(10, 100, 0.7, 0.7) == 0.7
+    with pytest.raises(ValueError):
+        ParticleSwarm(n_particles=2).minimize(sphere, 4, init_positions=np.ones((3, 4)))
+    with pytest.raises(ValueError):
+        ParticleSwarm(bounds=(1.0, -1.0)).minimize(sphere, 2)
+
+
+def test_eq2_eq3():
+    rng = np.random.default_rng(0)
+    V, X, Pb, R1, R2 = (rng.standard_normal((3, 2)) for _ in range(5))
+    G = rng.standard_normal(2)
+    V1 = pso_velocity(V, X, Pb, G, 0.7, 2.0, 2.0, R1, R2)
+    np.testing.assert_allclose(V1, 0.7 * V + 2 * R1 * (Pb - X) + 2 * R2 * (G - X))
+    np.testing.assert_allclose(pso_position(X, V1), X + V1)
