@@ -995,6 +995,8 @@ class OSELMRegressor(_TagsMixin, _RegressorMixin, _BaseEstimator):
         if not np.isfinite(self.beta_).all():
             self.beta_[...] = 0.0
             self.n_repairs_ += 1
+            warnings.warn("OSELMRegressor: non-finite beta was reset to 0", RuntimeWarning,
+                          stacklevel=3)
         if not np.isfinite(np.triu(P)).all():
             self._reset_P()
             return
@@ -1007,6 +1009,8 @@ class OSELMRegressor(_TagsMixin, _RegressorMixin, _BaseEstimator):
         self._P.flat[:: self.n_hidden + 1] = self._p_prior
         self._scale = 1.0
         self.n_repairs_ += 1
+        warnings.warn("OSELMRegressor: non-finite P was reset to the prior I/alpha",
+                      RuntimeWarning, stacklevel=3)
 
     def _repair(self):
         """Restore a positive definite P: eigenvalues floored (or reset if non-finite)."""

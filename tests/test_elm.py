@@ -383,12 +383,18 @@ def test_repair_and_reset_guards():
     assert est.n_repairs_ == 1
     assert np.linalg.eigvalsh(est.P_)[0] > 0
     est._P[0, 1] = np.nan  # non-finite P is reset to the prior at the periodic check
-    for _ in range(4):
-        est.partial_fit_one(rng.standard_normal(3), 1.0)
+    with pytest.warns(RuntimeWarning, match="reset to the prior"):
+        for _ in range(4):
+            est.partial_fit_one(rng.standard_normal(3), 1.0)
     assert np.isfinite(est.P_).all() and np.linalg.eigvalsh(est.P_)[0] > 0
     assert est.n_repairs_ >= 2
     with pytest.raises(ValueError, match="non-finite"):
         est.partial_fit_one(np.array([np.nan, 0.0, 0.0]), 1.0)
+    est.beta_[0, 0] = np.nan  # a NaN target poisons beta; the periodic check zeroes it
+    with pytest.warns(RuntimeWarning, match="beta was reset"):
+        for _ in range(5):
+            est.partial_fit_one(rng.standard_normal(3), 1.0)
+    assert np.isfinite(est.beta_).all()
 
 
 # ---------------------------------------------------------------------------
