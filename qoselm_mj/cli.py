@@ -274,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _register_extra(sub):
     """Commands from later modules (training, rendering, experiments) register here."""
-    for mod in ("train", "render_cli", "report", "experiments"):
+    for mod in ("train", "render", "report", "experiments"):
         try:
             m = __import__(f"qoselm_mj.{mod}", fromlist=["register_cli"])
         except ModuleNotFoundError as e:

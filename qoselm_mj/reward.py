@@ -8,16 +8,26 @@
              -0.5  getting farther from the target
               0    any other movement
 
-"Toward / away from the obstacles" is read from the clearance d (distance from the robot's
-footprint to the nearest obstacle or wall surface) clipped to an influence radius: with
-c = min(d, influence), a step that lowers c by more than the dead band moves toward the
-obstacles, one that raises it by more than the dead band moves away, anything else
-(including every step taken farther than `influence` from all obstacles) is "other".
-The goal term compares the distance to the goal centre before and after the step, with
-the same dead band.  The dead band is in metres per control step.
+The paper says both terms come from "the relative movement direction" of the robot and
+the obstacles / the target.  They are read here from distances, per control step:
+
+* obstacles: the clearance d (distance from the robot's footprint to the nearest obstacle
+  or wall surface) clipped to an influence radius, c = min(d, influence);
+* goal: the distance g from the robot's centre to the goal centre.
+
+A step of length s that changes the distance by D moves *toward* if D < -t, *away* if
+D > t, and is "another movement state" otherwise, with the threshold
+t = max(dead_band, s cos(cone)).  Since D = -s cos(phi) for a step at angle phi from the
+direction to the target (or to the nearest obstacle point), this says: toward means the
+movement direction lies within `cone` degrees of the target's direction, away within
+`cone` of the opposite direction, anything else (sideways, standing still, or farther
+than `influence` from every obstacle) is "another movement state".  cone = 90 reduces
+to the sign of the distance change (with the small absolute dead band only).
 """
 
 from __future__ import annotations
+
+import math
 
 R_COLLISION = -1.0
 R_TOWARD_OBSTACLE = -0.4
@@ -26,36 +36,49 @@ R_CLOSER_TO_GOAL = 0.5
 R_FARTHER_FROM_GOAL = -0.5
 
 DEFAULT_INFLUENCE = 1.0  # metres of clearance within which obstacles shape the reward
-DEFAULT_DEAD_BAND = 0.002  # metres per control step
+DEFAULT_DEAD_BAND = 0.002  # metres per control step (standing still is "another state")
+DEFAULT_GOAL_CONE = 45.0  # degrees
+DEFAULT_OBSTACLE_CONE = 45.0  # degrees
+
+
+def movement_threshold(step_length: float, cone_deg: float, dead_band: float) -> float:
+    """Distance change a step must exceed to count as toward/away: max(dead band, s cos(cone))."""
+    return max(dead_band, step_length * math.cos(math.radians(cone_deg)))
 
 
 def obstacle_reward(clearance_before: float, clearance_after: float, collided: bool,
-                    influence: float = DEFAULT_INFLUENCE,
-                    dead_band: float = DEFAULT_DEAD_BAND) -> float:
+                    step_length: float = 0.0, influence: float = DEFAULT_INFLUENCE,
+                    dead_band: float = DEFAULT_DEAD_BAND,
+                    cone: float = DEFAULT_OBSTACLE_CONE) -> float:
     """R_obs of the paper's sec. 4.1 table (left)."""
     if collided:
         return R_COLLISION
     change = min(clearance_after, influence) - min(clearance_before, influence)
-    if change < -dead_band:
+    t = movement_threshold(step_length, cone, dead_band)
+    if change < -t:
         return R_TOWARD_OBSTACLE
-    if change > dead_band:
+    if change > t:
         return R_AWAY_FROM_OBSTACLE
     return 0.0
 
 
-def goal_reward(distance_before: float, distance_after: float,
-                dead_band: float = DEFAULT_DEAD_BAND) -> float:
+def goal_reward(distance_before: float, distance_after: float, step_length: float = 0.0,
+                dead_band: float = DEFAULT_DEAD_BAND, cone: float = DEFAULT_GOAL_CONE) -> float:
     """R_goal of the paper's sec. 4.1 table (right)."""
     change = distance_after - distance_before
-    if change < -dead_band:
+    t = movement_threshold(step_length, cone, dead_band)
+    if change < -t:
         return R_CLOSER_TO_GOAL
-    if change > dead_band:
+    if change > t:
         return R_FARTHER_FROM_GOAL
     return 0.0
 
 
 def paper_reward(clearance_before, clearance_after, collided, distance_before,
-                 distance_after, influence=DEFAULT_INFLUENCE, dead_band=DEFAULT_DEAD_BAND):
+                 distance_after, step_length=0.0, influence=DEFAULT_INFLUENCE,
+                 dead_band=DEFAULT_DEAD_BAND, goal_cone=DEFAULT_GOAL_CONE,
+                 obstacle_cone=DEFAULT_OBSTACLE_CONE):
     """R = R_obs + R_goal (sec. 4.1: "the final return was the sum of the two parts")."""
-    return (obstacle_reward(clearance_before, clearance_after, collided, influence, dead_band)
-            + goal_reward(distance_before, distance_after, dead_band))
+    return (obstacle_reward(clearance_before, clearance_after, collided, step_length,
+                            influence, dead_band, obstacle_cone)
+            + goal_reward(distance_before, distance_after, step_length, dead_band, goal_cone))

@@ -155,12 +155,15 @@ class Navigation(base.Task):
     """Drive from the start to the goal without touching an obstacle (paper sec. 4.1)."""
 
     def __init__(self, scenario: Scenario, influence: float = rw.DEFAULT_INFLUENCE,
-                 dead_band: float = rw.DEFAULT_DEAD_BAND, start_noise: float = 0.0,
+                 dead_band: float = rw.DEFAULT_DEAD_BAND, goal_cone: float = rw.DEFAULT_GOAL_CONE,
+                 obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE, start_noise: float = 0.0,
                  heading_noise: float = 0.0, random=None):
         super().__init__(random=random)
         self.scenario = scenario
         self.influence = float(influence)
         self.dead_band = float(dead_band)
+        self.goal_cone = float(goal_cone)
+        self.obstacle_cone = float(obstacle_cone)
         self.start_noise = float(start_noise)
         self.heading_noise = float(heading_noise)
         self._robot = robot_info()
@@ -198,8 +201,10 @@ class Navigation(base.Task):
         before = self._state
         now = self._measure(physics, x, y, yaw)
         collided = now[3]
-        self._reward = rw.paper_reward(before[1], now[1], collided, before[2], now[2],
-                                       self.influence, self.dead_band)
+        step = math.hypot(x - before[0][0], y - before[0][1])
+        self._reward = rw.paper_reward(before[1], now[1], collided, before[2], now[2], step,
+                                       self.influence, self.dead_band, self.goal_cone,
+                                       self.obstacle_cone)
         if collided:
             self.outcome = "collision"
         elif now[2] <= self.scenario.goal_radius:
@@ -263,6 +268,8 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
          control_timestep: float = DEFAULT_CONTROL_TIMESTEP, n_beams: int = DEFAULT_BEAMS,
          fov: float = DEFAULT_FOV, cutoff: float = DEFAULT_CUTOFF,
          influence: float = rw.DEFAULT_INFLUENCE, dead_band: float = rw.DEFAULT_DEAD_BAND,
+         goal_cone: float = rw.DEFAULT_GOAL_CONE,
+         obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE,
          start_noise: float = 0.0, heading_noise: float = 0.0,
          legacy_step: bool = True) -> control.Environment:
     """The navigation task as a dm_control `rl.control.Environment` (a `dm_env.Environment`).
@@ -270,12 +277,14 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
     scenario: a shipped scenario name (see `qoselm-mj list`) or a path to an MJCF file, or
     an already loaded `Scenario`.  seed: seeds the task's RandomState (start noise only;
     the default episode start is deterministic).  n_beams / fov / cutoff: the rangefinder
-    fan.  influence / dead_band: the reward's definition (see qoselm_mj.reward).
+    fan.  influence / dead_band / goal_cone / obstacle_cone: the reward's definition (see
+    qoselm_mj.reward).
     """
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     model = build_model(sc, n_beams, fov, cutoff)
     physics = Physics.from_model(mjcore.MjModel(model))
-    task = Navigation(sc, influence=influence, dead_band=dead_band, start_noise=start_noise,
+    task = Navigation(sc, influence=influence, dead_band=dead_band, goal_cone=goal_cone,
+                      obstacle_cone=obstacle_cone, start_noise=start_noise,
                       heading_noise=heading_noise, random=seed)
     return control.Environment(physics, task, time_limit=time_limit,
                                control_timestep=control_timestep, legacy_step=legacy_step)

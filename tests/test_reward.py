@@ -1,5 +1,7 @@
 """Every case of the paper's two reward tables (sec. 4.1)."""
 
+import math
+
 import pytest
 
 from qoselm_mj import reward as rw
@@ -48,3 +50,31 @@ def test_dead_band_and_influence_are_parameters():
     assert rw.obstacle_reward(0.5, 0.49, False, dead_band=0.001) == -0.4
     assert rw.obstacle_reward(2.0, 1.9, False, influence=1.0) == 0.0
     assert rw.obstacle_reward(2.0, 1.9, False, influence=3.0) == -0.4
+
+
+@pytest.mark.parametrize("angle_deg,expected", [
+    (0.0, 0.5), (30.0, 0.5), (44.0, 0.5),  # moving toward the target: within the cone
+    (46.0, 0.0), (90.0, 0.0), (134.0, 0.0),  # sideways: another movement state
+    (136.0, -0.5), (180.0, -0.5),  # moving away from the target
+])
+def test_goal_cone_reads_the_movement_direction(angle_deg, expected):
+    # A step of 0.1 m at angle phi from the direction to a far target changes the distance
+    # by about -0.1 cos(phi).
+    step = 0.1
+    change = -step * math.cos(math.radians(angle_deg))
+    assert rw.goal_reward(5.0, 5.0 + change, step_length=step, cone=45.0) == expected
+
+
+@pytest.mark.parametrize("angle_deg,expected", [
+    (10.0, -0.4), (80.0, 0.0), (170.0, 0.6),
+])
+def test_obstacle_cone_reads_the_movement_direction(angle_deg, expected):
+    step = 0.1
+    change = -step * math.cos(math.radians(angle_deg))
+    assert rw.obstacle_reward(0.5, 0.5 + change, False, step_length=step, cone=45.0) == expected
+
+
+def test_cone_90_is_the_sign_of_the_change():
+    assert rw.goal_reward(5.0, 4.99, step_length=0.1, cone=90.0) == 0.5
+    assert rw.goal_reward(5.0, 5.01, step_length=0.1, cone=90.0) == -0.5
+    assert rw.obstacle_reward(0.5, 0.49, False, step_length=0.1, cone=90.0) == -0.4

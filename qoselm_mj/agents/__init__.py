@@ -1,0 +1,29 @@
+"""Agents: one small protocol (see base.Agent) and the paper's three learners.
+
+    td        tabular Q/TD learning, the paper's baseline (eq. 1)
+    q-oselm   Q-learning with an online-sequential ELM (sec. 2.5)
+    pso-elm   Q-learning with a PSO-optimised batch ELM (sec. 2.6)
+"""
+
+from .actions import ACTION_SETS, ActionSet
+from .base import Agent
+
+
+def make_agent(algo: str, agent_cfg: dict, n_beams: int, beam_angles, cutoff: float, seed: int):
+    """Build the agent named `algo` from the [agent] section of a resolved config."""
+    if algo == "td":
+        from .td import TDAgent
+
+        return TDAgent(agent_cfg, beam_angles, cutoff, seed)
+    if algo == "q-oselm":
+        from .q_oselm import QOSELMAgent
+
+        return QOSELMAgent(agent_cfg, beam_angles, cutoff, seed)
+    if algo == "pso-elm":
+        from .pso_elm import PSOELMAgent
+
+        return PSOELMAgent(agent_cfg, beam_angles, cutoff, seed)
+    raise ValueError(f"unknown algorithm {algo!r}")
+
+
+__all__ = ["ACTION_SETS", "ActionSet", "Agent", "make_agent"]

@@ -1,0 +1,164 @@
+"""PSO-ELM (paper sec. 2.6, Fig. 5): Q-learning whose Q(s, .) is a batch ELM with input
+weights and hidden biases chosen by particle swarm optimisation.
+
+During an episode the agent acts epsilon-greedily on the current ELM and stores the
+transitions.  After each training episode it refits (Steps 1-7 of sec. 2.6):
+
+* regression targets for the stored transitions follow eq. 1 with the current network,
+  y = Q(s,a) + kappa [R + gamma Q(s', a') - Q(s,a)]  (a' greedy, or the next action taken);
+* a particle codes the input weights and hidden biases (Step 3: d x L + L values in
+  [-weight_bound, weight_bound]); its fitness is the validation RMSE of the ELM whose output
+  weights are solved by ridge least squares (eq. 6) on the training part of the
+  experience, one output per action on that action's samples;
+* the swarm (eq. 2-3, c1 = c2 = 2, inertia 0.9 -> 0.4) runs U_max iterations, warm-started
+  from the current network and the previous swarm's personal bests;
+* the best particle becomes the network, with output weights refit on all samples.
+
+`fit_rounds` > 1 repeats target computation and refit (fitted Q iteration).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..elm import activation_function, hidden_layer, output_weights_ridge, pack_weights, unpack_weights
+from ..pso import ParticleSwarm
+from .base import Agent, eq1_target
+from .features import FeatureMap
+
+
+class PSOELMAgent(Agent):
+    algo = "pso-elm"
+
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
+        super().__init__(cfg, seed)
+        self.features = FeatureMap(cfg["features"], beam_angles, cutoff, cfg["n_sectors"],
+                                   cfg["sector_span"], cfg["near"])
+        self.d = self.features.n_features
+        self.L = int(cfg["n_hidden"])
+        self.alpha = float(cfg["alpha"])
+        self.S = activation_function(cfg["activation"])
+        bound = float(cfg["weight_bound"])
+        self.W = self.rng.uniform(-bound, bound, (self.d, self.L))
+        self.b = self.rng.uniform(-bound, bound, self.L)
+        self.beta = np.zeros((self.L, self.n_actions))
+        self.q_offset = float(cfg["q_offset"])
+        self.sarsa = cfg["target"] == "sarsa"
+        cap = int(cfg["max_samples"])
+        self.cap = cap
+        self.X = np.zeros((cap, self.d))
+        self.X2 = np.zeros((cap, self.d))
+        self.A = np.zeros(cap, np.int64)
+        self.A2 = np.full(cap, -1, np.int64)
+        self.R = np.zeros(cap)
+        self.T = np.zeros(cap, bool)
+        self.is_val = np.zeros(cap, bool)
+        self.n = 0  # samples stored (<= cap)
+        self.head = 0  # next slot (ring buffer: the oldest samples go first)
+        self.swarm_positions = None  # personal bests carried to the next refit
+        self.last_fit = {}
+
+    # -- acting --------------------------------------------------------------------------------
+
+    def _h(self, X):
+        return hidden_layer(np.atleast_2d(X), self.W, self.b, self.S)
+
+    def q_values(self, obs) -> np.ndarray:
+        return self._h(self.features(obs))[0] @ self.beta + self.q_offset
+
+    # -- experience ----------------------------------------------------------------------------
+
+    def learn(self, obs, action, reward, next_obs, terminal, next_action=None) -> None:
+        i = self.head
+        self.X[i] = self.features(obs)
+        self.X2[i] = self.features(next_obs)
+        self.A[i] = action
+        self.A2[i] = -1 if next_action is None else next_action
+        self.R[i] = reward
+        self.T[i] = terminal
+        self.is_val[i] = self.rng.random() < self.cfg["validation_fraction"]
+        self.head = (i + 1) % self.cap
+        self.n = min(self.n + 1, self.cap)
+        self.steps += 1
+
+    def end_episode(self) -> dict:
+        stats = self.refit() if self.n else {}
+        self.episode += 1
+        return stats
+
+    # -- refit (sec. 2.6) -------------------------------------------------------------------------
+
+    def targets(self, W, b, beta) -> np.ndarray:
+        """Eq. 1 targets (offset removed) for all stored transitions under network (W, b, beta)."""
+        n = self.n
+        off = self.q_offset
+        Q = hidden_layer(self.X[:n], W, b, self.S) @ beta + off
+        Q2 = hidden_layer(self.X2[:n], W, b, self.S) @ beta + off
+        a = self.A[:n]
+        q_sa = Q[np.arange(n), a]
+        if self.sarsa:
+            a2 = np.where(self.A2[:n] >= 0, self.A2[:n], Q2.argmax(1))
+            q_next = Q2[np.arange(n), a2]
+        else:
+            q_next = Q2.max(1)
+        return eq1_target(q_sa, self.R[:n], q_next, self.kappa, self.gamma, self.T[:n]) - off
+
+    def _solve_beta(self, H, a, y):
+        """Ridge output weights (eq. 6), one column per action from that action's samples."""
+        beta = np.zeros((self.L, self.n_actions))
+        for k in range(self.n_actions):
+            m = a == k
+            if m.any():
+                beta[:, k] = output_weights_ridge(H[m], y[m], self.alpha)
+        return beta
+
+    def _objective(self, X_tr, a_tr, y_tr, X_va, a_va, y_va):
+        """PSO fitness (Step 3): validation RMSE of the ELM coded by each particle."""
+        d, L = self.d, self.L
+
+        def objective(positions):
+            costs = np.empty(len(positions))
+            for j, theta in enumerate(positions):
+                W, b = unpack_weights(theta, d, L)
+                beta = self._solve_beta(hidden_layer(X_tr, W, b, self.S), a_tr, y_tr)
+                Hv = hidden_layer(X_va, W, b, self.S)
+                pred = np.einsum("ij,ji->i", Hv, beta[:, a_va])
+                err = math.sqrt(float(np.mean((pred - y_va) ** 2))) if len(y_va) else 0.0
+                costs[j] = err if math.isfinite(err) else np.inf
+            return costs
+
+        return objective
+
+    def refit(self) -> dict:
+        cfg = self.cfg
+        n = self.n
+        val = self.is_val[:n]
+        if val.all() or not val.any():  # too few samples for a split: use them all for both
+            tr = va = np.ones(n, bool)
+        else:
+            tr, va = ~val, val
+        history = []
+        for _ in range(int(cfg["fit_rounds"])):
+            y = self.targets(self.W, self.b, self.beta)
+            objective = self._objective(self.X[:n][tr], self.A[:n][tr], y[tr],
+                                        self.X[:n][va], self.A[:n][va], y[va])
+            bound = float(cfg["weight_bound"])
+            swarm = ParticleSwarm(
+                n_particles=int(cfg["n_particles"]), c1=cfg["c1"], c2=cfg["c2"],
+                inertia=(cfg["inertia_start"], cfg["inertia_end"]), bounds=(-bound, bound),
+                max_iter=int(cfg["pso_iterations"]), random_state=self.rng)
+            init = [pack_weights(self.W, self.b)]
+            if self.swarm_positions is not None:
+                init += list(self.swarm_positions[: int(cfg["n_particles"]) - 1])
+            res = swarm.minimize(objective, self.d * self.L + self.L, init_positions=np.array(init))
+            self.swarm_positions = swarm.pbest_positions
+            W, b = unpack_weights(res.best_position, self.d, self.L)
+            self.W, self.b = W.copy(), b.copy()
+            # Step 7: the optimal network, output weights from all the experience.
+            self.beta = self._solve_beta(hidden_layer(self.X[:n], self.W, self.b, self.S),
+                                         self.A[:n], y)
+            history.append(float(res.best_cost))
+        self.last_fit = {"fitness": history, "samples": n}
+        return self.last_fit

@@ -1,0 +1,35 @@
+"""Tabular Q / TD learning: the paper's baseline "TD algorithm" (Table 1), eq. 1.
+
+The observation is discretised by features.Discretizer (goal-bearing sector x obstacle
+bins ahead / left / right); Q is a table initialised at random (sec. 2.1, Step 1) and
+moved by eq. 1 with kappa = 0.7, gamma = 0.95.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Agent, eq1_target
+from .features import Discretizer
+
+
+class TDAgent(Agent):
+    algo = "td"
+
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
+        super().__init__(cfg, seed)
+        self.disc = Discretizer(beam_angles, cutoff, cfg["bearing_bins"], cfg["range_near"],
+                                cfg["range_mid"])
+        self.q = self.rng.uniform(0.0, cfg["q_init"], (self.disc.n_states, self.n_actions))
+        self.sarsa = cfg["target"] == "sarsa"
+
+    def q_values(self, obs) -> np.ndarray:
+        return self.q[self.disc(obs)]
+
+    def learn(self, obs, action, reward, next_obs, terminal, next_action=None) -> None:
+        s, s2 = self.disc(obs), self.disc(next_obs)
+        row = self.q[s2]
+        q_next = row[next_action] if (self.sarsa and next_action is not None) else row.max()
+        self.q[s, action] = eq1_target(self.q[s, action], reward, q_next, self.kappa,
+                                       self.gamma, terminal)
+        self.steps += 1

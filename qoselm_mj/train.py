@@ -1,0 +1,399 @@
+"""Training and evaluation: the episode loop, run directories, resume, the CLI commands.
+
+    qoselm-mj train --algo q-oselm --scenario paper_fig7 --episodes 60 --seed 0
+    qoselm-mj evaluate runs/q-oselm_paper_fig7_s0 --scenario paper_pso10
+
+Each training episode is followed by a greedy evaluation episode from the start (no
+exploration, no learning): that is what convergence and accuracy are measured on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .agents import make_agent
+from .config import ConfigError, resolve
+from .robot import beam_angles
+from .rundir import RunDir, RunError
+from .scenario import load_scenario
+
+
+class TrainError(RuntimeError):
+    """A training request that cannot be carried out (one-line message)."""
+
+
+# ------------------------------------------------------------------------------ rollouts
+
+@dataclass
+class Rollout:
+    """One episode: per control step poses, MuJoCo states, actions, rewards."""
+
+    pose: list = field(default_factory=list)
+    qpos: list = field(default_factory=list)
+    qvel: list = field(default_factory=list)
+    action: list = field(default_factory=list)
+    reward: list = field(default_factory=list)
+    outcome: str = "timeout"
+
+    def record_state(self, physics):
+        d = physics.data.ptr
+        self.pose.append(physics._pose())
+        self.qpos.append(d.qpos.copy())
+        self.qvel.append(d.qvel.copy())
+
+    @property
+    def steps(self) -> int:
+        return len(self.action)
+
+    @property
+    def total_reward(self) -> float:
+        return float(sum(self.reward))
+
+    def path_length(self) -> float:
+        p = np.asarray(self.pose)[:, :2]
+        return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
+
+    def arrays(self) -> dict:
+        return {
+            "pose": np.asarray(self.pose, np.float64),
+            "qpos": np.asarray(self.qpos, np.float64),
+            "qvel": np.asarray(self.qvel, np.float64),
+            "action": np.asarray(self.action, np.int16),
+            "reward": np.asarray(self.reward, np.float64),
+            "outcome": np.array(self.outcome),
+        }
+
+
+def run_episode(env, agent, learn: bool, greedy: bool) -> Rollout:
+    """One episode from the start.  learn: update the agent from each transition."""
+    ro = Rollout()
+    ts = env.reset()
+    physics = env.physics
+    ro.record_state(physics)
+    obs = ts.observation
+    action = agent.act(obs, greedy=greedy)
+    while True:
+        ts = env.step(agent.actions.command(action))
+        ro.action.append(action)
+        ro.reward.append(float(ts.reward))
+        ro.record_state(physics)
+        terminal = ts.last() and ts.discount == 0.0
+        next_action = None if terminal else agent.act(ts.observation, greedy=greedy)
+        if learn:
+            agent.learn(obs, action, ts.reward, ts.observation, terminal, next_action)
+        if ts.last():
+            break
+        obs, action = ts.observation, next_action
+    ro.outcome = env.task.outcome or "timeout"
+    return ro
+
+
+def episode_metrics(ro: Rollout, shortest: float, prefix: str = "") -> dict:
+    length = ro.path_length()
+    success = ro.outcome == "success"
+    out = {
+        f"{prefix}steps": ro.steps,
+        f"{prefix}return": ro.total_reward,
+        f"{prefix}success": success,
+        f"{prefix}collision": ro.outcome == "collision",
+        f"{prefix}path_length": length,
+        f"{prefix}path_error": (length / shortest - 1.0) if success and shortest > 0 else None,
+    }
+    if not prefix:
+        out["timeout"] = ro.outcome == "timeout"
+    return out
+
+
+# ------------------------------------------------------------------------------ setup
+
+def make_env(cfg: dict, scenario=None):
+    from .task import load
+
+    e = cfg["env"]
+    sc = scenario if scenario is not None else load_scenario(cfg["scenario"])
+    return load(sc, seed=cfg["seed"], time_limit=e["time_limit"],
+                control_timestep=e["control_timestep"], n_beams=e["n_beams"], fov=e["fov"],
+                cutoff=e["cutoff"], influence=e["influence"], dead_band=e["dead_band"],
+                goal_cone=e["goal_cone"], obstacle_cone=e["obstacle_cone"],
+                start_noise=e["start_noise"], heading_noise=math.radians(e["heading_noise"]))
+
+
+def build_agent(cfg: dict):
+    e = cfg["env"]
+    return make_agent(cfg["algo"], cfg["agent"], e["n_beams"], beam_angles(e["n_beams"], e["fov"]),
+                      e["cutoff"], cfg["seed"])
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """numpy's and scipy's OpenBLAS each default to all cores and fight; use one."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        yield
+
+
+def default_out(cfg: dict) -> str:
+    from pathlib import Path
+
+    sc = Path(str(cfg["scenario"])).stem
+    return f"runs/{cfg['algo']}_{sc}_s{cfg['seed']}"
+
+
+def _progress(total, initial, quiet, desc):
+    if quiet:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit="ep", file=sys.stderr,
+                dynamic_ncols=True, leave=True)
+
+
+# ------------------------------------------------------------------------------ training
+
+def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
+          quiet: bool = False, stop_after: int | None = None) -> RunDir:
+    """Train per `cfg` into run directory `out` (or continue it with resume=True).
+
+    stop_after: return after this many episodes of this call (used by tests).
+    """
+    run = RunDir(out)
+    scenario = load_scenario(cfg["scenario"])
+    state = None
+    if resume:
+        state = run.load_checkpoint()
+    else:
+        run.create(cfg, force=force)
+
+    with one_blas_thread():
+        env = make_env(cfg, scenario)
+        agent = build_agent(cfg)
+        rows: list[dict] = []
+        start = 0
+        if state is not None:
+            agent.set_state(state["agent"])
+            if state.get("task_random") is not None:
+                env.task.random.set_state(state["task_random"])
+            rows = state["rows"]
+            start = len(rows)
+        run.write_metrics(rows)
+        total = cfg["episodes"]
+        bar = _progress(total, start, quiet, f"{cfg['algo']} {scenario.name}")
+        shortest = scenario.shortest.length
+        done_now = 0
+        try:
+            for episode in range(start, total):
+                t0 = time.perf_counter()
+                eps = agent.epsilon
+                train_ro = run_episode(env, agent, learn=True, greedy=False)
+                agent.end_episode()
+                greedy_ro = (run_episode(env, agent, learn=False, greedy=True)
+                             if cfg["train"]["greedy_eval"] else None)
+                row = {"episode": episode + 1, "shortest_length": shortest, "epsilon": eps}
+                row.update(episode_metrics(train_ro, shortest))
+                if greedy_ro is not None:
+                    row.update(episode_metrics(greedy_ro, shortest, "greedy_"))
+                row["wall_s"] = time.perf_counter() - t0
+                rows.append(row)
+                if cfg["train"]["save_trajectories"]:
+                    run.save_episode(episode + 1, {"train": train_ro, "greedy": greedy_ro})
+                run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
+                                     "task_random": env.task.random.get_state(),
+                                     "config": cfg})
+                run.write_metrics(rows)
+                run.write_status(len(rows), total)
+                if bar is not None:
+                    recent = rows[-10:]
+                    bar.set_postfix(greedy_ok=f"{sum(bool(r.get('greedy_success')) for r in recent)}/{len(recent)}",
+                                    ret=f"{row['return']:+.1f}", out=train_ro.outcome[:4])
+                    bar.update(1)
+                done_now += 1
+                if stop_after is not None and done_now >= stop_after:
+                    break
+        finally:
+            if bar is not None:
+                bar.close()
+    return run
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Convergence (first of 5 consecutive greedy successes), success counts, path error."""
+    g = [bool(r.get("greedy_success")) for r in rows]
+    conv = None
+    for k in range(len(g)):
+        if all(g[k:k + 5]) and len(g[k:k + 5]) == 5:
+            conv = k
+            break
+    out = {
+        "episodes": len(rows),
+        "greedy_successes": int(sum(g)),
+        "train_successes": int(sum(bool(r.get("success")) for r in rows)),
+        "converged_at": None if conv is None else rows[conv]["episode"],
+        "path_error_at_convergence": None if conv is None else rows[conv]["greedy_path_error"],
+        "first_greedy_success": next((r["episode"] for r in rows if r.get("greedy_success")), None),
+        "final_greedy_path_error": rows[-1].get("greedy_path_error") if rows else None,
+        "wall_s": float(sum(r.get("wall_s") or 0 for r in rows)),
+    }
+    return out
+
+
+# ------------------------------------------------------------------------------ evaluation
+
+def evaluate(run_path: str, scenario: str | None = None, episodes: int = 1,
+             start_noise: float = 0.0, heading_noise: float = 0.0) -> dict:
+    """Greedy episodes with a run's saved agent, possibly in another scenario."""
+    run = RunDir(run_path)
+    cfg = run.load_config()
+    state = run.load_checkpoint()
+    if state is None:
+        raise RunError(f"{run.path}: no checkpoint (the run has not finished an episode)")
+    sc = load_scenario(scenario or cfg["scenario"])
+    cfg = dict(cfg, env=dict(cfg["env"], start_noise=start_noise, heading_noise=heading_noise))
+    with one_blas_thread():
+        env = make_env(cfg, sc)
+        agent = build_agent(cfg)
+        agent.set_state(state["agent"])
+        results = []
+        for _ in range(episodes):
+            ro = run_episode(env, agent, learn=False, greedy=True)
+            m = episode_metrics(ro, sc.shortest.length)
+            results.append({k: m[k] for k in ("steps", "return", "success", "collision",
+                                              "path_length", "path_error")})
+    errs = [r["path_error"] for r in results if r["path_error"] is not None]
+    return {
+        "run": str(run.path),
+        "scenario": sc.name,
+        "episodes": episodes,
+        "trained_episodes": len(state["rows"]),
+        "success_rate": sum(r["success"] for r in results) / episodes,
+        "collision_rate": sum(r["collision"] for r in results) / episodes,
+        "mean_path_error": float(np.mean(errs)) if errs else None,
+        "shortest_length": sc.shortest.length,
+        "results": results,
+    }
+
+
+# ------------------------------------------------------------------------------ CLI
+
+def _cmd_train(args):
+    run = RunDir(args.out) if args.out else None
+    if args.resume:
+        if run is None:
+            raise TrainError("--resume needs --out RUN (the run directory to continue)")
+        saved = run.load_config()
+        cfg = resolve(saved.get("algo"), None, args.set, episodes=args.episodes)
+        cfg = _merge_saved(saved, cfg, args)
+    else:
+        cfg = resolve(args.algo, args.config, args.set, scenario=args.scenario,
+                      episodes=args.episodes, seed=args.seed)
+        load_scenario(cfg["scenario"])  # a bad scenario fails before anything is written
+    out = args.out or default_out(cfg)
+    run = train(cfg, out, resume=args.resume, force=args.force, quiet=args.quiet)
+    rows = run.read_metrics()
+    s = summarize(rows)
+    if args.json:
+        print(json.dumps({"run": str(run.path), **s}, indent=2))
+    else:
+        conv = s["converged_at"]
+        err = s["path_error_at_convergence"]
+        print(f"{run.path}: {s['episodes']} episodes, greedy successes {s['greedy_successes']}, "
+              f"converged at episode {conv if conv is not None else '-'}"
+              + (f", path error {100 * err:.1f}%" if err is not None else ""))
+    return 0
+
+
+def _merge_saved(saved: dict, cfg: dict, args) -> dict:
+    """On --resume the saved configuration rules; only the episode budget may change."""
+    from .config import merge, validate
+
+    base = resolve(saved.get("algo"))
+    out = merge(base, {k: v for k, v in saved.items() if k != "algo"}, "config.toml")
+    for flag, key in (("algo", "algo"), ("scenario", "scenario"), ("seed", "seed")):
+        v = getattr(args, flag)
+        if v is not None and v != out[key]:
+            raise TrainError(f"--{flag} {v} conflicts with the run's saved {key} {out[key]!r}")
+    if args.config or args.set:
+        raise TrainError("--config/--set cannot change a run being resumed")
+    if args.episodes is not None:
+        out["episodes"] = args.episodes
+    validate(out)
+    return out
+
+
+def _cmd_evaluate(args):
+    res = evaluate(args.run, args.scenario, args.episodes, args.start_noise, args.heading_noise)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        err = res["mean_path_error"]
+        print(f"{res['run']} on {res['scenario']}: success {res['success_rate']:.0%} of "
+              f"{res['episodes']}, collisions {res['collision_rate']:.0%}, mean path error "
+              + (f"{100 * err:.1f}%" if err is not None else "-"))
+    return 0
+
+
+def register_cli(sub, parser_class):
+    from .config import ALGOS
+
+    def pos_int(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise __import__("argparse").ArgumentTypeError(f"not an integer: {text!r}") from None
+        if v < 1:
+            raise __import__("argparse").ArgumentTypeError(f"must be >= 1: {text!r}")
+        return v
+
+    def nonneg_int(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise __import__("argparse").ArgumentTypeError(f"not an integer: {text!r}") from None
+        if v < 0:
+            raise __import__("argparse").ArgumentTypeError(f"must be >= 0: {text!r}")
+        return v
+
+    def nonneg_float(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise __import__("argparse").ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (v >= 0 and math.isfinite(v)):
+            raise __import__("argparse").ArgumentTypeError(f"must be >= 0: {text!r}")
+        return v
+
+    p = sub.add_parser("train", help="train an agent; writes a run directory")
+    p.add_argument("--algo", choices=ALGOS)
+    p.add_argument("--scenario", help="shipped scenario name or MJCF file")
+    p.add_argument("--episodes", type=pos_int)
+    p.add_argument("--seed", type=nonneg_int)
+    p.add_argument("--out", help="run directory (default runs/ALGO_SCENARIO_sSEED)")
+    p.add_argument("--config", help="TOML file with settings ([env], [agent], [train])")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one setting, e.g. --set agent.n_hidden=64 (repeatable)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    p.add_argument("--force", action="store_true", help="replace an existing run directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("evaluate", help="greedy episodes with a trained run's agent")
+    p.add_argument("run")
+    p.add_argument("--scenario", help="evaluate in another scenario")
+    p.add_argument("--episodes", type=pos_int, default=1)
+    p.add_argument("--start-noise", type=nonneg_float, default=0.0,
+                   help="uniform start position jitter (m), for varied greedy episodes")
+    p.add_argument("--heading-noise", type=nonneg_float, default=0.0,
+                   help="uniform start heading jitter (degrees)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
+
+
+__all__ = ["ConfigError", "RunError", "TrainError", "evaluate", "summarize", "train"]

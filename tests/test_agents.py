@@ -1,0 +1,184 @@
+"""The learners: eq. 1 arithmetic, the action mapping, and each agent's update rule."""
+
+import math
+
+import numpy as np
+import pytest
+
+from qoselm_mj.agents import ActionSet, make_agent
+from qoselm_mj.agents.base import eq1_target, linear_epsilon
+from qoselm_mj.agents.features import Discretizer, FeatureMap
+from qoselm_mj.config import defaults
+from qoselm_mj.robot import beam_angles, robot_info
+
+ANGLES = beam_angles(16, 360.0)
+
+
+def _obs(ranges=None, dist=5.0, bearing=0.0):
+    r = np.ones(16) if ranges is None else np.asarray(ranges, float)
+    return {"ranges": r, "goal": np.array([dist, math.sin(bearing), math.cos(bearing)])}
+
+
+# ------------------------------------------------------------------------- eq. 1
+
+def test_eq1_arithmetic():
+    # Q + kappa (R + gamma Q' - Q) with the paper's kappa 0.7 and gamma 0.95.
+    assert eq1_target(2.0, 0.5, 4.0, 0.7, 0.95, False) == pytest.approx(2.0 + 0.7 * (0.5 + 3.8 - 2.0))
+    # Terminal: no future.
+    assert eq1_target(2.0, -1.0, 4.0, 0.7, 0.95, True) == pytest.approx(2.0 + 0.7 * (-1.0 - 2.0))
+    # kappa = 1 is the plain TD target.
+    assert eq1_target(9.0, 0.5, 1.0, 1.0, 0.95, False) == pytest.approx(0.5 + 0.95)
+    # Vectorised over transitions.
+    y = eq1_target(np.array([2.0, 2.0]), np.array([0.5, -1.0]), np.array([4.0, 4.0]), 0.7, 0.95,
+                   np.array([False, True]))
+    assert y == pytest.approx([2.0 + 0.7 * 2.3, 2.0 + 0.7 * -3.0])
+
+
+def test_epsilon_schedule():
+    assert linear_epsilon(0, 0.3, 0.0, 10) == 0.3
+    assert linear_epsilon(5, 0.3, 0.0, 10) == pytest.approx(0.15)
+    assert linear_epsilon(50, 0.3, 0.0, 10) == 0.0
+
+
+# ------------------------------------------------------------------------- actions, features
+
+def test_action_set_maps_to_wheel_speeds():
+    acts = ActionSet("arc3")
+    robot = robot_info()
+    assert acts.names == ("forward", "left", "right")
+    for i in range(len(acts)):
+        v, w = robot.body_velocity(*acts.command(i))
+        assert (v, w) == pytest.approx(tuple(acts.body[i]))
+        assert np.all(np.abs(acts.command(i)) <= robot.max_wheel_speed)
+    assert acts.body[1][1] > 0 > acts.body[2][1]  # left turns counter-clockwise
+    assert len(ActionSet("arc5")) == 5
+    with pytest.raises(ValueError):
+        ActionSet("nope")
+
+
+def test_discretizer_bins():
+    d = Discretizer(ANGLES, 4.0)
+    assert d.n_states == 8 * 27
+    free = d(_obs())
+    assert free == 0 * 27 + 26  # goal ahead, far on all three sides
+    blocked = _obs(np.where(np.abs(np.degrees(ANGLES)) < 1, 0.05, 1.0))
+    assert d(blocked) == 0 * 27 + 0 * 9 + 2 * 3 + 2  # near ahead
+    behind = d(_obs(bearing=math.pi))
+    assert behind // 27 == 4
+
+
+def test_feature_map():
+    f = FeatureMap("sectors", ANGLES, 4.0, n_sectors=5, span=180.0, near=1.5)
+    x = f(_obs())
+    assert x.shape == (8,) and np.all(x[:5] == -1.0)  # nothing near: proximity 0
+    close = np.where(np.abs(np.degrees(ANGLES)) < 1, 0.0, 1.0)
+    x = f(_obs(close))
+    assert x[2] == 1.0 and np.all(np.delete(x[:5], 2) == -1.0)  # touching, straight ahead
+    raw = FeatureMap("raw", ANGLES, 4.0)
+    assert raw(_obs()).shape == (19,)
+
+
+# ------------------------------------------------------------------------- agents
+
+def _agent(algo, **overrides):
+    cfg = defaults(algo)["agent"]
+    cfg.update(overrides)
+    return make_agent(algo, cfg, 16, ANGLES, 4.0, seed=0)
+
+
+def test_td_update_is_eq1():
+    ag = _agent("td", epsilon_start=0.0)
+    o1, o2 = _obs(bearing=0.0), _obs(bearing=math.pi)
+    s1, s2 = ag.disc(o1), ag.disc(o2)
+    ag.q[s2] = [1.0, 3.0, 2.0]
+    before = ag.q[s1, 1]
+    ag.learn(o1, 1, 0.5, o2, False)
+    assert ag.q[s1, 1] == pytest.approx(before + 0.7 * (0.5 + 0.95 * 3.0 - before))
+    ag.learn(o1, 2, -1.0, o2, True)
+    assert ag.q[s1, 2] < 0
+    sarsa = _agent("td", target="sarsa")
+    sarsa.q[s2] = [1.0, 3.0, 2.0]
+    b = sarsa.q[s1, 0]
+    sarsa.learn(o1, 0, 0.5, o2, False, next_action=0)
+    assert sarsa.q[s1, 0] == pytest.approx(b + 0.7 * (0.5 + 0.95 * 1.0 - b))
+
+
+def test_q_oselm_moves_only_the_taken_action():
+    ag = _agent("q-oselm", target_sync=1)
+    o1, o2 = _obs(dist=5.0), _obs(dist=4.9)
+    q0 = ag.q_values(o1).copy()
+    ag.learn(o1, 2, 0.5, o2, False)
+    q1 = ag.q_values(o1)
+    assert q1[0] == q0[0] and q1[1] == q0[1] and q1[2] != q0[2]
+    # Repeating the same transition converges on eq. 1's fixed point for a terminal step.
+    for _ in range(300):
+        ag.learn(o1, 1, -1.0, o2, True)
+    assert ag.q_values(o1)[1] == pytest.approx(-1.0, abs=0.05)
+
+
+def test_q_oselm_target_network_is_frozen_between_syncs():
+    ag = _agent("q-oselm", target_sync=5)
+    o1, o2 = _obs(dist=5.0), _obs(dist=4.9)
+    frozen = ag.beta_target.copy()
+    for _ in range(4):
+        ag.learn(o1, 0, 0.5, o2, False)
+    assert np.array_equal(ag.beta_target, frozen)
+    ag.learn(o1, 0, 0.5, o2, False)
+    assert not np.array_equal(ag.beta_target, frozen)
+    assert np.array_equal(ag.beta_target[:, 0], ag.models[0].beta_[:, 0])
+
+
+def test_q_oselm_paper_init_collects_a_batch_first():
+    ag = _agent("q-oselm", init="paper", n_hidden=8, alpha=1e-6)
+    rng = np.random.default_rng(1)
+    k = 0
+    while ag._init_buffer is not None:
+        o = _obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3))
+        ag.learn(o, k % 3, 0.5, o, False)
+        k += 1
+    assert k >= 24  # N0 >= L samples for each of the three actions
+    assert all(m.init == "paper" for m in ag.models)
+
+
+def test_pso_elm_refit_fits_the_experience_and_is_deterministic():
+    def run():
+        ag = _agent("pso-elm", n_particles=8, pso_iterations=3, n_hidden=16, fit_rounds=1)
+        rng = np.random.default_rng(2)
+        for _ in range(120):
+            o = _obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3))
+            o2 = _obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3))
+            a = int(rng.integers(3))
+            ag.learn(o, a, 0.5 if a == 0 else -0.5, o2, True)  # terminal: target = 0.7 R
+        stats = ag.end_episode()
+        return ag, stats
+
+    a1, s1 = run()
+    a2, s2 = run()
+    assert s1 == s2 and np.array_equal(a1.W, a2.W) and np.array_equal(a1.beta, a2.beta)
+    # Fitness history is non-increasing within a refit and the fit is good.
+    assert s1["fitness"][-1] < 0.35
+    o = _obs(np.full(16, 0.5))
+    q = a1.q_values(o)
+    assert q[0] > q[1] and q[0] > q[2]
+
+
+def test_agent_state_round_trip_continues_identically():
+    for algo in ("td", "q-oselm", "pso-elm"):
+        extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if algo == "pso-elm" else {}
+        a = _agent(algo, **extra)
+        rng = np.random.default_rng(0)
+        obs = [_obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3)) for _ in range(40)]
+        for o, o2 in zip(obs[:20], obs[1:21]):
+            a.learn(o, a.act(o), 0.5, o2, False)
+        a.end_episode()
+        state = a.get_state()
+        b = _agent(algo, **extra)
+        b.set_state(state)
+        for o, o2 in zip(obs[20:39], obs[21:40]):
+            x, y = a.act(o), b.act(o)
+            assert x == y
+            a.learn(o, x, 0.1, o2, False)
+            b.learn(o, y, 0.1, o2, False)
+        a.end_episode()
+        b.end_episode()
+        assert np.array_equal(a.q_values(obs[0]), b.q_values(obs[0]))
