@@ -43,6 +43,7 @@ class Overlay:
     discs: list = field(default_factory=list)  # (xy, radius, rgba)
     beams: list = field(default_factory=list)  # (origin xyz, end xyz, rgba)
     text: str | None = None
+    boxes: list = field(default_factory=list)  # matte (centre xyz, half xyz, yaw, rgba)
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -160,6 +161,8 @@ class FrameRenderer:
             cam = camera
         r.update_scene(data, camera=cam, scene_option=self._opt)
         if overlay is not None:
+            for centre, half, yaw, rgba in overlay.boxes:
+                _add_box(r.scene, centre, half, yaw, rgba)
             for line in overlay.lines:
                 _add_polyline(r.scene, line)
             for xy, radius, rgba in overlay.discs:
@@ -219,6 +222,21 @@ def _add_flat_segment(scene, a, b, width, rgba):
     mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_BOX,
                         np.array([length / 2 + width / 2, width / 2, 1e-5]),
                         (np.asarray(a, float) + np.asarray(b, float)) / 2,
+                        np.array([c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]),
+                        np.asarray(rgba, np.float32))
+    g.specular = 0.0
+    g.shininess = 0.0
+    g.category = mujoco.mjtCatBit.mjCAT_DECOR
+    scene.ngeom += 1
+
+
+def _add_box(scene, centre, half, yaw, rgba):
+    if scene.ngeom >= scene.maxgeom:
+        return
+    c, s = np.cos(yaw), np.sin(yaw)
+    g = scene.geoms[scene.ngeom]
+    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_BOX, np.asarray(half, float),
+                        np.asarray(centre, float),
                         np.array([c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0]),
                         np.asarray(rgba, np.float32))
     g.specular = 0.0
@@ -436,6 +454,7 @@ class RunRenderer:
         self._model = None
         self._fr = None
         self._rows = None
+        self._floor = []
 
     # -- lazily built pieces ------------------------------------------------------------------
 
@@ -454,6 +473,7 @@ class RunRenderer:
             e = self.cfg["env"]
             m = build_model(self.scenario, e["n_beams"], e["fov"], e["cutoff"])
             _recolor_obstacles(m, self.scenario)
+            self._floor = _untextured_floor(m, self.scenario)
             m.vis.headlight.specular[:] = 0.1  # no glare on the box tops seen from above
             self._model = m
         return self._model
@@ -605,6 +625,8 @@ class RunRenderer:
                                      "flat"))
         ov.discs.append((sc.goal, sc.goal_radius, GOAL_RGBA))
         ov.discs.append((sc.start[:2], 0.1, START_RGBA))
+        self.model  # noqa: B018  (builds the floor checker)
+        ov.boxes = list(self._floor)
         return ov
 
     def frames(self, ep: Episode, camera: str = "top", beams: bool = False,
@@ -630,7 +652,7 @@ class RunRenderer:
                 bw = 0.025 if camera == "top" else 0.012
                 lines += [Polyline(np.array([a, b]), rgba, bw, style="flat")
                           for a, b, rgba in beam_segments(m, d)]
-            ov = Overlay(lines=lines, discs=base.discs)
+            ov = Overlay(lines=lines, discs=base.discs, boxes=base.boxes)
             if text:
                 status = ep.outcome if t == T else "running"
                 ov.text = (f"{ep.title} | step {t}/{T} | return {ret[t]:+.1f} | {status}")
@@ -695,6 +717,7 @@ class RunRenderer:
             line.z = TRAIL_Z + k * dz + 0.002
             ov.lines.append(line)
         ov.discs = base.discs
+        ov.boxes = base.boxes
         if text:
             sc = self.scenario
             first, last = paths[0][0], paths[-1][0]
@@ -718,6 +741,64 @@ def _recolor_obstacles(m: mujoco.MjModel, scenario) -> None:
                for c, h in obstacles):
             m.geom_rgba[g] = OBSTACLE_RGBA
             m.geom_matid[g] = -1
+
+
+def _untextured_floor(m: mujoco.MjModel, scenario, cell: float = 1.0,
+                      max_cells: int = 4000) -> list:
+    """Replace a textured floor by its light colour plus darker 1 m squares as overlay
+    boxes (returned): sampling a texture doubles the cost of a frame on llvmpipe, and
+    metre squares give the viewer the scale.  Untextured floors are left alone."""
+    xmin, ymin, xmax, ymax = scenario.bounds
+    nx, ny = int(np.ceil((xmax - xmin) / cell - 1e-9)), int(np.ceil((ymax - ymin) / cell - 1e-9))
+    boxes = []
+    for g in np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE):
+        mat = m.geom_matid[g]
+        if mat < 0:
+            continue
+        tex = int(m.mat_texid[mat][mujoco.mjtTextureRole.mjTEXROLE_RGB])
+        if tex < 0 or m.tex_nchannel[tex] < 3:
+            continue
+        w, h, nc = m.tex_width[tex], m.tex_height[tex], m.tex_nchannel[tex]
+        img = m.tex_data[m.tex_adr[tex]:m.tex_adr[tex] + w * h * nc].reshape(h, w, nc)
+        # A texture is modulated by the lit material colour, which the lights saturate
+        # (so a floor seen from above shows the texture's own colours); an untextured
+        # surface is lit: divide by the light falling on an upward face, no specular.
+        light = _upward_light(m)
+        tint = m.mat_rgba[mat][:3]
+        c1 = np.clip(img[0, 0, :3] / 255.0 * tint / light, 0, 1)
+        c2 = np.clip(img[0, w - 1, :3] / 255.0 * tint / light, 0, 1)
+        m.mat_texid[mat][mujoco.mjtTextureRole.mjTEXROLE_RGB] = -1
+        m.mat_rgba[mat] = tuple(c1) + (1.0,)
+        m.mat_specular[mat] = 0.0
+        m.mat_shininess[mat] = 0.0
+        m.mat_reflectance[mat] = 0.0
+        if np.allclose(c1, c2) or nx * ny > max_cells:
+            continue
+        rgba = tuple(float(v) for v in c2) + (1.0,)
+        for i in range(nx):
+            for j in range(ny):
+                if (i + j) % 2:  # dark at the floor's corner, as MuJoCo's checker
+                    continue
+                x0, y0 = xmin + i * cell, ymin + j * cell
+                x1, y1 = min(x0 + cell, xmax), min(y0 + cell, ymax)
+                boxes.append((((x0 + x1) / 2, (y0 + y1) / 2, 0.0005),
+                              ((x1 - x0) / 2, (y1 - y0) / 2, 0.0005), 0.0, rgba))
+        break
+    return boxes
+
+
+def _upward_light(m: mujoco.MjModel) -> np.ndarray:
+    """Ambient plus diffuse light (RGB) on an upward face seen from above: the headlight
+    and every directional light shining down (others counted fully)."""
+    hl = m.vis.headlight
+    total = np.array(hl.ambient, float) + (np.array(hl.diffuse, float) if hl.active else 0)
+    for i in range(m.nlight):
+        if not m.light_active[i]:
+            continue
+        down = max(0.0, -float(m.light_dir[i][2]))
+        total += m.light_ambient[i] + m.light_diffuse[i] * (
+            down if m.light_type[i] == mujoco.mjtLightType.mjLIGHT_DIRECTIONAL else 1.0)
+    return np.maximum(total, 1e-3)
 
 
 def _task():
