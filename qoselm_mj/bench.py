@@ -138,3 +138,107 @@ def format_result(res: dict) -> str:
         else:
             lines.append(f"{k:40s} {v!s:>12}")
     return "\n".join(lines)
+
+
+def bench_render(scenario: str = "paper_fig7", frames: int = 200,
+                 sizes=((320, 240), (640, 480)), repeats: int = 3) -> dict:
+    """Episode replay speed: frames per second for render only and for render + H.264
+    encode (the `qoselm-mj render` path: stored states set, mj_forward, overlays drawn,
+    text line, frames streamed to ffmpeg), at each size, in one run.
+
+    The episode is simulated once here (a steer-to-goal controller, `frames` - 1 control
+    steps), then replayed; repeats are interleaved (render, render + encode, ...) and
+    medians reported.  Multisampling is the video default (render.VIDEO_SAMPLES).
+    """
+    import os
+    import tempfile
+
+    from . import render as R
+    from .scenario import load_scenario
+    from .video import write_video
+
+    sc = load_scenario(scenario)
+    cfg = {"scenario": scenario, "env": {"n_beams": 16, "fov": 360.0, "cutoff": 4.0,
+                                         "control_timestep": 0.1}}
+    ep = _steer_episode(sc, frames - 1)
+    out = {"benchmark": "render", "scenario": scenario, "frames": frames,
+           "msaa_samples": R.VIDEO_SAMPLES, "overlays": "shortest path, trail, start, goal, text",
+           "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count()}
+    with tempfile.TemporaryDirectory() as tmp:
+        for w, h in sizes:
+            with R.RunRenderer(None, (w, h), cfg=cfg, scenario=sc) as rr:
+                cpu = []
+
+                def render_only():
+                    c0, t0 = time.process_time(), time.perf_counter()
+                    n = sum(1 for _ in rr.frames(ep))
+                    cpu.append((time.process_time() - c0) / n)
+                    return n / (time.perf_counter() - t0)
+
+                def render_encode():
+                    t0 = time.perf_counter()
+                    n = write_video(os.path.join(tmp, "b.mp4"), rr.frames(ep), 10.0)
+                    return n / (time.perf_counter() - t0)
+
+                render_only()  # warm-up (GL context, shader compilation)
+                cpu.clear()
+                ro, re = [], []
+                for _ in range(repeats):
+                    ro.append(render_only())
+                    re.append(render_encode())
+                pre = list(rr.frames(ep))
+                t0 = time.perf_counter()
+                write_video(os.path.join(tmp, "e.mp4"), pre, 10.0)
+                enc = len(pre) / (time.perf_counter() - t0)
+            key = f"{w}x{h}"
+            out[key] = {
+                "render_fps": statistics.median(ro),
+                # CPU time of this process (all llvmpipe threads) per frame: less
+                # sensitive than fps to other jobs sharing the machine
+                "render_cpu_ms_per_frame": 1e3 * statistics.median(cpu),
+                "render_encode_fps": statistics.median(re),
+                "encode_only_fps": enc,
+                "end_to_end_over_render_only": statistics.median(re) / statistics.median(ro),
+            }
+    out["target_end_to_end_fps_640x480"] = 50.0
+    big = out.get("640x480")
+    if big:
+        out["meets_target"] = big["render_encode_fps"] >= 50.0
+    return out
+
+
+def _steer_episode(sc, steps: int):
+    """An episode simulated with raw MuJoCo: drive toward the goal, turning away from
+    nothing (it may brush obstacles); returns a render.Episode of its states."""
+    import math
+
+    import mujoco
+
+    from .render import Episode
+    from .task import build_model
+
+    m = build_model(sc)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    adr = int(m.jnt_qposadr[m.joint("robot/root").id])
+    nsub = int(round(0.1 / m.opt.timestep))
+    gx, gy = sc.goal
+
+    def pose():
+        x, y, _, w, qx, qy, qz = d.qpos[adr:adr + 7]
+        return x, y, math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+
+    poses, qpos, qvel = [pose()], [d.qpos.copy()], [d.qvel.copy()]
+    for k in range(steps):
+        x, y, yaw = poses[-1]
+        err = math.atan2(gy - y, gx - x) - yaw + 0.6 * math.sin(k / 15)
+        err = math.atan2(math.sin(err), math.cos(err))
+        turn = max(-1.0, min(1.0, 2.0 * err))
+        d.ctrl[:2] = [10.0 * (1 - turn), 10.0 * (1 + turn)]
+        mujoco.mj_step(m, d, nsub)
+        poses.append(pose())
+        qpos.append(d.qpos.copy())
+        qvel.append(d.qvel.copy())
+    return Episode(label="bench", number=1, kind="train", pose=np.array(poses),
+                   qpos=np.array(qpos), qvel=np.array(qvel), reward=np.zeros(steps),
+                   outcome="timeout")
