@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import functools
 import os
+import re
+import warnings
 from dataclasses import dataclass, field
 
 import mujoco
@@ -69,13 +71,14 @@ class FrameRenderer:
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         if samples is not None:
             model.vis.quality.offsamples = int(samples)
-        try:
-            self._r = mujoco.Renderer(model, height, width, max_geom=max_geom)
-        except Exception as e:  # GL context creation fails in many backend-specific ways
-            backend = os.environ.get("MUJOCO_GL", "(unset)")
-            msg = " ".join(str(e).split()) or type(e).__name__
-            raise RenderError(f"cannot create an OpenGL context with MUJOCO_GL={backend}: "
-                              f"{msg}") from None
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                self._r = mujoco.Renderer(model, height, width, max_geom=max_geom)
+            except Exception as e:  # context creation fails in backend-specific ways
+                raise _gl_error("cannot create an OpenGL context", e, caught) from None
+        for w in caught:  # it worked: pass on what the backend warned about
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         self.model = model
         self.width, self.height = width, height
         self._opt = mujoco.MjvOption()
@@ -249,7 +252,9 @@ def _add_disc(scene, xy, radius, rgba):
     if scene.ngeom >= scene.maxgeom:
         return
     g = scene.geoms[scene.ngeom]
-    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CYLINDER,
+    # A flat ellipsoid, not a cylinder: mujoco 4 reads a decor cylinder's size as (radius,
+    # half-height), so (r, r, h) became a drum r tall, drawn off-place from above.
+    mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_ELLIPSOID,
                         np.array([radius, radius, 0.002]),
                         np.array([xy[0], xy[1], OVERLAY_Z]), np.eye(3).ravel(),
                         np.asarray(rgba, np.float32))
@@ -801,17 +806,46 @@ def _upward_light(m: mujoco.MjModel) -> np.ndarray:
     return np.maximum(total, 1e-3)
 
 
+_GL_HINTS = {
+    "egl": "install Mesa's EGL (libegl1, libgl1-mesa-dri) or a GPU driver",
+    "glfw": "glfw needs a display; use MUJOCO_GL=egl off-screen",
+    "glx": "glx needs a display; use MUJOCO_GL=egl off-screen",
+    "osmesa": "install libosmesa6, or use MUJOCO_GL=egl",
+}
+
+
+def _gl_error(what: str, exc: BaseException, caught=()) -> RenderError:
+    """A one-line RenderError naming the backend, the backend's own complaint and a hint."""
+    backend = os.environ.get("MUJOCO_GL", "(unset)")
+    try:  # the value mujoco read when it was imported is the one in use
+        from mujoco.rendering.classic import gl_context
+
+        used = str(getattr(gl_context, "_MUJOCO_GL", backend.lower().strip()))
+    except ImportError:
+        used = backend.lower().strip()
+    if used != backend.lower().strip():
+        backend = (f"{used or '(unset, so glfw)'}, read when mujoco was imported before "
+                   f"qoselm_mj set MUJOCO_GL={backend}")
+    said = []
+    for w in caught:  # e.g. glfw: "X11: The DISPLAY environment variable is missing"
+        text = " ".join(str(w.message).split())
+        text = re.sub(r"^\(\d+\) b(['\"])(.*)\1$", r"\2", text)  # glfw: (65550) b'...'
+        if text and text not in said:
+            said.append(text)
+    said.append(" ".join(str(exc).split()) or type(exc).__name__)
+    hint = _GL_HINTS.get(used or "glfw")
+    return RenderError(f"{what} with MUJOCO_GL={backend}: {'; '.join(said[:2])}"
+                       + (f" ({hint})" if hint else ""))
+
+
 def _task():
-    """qoselm_mj.task, with dm_control's GL set-up failure turned into a RenderError."""
+    """qoselm_mj.task, with dm_control's GL set-up failure (raised when dm_control is
+    first imported) turned into a RenderError."""
     try:
         from . import task
     except ImportError as e:
-        if "dm_control" in str(getattr(e, "name", "") or "") or "EGL" in str(e) or \
-                "OpenGL" in str(e) or "GL" in str(e):
-            backend = os.environ.get("MUJOCO_GL", "(unset)")
-            msg = " ".join(str(e).split()) or type(e).__name__
-            raise RenderError(f"cannot initialise OpenGL with MUJOCO_GL={backend}: "
-                              f"{msg}") from None
+        if "dm_control" in str(getattr(e, "name", "") or "") or "GL" in str(e):
+            raise _gl_error("cannot initialise OpenGL", e) from None
         raise
     return task
 
