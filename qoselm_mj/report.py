@@ -1,0 +1,445 @@
+"""One self-contained HTML page about one or several training runs.
+
+    qoselm-mj report runs/q-oselm_paper_fig7_s0                 # -> RUN/report.html
+    qoselm-mj report runs/a runs/b runs/c -o compare.html      # several: one page
+
+Per run: the configuration, an outcome summary (first stable success = the first episode
+whose greedy evaluation succeeds and so do the next 4, as in `train.summarize`), learning
+curves (return, greedy success, greedy path error per episode), the still of all greedy
+paths over the arena and a video of the best episode (rendered into RUN/video_best.mp4
+if the run has no video yet).  Several runs add a comparison table and overlaid curves.
+
+Everything is embedded as data: URIs (PNG images, the H.264 MP4 in a <video> element),
+so the page is one file that opens anywhere; a video larger than `embed_limit_mb` is
+written beside the page instead and linked relatively.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import html
+import io
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .fileio import OutputError, check_writable, write_text
+from .rundir import RunDir, RunError
+
+EMBED_LIMIT_MB = 20.0
+SUCCESS_WINDOW = 5
+
+
+class ReportError(ValueError):
+    """A report that cannot be made (one-line message)."""
+
+
+# ------------------------------------------------------------------------------ data
+
+def _flatten(cfg: dict, prefix: str = "") -> list[tuple[str, object]]:
+    out = []
+    for k, v in cfg.items():
+        if isinstance(v, dict):
+            out += _flatten(v, f"{prefix}{k}.")
+        else:
+            out.append((f"{prefix}{k}", v))
+    return out
+
+
+def run_summary(run: RunDir, rows: list[dict]) -> dict:
+    """train.summarize plus rates and the best greedy path error."""
+    from .train import summarize
+
+    s = summarize(rows)
+    n = len(rows)
+    g = [bool(r.get("greedy_success")) for r in rows]
+    errs = [r.get("greedy_path_error") for r in rows if r.get("greedy_success")]
+    errs = [e for e in errs if e is not None]
+    last = g[-10:]
+    s.update({
+        "greedy_success_rate": (sum(g) / n) if n else None,
+        "greedy_success_rate_last10": (sum(last) / len(last)) if last else None,
+        "train_success_rate": (s["train_successes"] / n) if n else None,
+        "greedy_collisions": int(sum(bool(r.get("greedy_collision")) for r in rows)),
+        "best_greedy_path_error": min(errs) if errs else None,
+        "shortest_length": rows[0].get("shortest_length") if rows else None,
+    })
+    return s
+
+
+class _Run:
+    def __init__(self, path):
+        self.run = RunDir(path)
+        self.cfg = self.run.load_config()
+        self.rows = self.run.read_metrics()
+        if not self.rows:
+            raise RunError(f"{self.run.path}: metrics.csv has no episodes yet")
+        self.summary = run_summary(self.run, self.rows)
+        self.status = self.run.status()
+        self.name = self.run.path.name or str(self.run.path)
+
+    def series(self, key: str) -> np.ndarray:
+        return np.array([np.nan if r.get(key) is None else float(r[key]) for r in self.rows])
+
+    @property
+    def episodes(self) -> np.ndarray:
+        return np.array([r["episode"] for r in self.rows])
+
+
+# ------------------------------------------------------------------------------ figures
+
+def _png(fig) -> bytes:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    return buf.getvalue()
+
+
+def _rolling(x: np.ndarray, w: int) -> np.ndarray:
+    out = np.empty(len(x))
+    for i in range(len(x)):
+        out[i] = np.mean(x[max(0, i - w + 1):i + 1])
+    return out
+
+
+def curves_png(runs: list[_Run]) -> bytes:
+    """Return, greedy success and greedy path error per episode (one line per run)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.0, 7.5))
+    ax_r, ax_s, ax_e = fig.subplots(3, 1, sharex=True)
+    many = len(runs) > 1
+    for k, r in enumerate(runs):
+        ep = r.episodes
+        color = f"C{k % 10}"
+        label = r.name if many else None
+        if many:
+            ax_r.plot(ep, r.series("greedy_return"), color=color, label=label)
+        else:
+            ax_r.plot(ep, r.series("return"), color="0.6", label="training episode")
+            ax_r.plot(ep, r.series("greedy_return"), color="C3", label="greedy evaluation")
+        succ = r.series("greedy_success")
+        succ = np.where(np.isnan(succ), 0.0, succ)
+        ax_s.plot(ep, _rolling(succ, SUCCESS_WINDOW), color=color if many else "C2",
+                  label=label or f"mean of last {SUCCESS_WINDOW}")
+        if not many:
+            ax_s.plot(ep, succ, "o", ms=3, color="C2", alpha=0.5, label="per episode")
+        err = 100 * r.series("greedy_path_error")
+        ax_e.plot(ep, err, "o-", ms=3, color=color if many else "C0", label=label)
+        conv = r.summary["converged_at"]
+        if conv is not None:
+            for ax in (ax_r, ax_s, ax_e):
+                ax.axvline(conv, color=color if many else "k", ls=":", lw=1)
+    if not any(np.isfinite(r.series("greedy_path_error")).any() for r in runs):
+        ax_e.text(0.5, 0.5, "no greedy episode has reached the goal yet", ha="center",
+                  va="center", transform=ax_e.transAxes, color="0.4")
+    from matplotlib.ticker import MaxNLocator
+
+    ax_e.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax_r.set_ylabel("greedy return" if many else "return")
+    ax_s.set_ylabel("greedy success")
+    ax_s.set_ylim(-0.05, 1.05)
+    ax_e.set_ylabel("greedy path error (%)")
+    ax_e.set_xlabel("episode" + ("" if many else "  (dotted: first stable success)"))
+    for ax in (ax_r, ax_s, ax_e):
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    return _png(fig)
+
+
+# ------------------------------------------------------------------------------ video
+
+def find_video(run: RunDir) -> Path | None:
+    """RUN/video_best.mp4, else the newest RUN/video_*.mp4, else None."""
+    best = run.path / "video_best.mp4"
+    if best.is_file():
+        return best
+    vids = sorted(run.path.glob("video_*.mp4"), key=lambda p: p.stat().st_mtime)
+    return vids[-1] if vids else None
+
+
+def _render_assets(r: _Run, size, video: bool, tmpdir: Path) -> tuple[bytes | None, Path | None, str]:
+    """The still (PNG bytes) and the video path (existing or rendered now) of one run."""
+    from .render import STILL_SAMPLES, VIDEO_SAMPLES, RunRenderer
+
+    still = None
+    vid = find_video(r.run) if video else None
+    note = ""
+    stored = bool(list(r.run.episodes_dir.glob("*.npz"))) if r.run.episodes_dir.is_dir() else False
+    if not stored and not video:
+        return None, None, "no stored episodes (train.save_trajectories off)"
+    with RunRenderer(r.run, size, samples=STILL_SAMPLES) as rr:
+        if stored:
+            import imageio.v3 as iio
+
+            still = iio.imwrite("<bytes>", rr.still(), extension=".png")
+        if video and vid is None:
+            rr.close()  # the video is rendered without multisampling: a new context
+            rr.samples = VIDEO_SAMPLES
+            which = "best" if stored else "greedy"
+            ep = rr.episode(which)
+            target = r.run.path / "video_best.mp4"
+            try:
+                check_writable(target)
+            except OutputError:
+                target = tmpdir / f"{r.name}_video_best.mp4"
+            rr.video(ep, target)
+            vid = target
+            note = f"rendered now: {ep.title}, {ep.steps} steps, {ep.outcome}"
+        elif vid is not None:
+            note = f"{vid.name}"
+    return still, vid, note
+
+
+# ------------------------------------------------------------------------------ HTML
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;margin:2em auto;
+max-width:1100px;color:#222;padding:0 1em}
+h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
+table{border-collapse:collapse;margin:.5em 0 1em}
+td,th{border:1px solid #ccc;padding:.25em .6em;text-align:left;font-size:.92em}
+th{background:#f3f3f3}td.num{text-align:right;font-variant-numeric:tabular-nums}
+img{max-width:100%;border:1px solid #ddd}video{max-width:100%;background:#000}
+.grid{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}
+.grid figure{margin:0;flex:1 1 480px}figcaption{font-size:.85em;color:#555}
+details{margin:.5em 0}small{color:#666}
+"""
+
+JS = """
+document.querySelectorAll('video').forEach(function (v) {
+  var info = v.parentElement.querySelector('.vinfo');
+  v.addEventListener('loadeddata', function () {
+    v.setAttribute('data-state', 'loaded');
+    v.setAttribute('data-video-width', v.videoWidth);
+    v.setAttribute('data-video-height', v.videoHeight);
+    v.setAttribute('data-duration', v.duration.toFixed(2));
+    if (info) info.textContent = v.videoWidth + 'x' + v.videoHeight + ', ' +
+      v.duration.toFixed(1) + ' s';
+  });
+  v.addEventListener('error', function () {
+    v.setAttribute('data-state', 'error ' + (v.error ? v.error.code : ''));
+    if (info) info.textContent = 'this browser cannot play the video';
+  });
+});
+"""
+
+
+def _e(x) -> str:
+    return html.escape(str(x), quote=True)
+
+
+def _fmt(v, kind: str = "") -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if kind == "pct":
+        return f"{100 * v:.1f} %"
+    if kind == "s":
+        return f"{v:.1f} s"
+    if kind == "m":
+        return f"{v:.3f} m"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+SUMMARY_ROWS = (
+    ("episodes", "episodes", ""),
+    ("first stable success (episode)", "converged_at", ""),
+    ("first greedy success (episode)", "first_greedy_success", ""),
+    ("greedy success rate", "greedy_success_rate", "pct"),
+    ("greedy success rate, last 10", "greedy_success_rate_last10", "pct"),
+    ("training success rate", "train_success_rate", "pct"),
+    ("greedy collisions", "greedy_collisions", ""),
+    ("path error at convergence", "path_error_at_convergence", "pct"),
+    ("final greedy path error", "final_greedy_path_error", "pct"),
+    ("best greedy path error", "best_greedy_path_error", "pct"),
+    ("shortest path", "shortest_length", "m"),
+    ("wall time", "wall_s", "s"),
+)
+
+
+def _table(rows, header=None, cls="") -> str:
+    out = [f'<table class="{cls}">']
+    if header:
+        out.append("<tr>" + "".join(f"<th>{_e(h)}</th>" for h in header) + "</tr>")
+    for row in rows:
+        cells = []
+        for i, c in enumerate(row):
+            tag = "th" if (i == 0 and not header) else "td"
+            num = ' class="num"' if tag == "td" and _numeric(c) else ""
+            cells.append(f"<{tag}{num}>{_e(c)}</{tag}>")
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _numeric(text) -> bool:
+    t = str(text).replace("%", "").replace(" s", "").replace(" m", "").strip()
+    try:
+        float(t)
+        return True
+    except ValueError:
+        return False
+
+
+def _img(data: bytes, alt: str, role: str) -> str:
+    b64 = base64.b64encode(data).decode("ascii")
+    return f'<img data-role="{role}" alt="{_e(alt)}" src="data:image/png;base64,{b64}">'
+
+
+def _video(path: Path, out: Path, name: str, limit_mb: float) -> tuple[str, str]:
+    """(HTML, how) with how 'embedded' or 'beside'."""
+    size_mb = path.stat().st_size / 1e6
+    if size_mb <= limit_mb:
+        b64 = base64.b64encode(path.read_bytes()).decode("ascii")
+        src, how = f"data:video/mp4;base64,{b64}", "embedded"
+    else:
+        beside = out.parent / f"{out.stem}_{name}.mp4"
+        if beside.resolve() != path.resolve():
+            shutil.copyfile(path, beside)
+        src, how = beside.name, "beside"
+    return (f'<video data-role="episode-video" controls muted playsinline preload="auto" '
+            f'src="{_e(src)}"></video>'), how
+
+
+def _run_section(r: _Run, still, vid, note, out, limit_mb, index: int) -> tuple[str, str]:
+    parts = [f'<section class="run" id="run-{index}">',
+             f"<h2>{_e(r.name)}</h2>",
+             f"<p><small>{_e(r.run.path.resolve())} &middot; {_e(r.cfg.get('algo'))} on "
+             f"{_e(r.cfg.get('scenario'))}, seed {_e(r.cfg.get('seed'))}, "
+             f"{r.status.get('episodes_done')} of {r.status.get('episodes_planned')} "
+             f"episodes{'' if r.status.get('complete') else ' (incomplete)'}</small></p>",
+             "<h3>Outcome</h3>",
+             _table([(label, _fmt(r.summary.get(key), kind)) for label, key, kind in SUMMARY_ROWS],
+                    cls="summary")]
+    parts.append("<h3>Learning curves</h3>")
+    parts.append(_img(curves_png([r]), f"learning curves of {r.name}", "curves"))
+    parts.append('<div class="grid">')
+    how = "none"
+    if still is not None:
+        parts.append("<figure>" + _img(still, f"greedy paths of {r.name}", "still")
+                     + "<figcaption>All stored greedy paths (red; early episodes faint, later "
+                       "ones strong) and the exact shortest path (blue).</figcaption></figure>")
+    if vid is not None:
+        tag, how = _video(vid, out, r.name, limit_mb)
+        parts.append(f"<figure>{tag}<figcaption>{_e(note)}"
+                     f"{' (file beside this page)' if how == 'beside' else ''}; "
+                     f'<span class="vinfo"></span></figcaption></figure>')
+    parts.append("</div>")
+    parts.append(f"<details{' open' if index == 1 else ''}><summary>Configuration</summary>"
+                 + _table(_flatten(r.cfg), header=("setting", "value"), cls="config")
+                 + "</details>")
+    parts.append("</section>")
+    return "\n".join(parts), how
+
+
+def write_report(runs, out=None, video: bool = True, size=(640, 480),
+                 embed_limit_mb: float = EMBED_LIMIT_MB) -> dict:
+    """Write one HTML page about `runs` (paths of run directories) to `out` (default
+    RUN/report.html for one run, ./report.html for several).  video: include a video of
+    each run's best episode (rendered into RUN/video_best.mp4 if it has none).
+    Returns {"path", "bytes", "runs", "videos": [embedded|beside|none, ...]}."""
+    import tempfile
+
+    runs = [runs] if isinstance(runs, (str, Path)) else list(runs)
+    if not runs:
+        raise ReportError("report: give at least one run directory")
+    loaded = [_Run(p) for p in runs]
+    names = [r.name for r in loaded]
+    for i, r in enumerate(loaded):  # distinct names for sections and beside-files
+        if names.count(r.name) > 1:
+            r.name = f"{r.name}_{i + 1}"
+    if out is None:
+        out = loaded[0].run.path / "report.html" if len(loaded) == 1 else Path("report.html")
+    out = Path(out)
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise ReportError(f"{out}: the report must end in .html")
+    check_writable(out)
+
+    body, hows = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, r in enumerate(loaded):
+            still, vid, note = _render_assets(r, size, video, Path(tmp))
+            section, how = _run_section(r, still, vid, note, out, embed_limit_mb, i + 1)
+            body.append(section)
+            hows.append(how)
+
+    head = ["<h1>Training report</h1>",
+            f"<p><small>qoselm-mj, generated {_e(datetime.datetime.now().isoformat(timespec='seconds'))}"
+            f" &middot; first stable success: the first episode whose greedy evaluation "
+            f"reaches the goal and so do the next 4; path error: greedy path length / "
+            f"shortest path - 1.</small></p>"]
+    if len(loaded) > 1:
+        head.append("<h2>Comparison</h2>")
+        hdr = ["run", "algo", "scenario", "seed"] + [label for label, _, _ in SUMMARY_ROWS]
+        rows = [[r.name, r.cfg.get("algo"), r.cfg.get("scenario"), r.cfg.get("seed")]
+                + [_fmt(r.summary.get(k), kind) for _, k, kind in SUMMARY_ROWS]
+                for r in loaded]
+        head.append(_table(rows, header=hdr, cls="comparison"))
+        head.append(_img(curves_png(loaded), "learning curves of all runs", "curves-overlay"))
+    title = "Training report: " + ", ".join(r.name for r in loaded)
+    page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{_e(title)}</title><style>{CSS}</style></head><body>\n"
+            + "\n".join(head) + "\n" + "\n".join(body)
+            + f"\n<script>{JS}</script>\n</body></html>\n")
+    write_text(out, page)
+    return {"path": str(out), "bytes": len(page.encode()), "runs": [str(r.run.path) for r in loaded],
+            "videos": hows}
+
+
+# ------------------------------------------------------------------------------ CLI
+
+def _cmd_report(args):
+    from .render import RenderError, parse_size
+
+    try:
+        size = parse_size(args.size)
+    except ValueError as e:
+        raise RenderError(f"--size: {e}") from None
+    res = write_report(args.runs, args.output, video=not args.no_video, size=size,
+                       embed_limit_mb=args.embed_limit)
+    vids = ", ".join(res["videos"])
+    print(f"wrote {res['path']} ({res['bytes'] / 1e6:.1f} MB; {len(res['runs'])} run(s); "
+          f"video: {vids})")
+    return 0
+
+
+def register_cli(sub, parser_class):
+    import argparse
+
+    def limit(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (v >= 0 and math.isfinite(v)):
+            raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
+        return v
+
+    p = sub.add_parser("report", help="one self-contained HTML page about one or more runs",
+                       description="Configuration, outcome summary (first stable success, "
+                                   "success rate, path error at convergence and final, wall "
+                                   "time), learning curves, the still of all greedy paths and "
+                                   "a video of the best episode, all embedded in one HTML "
+                                   "file; several runs add a comparison table and overlaid "
+                                   "curves.")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run directories")
+    p.add_argument("-o", "--output",
+                   help="HTML file (default RUN/report.html for one run, ./report.html for "
+                        "several)")
+    p.add_argument("--no-video", action="store_true", help="leave the videos out")
+    p.add_argument("--size", default="640x480", help="still and video size (default 640x480)")
+    p.add_argument("--embed-limit", type=limit, default=EMBED_LIMIT_MB, metavar="MB",
+                   help=f"videos larger than this are written beside the page instead of "
+                        f"embedded (default {EMBED_LIMIT_MB:g})")
+    p.set_defaults(func=_cmd_report)
