@@ -27,7 +27,7 @@ class ConfigError(ValueError):
 
 ENV_DEFAULTS = {
     "time_limit": 60.0,
-    "control_timestep": 0.1,
+    "control_timestep": 0.25,
     "n_beams": 16,
     "fov": 360.0,
     "cutoff": 4.0,
@@ -37,6 +37,7 @@ ENV_DEFAULTS = {
     "obstacle_cone": 45.0,
     "start_noise": 0.0,
     "heading_noise": 0.0,
+    "goal_bonus": 0.0,  # not in the paper: extra reward on reaching the goal
 }
 
 # Shared by all agents.
@@ -61,16 +62,19 @@ AGENT_DEFAULTS = {
     "q-oselm": {
         **COMMON_AGENT,
         **ELM_INPUT,
-        "n_hidden": 128,
+        "n_hidden": 32,
         "activation": "sigmoid",
         "alpha": 0.01,  # ridge start P0 = I / alpha
         "init": "ridge",  # or "paper": batch start from the first n_hidden samples
         "weight_scale": 1.0,
+        "rbf_width": 1.0,  # activation "rbf": node widths b_i around this value
         "forgetting": 1.0,
         "target": "max",  # or "sarsa" (the paper's Q(s', a') with the next action taken)
         "target_sync": 100,  # control steps between copies of the frozen target network
-        "replay": 0,  # extra updates per step from past samples (0 = the paper's online)
         "q_offset": 0.0,  # prior Q value (0 = the paper); > 0 is optimistic
+        "episode_refit": True,  # re-initialise from the stored transitions after each episode
+        "refit_rounds": 5,
+        "max_samples": 6000,
     },
     "pso-elm": {
         **COMMON_AGENT,
@@ -106,7 +110,10 @@ AGENT_DEFAULTS = {
 TRAIN_DEFAULTS = {
     "greedy_eval": True,  # a greedy episode after each training episode
     "save_trajectories": True,
-    "checkpoint_every": 1,  # episodes
+    "stop_on_convergence": False,  # end the run once 5 greedy successes in a row happened
+    "init_from": "",  # a run directory whose trained agent to start from
+    "random_obstacles": 0,  # > 0: a new random arena with this many boxes every episode
+    "arena_seed": 0,  # episode k uses arena seed arena_seed + k
 }
 
 RUN_DEFAULTS = {"algo": "q-oselm", "scenario": "paper_fig7", "episodes": 60, "seed": 0}

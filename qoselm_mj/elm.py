@@ -205,12 +205,33 @@ def init_hidden_weights(n_features, n_hidden, rng, weight_scale=1.0):
     return W, b
 
 
+def rbf_hidden_layer(X, C, widths):
+    """Hidden-layer matrix of eq. 4-5 with RBF nodes, ``S(a_i, b_i, x) = exp(-b_i ||x - a_i||^2)``.
+
+    Eq. 4 writes a hidden node as S(a_i, b_i, x): additive nodes use S(a_i . x + b_i),
+    RBF nodes (Huang's RBF-ELM) a centre a_i (column i of ``C``, shape (n_features, L))
+    and an impact width b_i > 0.  RBF nodes respond locally, so one sample moves the
+    output weights of the nodes near it.  Shape (n_samples, L).
+    """
+    X = np.atleast_2d(X)
+    D = X @ C
+    D *= -2.0
+    D += np.einsum("ij,ij->i", X, X)[:, None]
+    D += np.einsum("ij,ij->j", C, C)[None, :]
+    np.maximum(D, 0.0, out=D)
+    D *= -np.asarray(widths)
+    return np.exp(D, out=D)
+
+
 def hidden_layer(X, W, b, activation="sigmoid", out=None):
     """Hidden-layer output matrix ``H = S(X W + b)`` of eq. 4-5 (and eq. 8).
 
     Row j is the hidden response to sample x_j; shape (n_samples, L).
-    ``activation`` is a name from :data:`ACTIVATIONS` or a callable ``S(Z, out)``.
+    ``activation`` is a name from :data:`ACTIVATIONS` or a callable ``S(Z, out)``;
+    ``"rbf"`` selects RBF nodes (:func:`rbf_hidden_layer`: W holds centres, b widths).
     """
+    if isinstance(activation, str) and activation == "rbf":
+        return rbf_hidden_layer(X, W, b)
     S = activation if callable(activation) else activation_function(activation)
     Z = np.matmul(X, W, out=out)
     Z += b

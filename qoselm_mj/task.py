@@ -27,7 +27,7 @@ from .robot import DEFAULT_BEAMS, DEFAULT_CUTOFF, DEFAULT_FOV, PREFIX, robot_inf
 from .scenario import Scenario, load_scenario
 
 DEFAULT_TIME_LIMIT = 60.0  # seconds
-DEFAULT_CONTROL_TIMESTEP = 0.1  # seconds (20 physics steps of 5 ms)
+DEFAULT_CONTROL_TIMESTEP = 0.25  # seconds (50 physics steps of 5 ms): one decision
 _CONTACT_CHECK_CLEARANCE = 0.05  # metres
 
 
@@ -157,8 +157,9 @@ class Navigation(base.Task):
     def __init__(self, scenario: Scenario, influence: float = rw.DEFAULT_INFLUENCE,
                  dead_band: float = rw.DEFAULT_DEAD_BAND, goal_cone: float = rw.DEFAULT_GOAL_CONE,
                  obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE, start_noise: float = 0.0,
-                 heading_noise: float = 0.0, random=None):
+                 heading_noise: float = 0.0, goal_bonus: float = 0.0, random=None):
         super().__init__(random=random)
+        self.goal_bonus = float(goal_bonus)
         self.scenario = scenario
         self.influence = float(influence)
         self.dead_band = float(dead_band)
@@ -209,6 +210,7 @@ class Navigation(base.Task):
             self.outcome = "collision"
         elif now[2] <= self.scenario.goal_radius:
             self.outcome = "success"
+            self._reward += self.goal_bonus  # 0 in the paper
         self._state = now
 
     def _measure(self, physics, x, y, yaw):
@@ -270,7 +272,7 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
          influence: float = rw.DEFAULT_INFLUENCE, dead_band: float = rw.DEFAULT_DEAD_BAND,
          goal_cone: float = rw.DEFAULT_GOAL_CONE,
          obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE,
-         start_noise: float = 0.0, heading_noise: float = 0.0,
+         start_noise: float = 0.0, heading_noise: float = 0.0, goal_bonus: float = 0.0,
          legacy_step: bool = True) -> control.Environment:
     """The navigation task as a dm_control `rl.control.Environment` (a `dm_env.Environment`).
 
@@ -278,13 +280,14 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
     an already loaded `Scenario`.  seed: seeds the task's RandomState (start noise only;
     the default episode start is deterministic).  n_beams / fov / cutoff: the rangefinder
     fan.  influence / dead_band / goal_cone / obstacle_cone: the reward's definition (see
-    qoselm_mj.reward).
+    qoselm_mj.reward).  goal_bonus: a reward added on reaching the goal (not in the paper,
+    whose reward stops at R_obs + R_goal; 0 by default).
     """
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     model = build_model(sc, n_beams, fov, cutoff)
     physics = Physics.from_model(mjcore.MjModel(model))
     task = Navigation(sc, influence=influence, dead_band=dead_band, goal_cone=goal_cone,
                       obstacle_cone=obstacle_cone, start_noise=start_noise,
-                      heading_noise=heading_noise, random=seed)
+                      heading_noise=heading_noise, goal_bonus=goal_bonus, random=seed)
     return control.Environment(physics, task, time_limit=time_limit,
                                control_timestep=control_timestep, legacy_step=legacy_step)

@@ -122,7 +122,8 @@ def make_env(cfg: dict, scenario=None):
                 control_timestep=e["control_timestep"], n_beams=e["n_beams"], fov=e["fov"],
                 cutoff=e["cutoff"], influence=e["influence"], dead_band=e["dead_band"],
                 goal_cone=e["goal_cone"], obstacle_cone=e["obstacle_cone"],
-                start_noise=e["start_noise"], heading_noise=math.radians(e["heading_noise"]))
+                start_noise=e["start_noise"], heading_noise=math.radians(e["heading_noise"]),
+                goal_bonus=e["goal_bonus"])
 
 
 def build_agent(cfg: dict):
@@ -158,51 +159,103 @@ def _progress(total, initial, quiet, desc):
 
 # ------------------------------------------------------------------------------ training
 
+CONVERGENCE_RUN = 5  # greedy successes in a row that make a run "converged"
+
+
+def converged_at(rows: list[dict]) -> int | None:
+    """Index of the first episode whose greedy evaluation succeeds, as do the next 4."""
+    g = [bool(r.get("greedy_success")) for r in rows]
+    for k in range(len(g) - CONVERGENCE_RUN + 1):
+        if all(g[k:k + CONVERGENCE_RUN]):
+            return k
+    return None
+
+
+class ArenaSequence:
+    """Training on a new random arena every episode ([train] random_obstacles > 0).
+
+    Episode k (1-based) uses generator.generate(random_obstacles, arena_seed + k); the
+    files are kept in RUN/arenas/ so every episode can be replayed and rendered.
+    """
+
+    def __init__(self, cfg: dict, run: RunDir):
+        self.n = int(cfg["train"]["random_obstacles"])
+        self.base = int(cfg["train"]["arena_seed"])
+        self.dir = run.path / "arenas"
+
+    def scenario(self, episode: int):
+        from .fileio import write_text
+        from .generator import generate
+
+        self.dir.mkdir(exist_ok=True)
+        p = self.dir / f"{episode:06d}.xml"
+        if not p.is_file():
+            write_text(p, generate(self.n, self.base + episode, name=f"arena_{episode:06d}"))
+        return load_scenario(p)
+
+
 def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
           quiet: bool = False, stop_after: int | None = None) -> RunDir:
     """Train per `cfg` into run directory `out` (or continue it with resume=True).
 
-    stop_after: return after this many episodes of this call (used by tests).
+    [train] init_from = RUN starts from another run's trained agent (e.g. to adapt it to a
+    changed arena); stop_on_convergence ends the run once it has converged; random_obstacles
+    > 0 draws a new arena every episode.  stop_after: return after this many episodes of
+    this call (used by tests).
     """
     run = RunDir(out)
-    scenario = load_scenario(cfg["scenario"])
-    state = None
-    if resume:
-        state = run.load_checkpoint()
-    else:
+    tcfg = cfg["train"]
+    arenas = ArenaSequence(cfg, run) if tcfg["random_obstacles"] > 0 else None
+    scenario = None if arenas else load_scenario(cfg["scenario"])
+    init_state = None
+    if tcfg["init_from"] and not resume:
+        src = RunDir(tcfg["init_from"]).load_checkpoint()
+        if src is None:
+            raise RunError(f"{tcfg['init_from']}: no checkpoint to start from")
+        init_state = src["agent"]
+    state = run.load_checkpoint() if resume else None
+    if not resume:
         run.create(cfg, force=force)
 
     with one_blas_thread():
-        env = make_env(cfg, scenario)
+        env = make_env(cfg, scenario) if scenario is not None else None
         agent = build_agent(cfg)
+        if init_state is not None:
+            agent.set_state(init_state)
         rows: list[dict] = []
         start = 0
         if state is not None:
             agent.set_state(state["agent"])
-            if state.get("task_random") is not None:
+            if state.get("task_random") is not None and env is not None:
                 env.task.random.set_state(state["task_random"])
             rows = state["rows"]
             start = len(rows)
         run.write_metrics(rows)
         total = cfg["episodes"]
-        bar = _progress(total, start, quiet, f"{cfg['algo']} {scenario.name}")
-        shortest = scenario.shortest.length
+        name = f"random arenas ({arenas.n} boxes)" if arenas else scenario.name
+        bar = _progress(total, start, quiet, f"{cfg['algo']} {name}")
         done_now = 0
         try:
             for episode in range(start, total):
+                if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
+                    break
                 t0 = time.perf_counter()
+                if arenas is not None:
+                    scenario = arenas.scenario(episode + 1)
+                    env = make_env(cfg, scenario)
+                shortest = scenario.shortest.length
                 eps = agent.epsilon
                 train_ro = run_episode(env, agent, learn=True, greedy=False)
                 agent.end_episode()
                 greedy_ro = (run_episode(env, agent, learn=False, greedy=True)
-                             if cfg["train"]["greedy_eval"] else None)
+                             if tcfg["greedy_eval"] else None)
                 row = {"episode": episode + 1, "shortest_length": shortest, "epsilon": eps}
                 row.update(episode_metrics(train_ro, shortest))
                 if greedy_ro is not None:
                     row.update(episode_metrics(greedy_ro, shortest, "greedy_"))
                 row["wall_s"] = time.perf_counter() - t0
                 rows.append(row)
-                if cfg["train"]["save_trajectories"]:
+                if tcfg["save_trajectories"]:
                     run.save_episode(episode + 1, {"train": train_ro, "greedy": greedy_ro})
                 run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
                                      "task_random": env.task.random.get_state(),
@@ -211,12 +264,15 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
                 run.write_status(len(rows), total)
                 if bar is not None:
                     recent = rows[-10:]
-                    bar.set_postfix(greedy_ok=f"{sum(bool(r.get('greedy_success')) for r in recent)}/{len(recent)}",
-                                    ret=f"{row['return']:+.1f}", out=train_ro.outcome[:4])
+                    ok = sum(bool(r.get("greedy_success")) for r in recent)
+                    bar.set_postfix(greedy_ok=f"{ok}/{len(recent)}", ret=f"{row['return']:+.1f}",
+                                    out=train_ro.outcome[:4])
                     bar.update(1)
                 done_now += 1
                 if stop_after is not None and done_now >= stop_after:
                     break
+            if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
+                run.write_status(len(rows), len(rows))
         finally:
             if bar is not None:
                 bar.close()
@@ -226,11 +282,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
 def summarize(rows: list[dict]) -> dict:
     """Convergence (first of 5 consecutive greedy successes), success counts, path error."""
     g = [bool(r.get("greedy_success")) for r in rows]
-    conv = None
-    for k in range(len(g)):
-        if all(g[k:k + 5]) and len(g[k:k + 5]) == 5:
-            conv = k
-            break
+    conv = converged_at(rows)
     out = {
         "episodes": len(rows),
         "greedy_successes": int(sum(g)),

@@ -125,7 +125,7 @@ def test_q_oselm_target_network_is_frozen_between_syncs():
     assert np.array_equal(ag.beta_target, frozen)
     ag.learn(o1, 0, 0.5, o2, False)
     assert not np.array_equal(ag.beta_target, frozen)
-    assert np.array_equal(ag.beta_target[:, 0], ag.models[0].beta_[:, 0])
+    assert np.array_equal(ag.beta_target[:, 0], ag.outputs[0].beta)
 
 
 def test_q_oselm_paper_init_collects_a_batch_first():
@@ -137,7 +137,7 @@ def test_q_oselm_paper_init_collects_a_batch_first():
         ag.learn(o, k % 3, 0.5, o, False)
         k += 1
     assert k >= 24  # N0 >= L samples for each of the three actions
-    assert all(m.init == "paper" for m in ag.models)
+    assert ag._init_buffer is None
 
 
 def test_pso_elm_refit_fits_the_experience_and_is_deterministic():

@@ -122,7 +122,8 @@ def test_time_limit_is_truncated():
     env = QoselmEnv("paper_fig7", time_limit=1.0)
     steps = _run(env, lambda obs: 0)
     _, _, term, trunc, info = steps[-1]
-    assert trunc and not term and len(steps) - 1 == 10
+    n = round(1.0 / env.dm_env.control_timestep())
+    assert trunc and not term and len(steps) - 1 == n
     assert info["outcome"] == "timeout" and info["discount"] == 1.0
     with pytest.raises(RuntimeError, match="reset"):
         env.step(0)

@@ -67,7 +67,7 @@ def test_time_limit_is_a_cut_with_discount_one(tmp_path):
     sc = _scenario(tmp_path, "open2")
     env = qoselm_mj.load(sc, time_limit=2.0)
     steps = _drive(env, [-5.0, 5.0])  # spin in place
-    assert len(steps) == 20
+    assert len(steps) == round(2.0 / env.control_timestep())
     assert steps[-1].last() and steps[-1].discount == 1.0
     assert env.task.outcome is None
     assert all(s.discount == 1.0 for s in steps)

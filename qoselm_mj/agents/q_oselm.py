@@ -1,6 +1,6 @@
 """Q-OSELM (paper sec. 2.5, Figs. 3-4): Q-learning whose Q(s, .) is an online-sequential ELM.
 
-The OS-ELM input is the sensed state (features.feature_vector: rangefinders and goal
+The OS-ELM input is the sensed state (features.FeatureMap: rangefinder sectors and goal
 bearing / distance); its outputs are the Q values of the discrete actions (Fig. 3).
 Each control step (Steps 3-6):
 
@@ -9,23 +9,65 @@ Each control step (Steps 3-6):
   y = Q(s,a) + kappa [R + gamma Q'(s', a') - Q(s,a)], with Q' a frozen copy of the output
   weights synced every `target_sync` steps and a' the greedy next action (target = "max",
   the default) or the next action actually taken (target = "sarsa", the paper's form);
-* one sequential OS-ELM step (eq. 16 and 20) moves only that action's output.
+* one sequential OS-ELM step (Step 3: eq. 16 and 20) moves only that action's output.
 
-Each action has its own OS-ELM (shared random hidden layer, separate P and beta), so each
-output is an exact recursive ridge regression on the samples of its own action.
-init = "ridge" starts from P0 = I/alpha, beta0 = 0 (no initial batch); init = "paper"
-first collects n_hidden random-action samples per action and fits them in one batch
-(Step 1, eq. 7) before the sequential phase.  After a collision the episode ends and the
-next one starts at the start (Step 5).
+Each action has its own output layer (shared random hidden layer, its own P = the paper's
+Y_k and beta), so each output is an exact recursive ridge regression on its own samples.
+
+The paper also says the robot "carried out the storage" of its returns and "after then,
+approximated the function through ELM" (sec. 4.1).  With `episode_refit` (default) the
+transitions are stored and, after each training episode, the OS-ELM is re-initialised
+(Step 1, eq. 7, with the ridge term) on all of them with eq. 1 targets recomputed by the
+current network (`refit_rounds` times); the next episode continues sequentially from
+there.  Without it, learning is purely sequential, and stale targets (computed when Q was
+still near zero) stay in the recursive least squares for ever; a forgetting factor is the
+other remedy.  init = "paper" starts with a random-action batch of N0 = n_hidden samples
+per action (Step 1) instead of the ridge start P0 = I/alpha, beta0 = 0.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..elm import OSELMRegressor, init_hidden_weights
+from ..elm import (NumericalBreakdown, hidden_layer, init_hidden_weights, oselm_initial_state,
+                   oselm_prior_state, oselm_update_one)
 from .base import Agent, eq1_target
 from .features import FeatureMap
+
+
+class ActionOutput:
+    """The OS-ELM output layer of one action: P (the paper's Y_k, upper triangle) and beta."""
+
+    def __init__(self, n_hidden: int, alpha: float, forgetting: float = 1.0):
+        self.alpha = float(alpha)
+        self.lam = float(forgetting)
+        self.P, beta = oselm_prior_state(n_hidden, 1, self.alpha)
+        self.beta = np.ascontiguousarray(beta[:, 0])
+        self.g = np.empty(n_hidden)
+        self.scale = 1.0  # true P = scale * P (forgetting in O(1))
+        self.trace_cap = n_hidden / self.alpha
+
+    def predict(self, h) -> float:
+        return float(h @ self.beta)
+
+    def update(self, h, target: float) -> None:
+        """Step 3 for one sample: eq. 16 (P) and eq. 20 (beta), in place."""
+        if self.lam < 1.0:
+            tr = self.scale * float(np.trace(self.P))
+            self.scale *= min(1.0 / self.lam, max(1.0, self.trace_cap / max(tr, 1e-300)))
+        try:
+            oselm_update_one(self.P, self.beta, h, target, self.g, self.scale)
+        except NumericalBreakdown:  # P lost definiteness: restart it from the ridge prior
+            self.P[...] = np.eye(len(self.g)) / self.alpha
+            self.scale = 1.0
+            oselm_update_one(self.P, self.beta, h, target, self.g, self.scale)
+
+    def initialize(self, H, T) -> None:
+        """Step 1, eq. 7 (with the ridge term): P0 = (H0'H0 + alpha I)^-1, beta0 = P0 H0'T0."""
+        P0, beta0 = oselm_initial_state(H, T.reshape(-1, 1), self.alpha)
+        self.P[...] = P0
+        self.beta[:] = beta0[:, 0]
+        self.scale = 1.0
 
 
 class QOSELMAgent(Agent):
@@ -38,45 +80,56 @@ class QOSELMAgent(Agent):
         d = self.features.n_features
         L = int(cfg["n_hidden"])
         self.n_hidden = L
-        W, b = init_hidden_weights(d, L, self.rng, cfg["weight_scale"])
-        self.models = []
-        for _ in range(self.n_actions):
-            m = OSELMRegressor(n_hidden=L, activation=cfg["activation"], alpha=cfg["alpha"],
-                               init="ridge", forgetting=cfg["forgetting"])
-            m.initialize(d, n_outputs=1, W=W, b=b)
-            self.models.append(m)
-        self.W, self.b = W, b
+        self.activation = cfg["activation"]
+        self.W, self.b = init_hidden_weights(d, L, self.rng, cfg["weight_scale"])
+        if self.activation == "rbf":
+            # RBF nodes (eq. 4 as S(a_i, b_i, x)): centres in the input box, widths ~ rbf_width.
+            self.b = cfg["rbf_width"] * self.rng.uniform(0.5, 1.5, L)
+        self.outputs = [ActionOutput(L, cfg["alpha"], cfg["forgetting"])
+                        for _ in range(self.n_actions)]
         self.beta_target = np.zeros((L, self.n_actions))
-        self.sarsa = cfg["target"] == "sarsa"
-        self.target_sync = int(cfg["target_sync"])
-        self.replay = int(cfg["replay"])
-        self.paper_init = cfg["init"] == "paper"
-        self._init_buffer = [] if self.paper_init else None
-        self._memory = [] if self.replay else None
-        self._memory_cap = 20000
-        self._cache = {}
         # Q = h beta + q_offset: a constant prior value (0 in the paper); a positive one is
         # optimistic and makes untried actions look worth trying.
         self.q_offset = float(cfg["q_offset"])
+        self.sarsa = cfg["target"] == "sarsa"
+        self.target_sync = int(cfg["target_sync"])
+        self.refit = bool(cfg["episode_refit"])
+        self.refit_rounds = int(cfg["refit_rounds"])
+        self._init_buffer = [] if cfg["init"] == "paper" else None
+        cap = int(cfg["max_samples"])
+        self.cap = cap
+        self.X = np.zeros((cap, d))
+        self.X2 = np.zeros((cap, d))
+        self.A = np.zeros(cap, np.int64)
+        self.A2 = np.full(cap, -1, np.int64)
+        self.R = np.zeros(cap)
+        self.T = np.zeros(cap, bool)
+        self.n = 0
+        self.head = 0
+        self._cache = {}
 
     # -- Q values ------------------------------------------------------------------------------
+
+    def hidden(self, X) -> np.ndarray:
+        return hidden_layer(np.atleast_2d(X), self.W, self.b, self.activation)
 
     def _hidden(self, obs) -> np.ndarray:
         key = id(obs)
         hit = self._cache.get(key)
         if hit is not None and hit[0] is obs:
-            return hit[1]
-        h = self.models[0].hidden(self.features(obs))
+            return hit[1], hit[2]
+        x = self.features(obs)
+        h = self.hidden(x)[0]
         if len(self._cache) > 4:
             self._cache.clear()
-        self._cache[key] = (obs, h)
-        return h
+        self._cache[key] = (obs, x, h)
+        return x, h
 
     def _q(self, h) -> np.ndarray:
-        return np.array([h @ m.beta_[:, 0] for m in self.models]) + self.q_offset
+        return np.array([o.predict(h) for o in self.outputs]) + self.q_offset
 
     def q_values(self, obs) -> np.ndarray:
-        return self._q(self._hidden(obs))
+        return self._q(self._hidden(obs)[1])
 
     def act(self, obs, greedy: bool = False) -> int:
         if self._init_buffer is not None and not greedy:
@@ -88,7 +141,7 @@ class QOSELMAgent(Agent):
     def _target(self, h, action, reward, h_next, terminal, next_action) -> float:
         """Eq. 1 for the taken action, as a regression target for h beta (offset removed)."""
         off = self.q_offset
-        q_sa = float(h @ self.models[action].beta_[:, 0]) + off
+        q_sa = self.outputs[action].predict(h) + off
         if terminal:
             q_next = 0.0
         else:
@@ -97,60 +150,81 @@ class QOSELMAgent(Agent):
         return eq1_target(q_sa, reward, q_next, self.kappa, self.gamma, terminal) - off
 
     def learn(self, obs, action, reward, next_obs, terminal, next_action=None) -> None:
-        h = self._hidden(obs)
-        h_next = self._hidden(next_obs)
+        x, h = self._hidden(obs)
+        x2, h2 = self._hidden(next_obs)
+        self._store(x, action, reward, x2, terminal, next_action)
         if self._init_buffer is not None:
-            self._collect_initial(obs, action, reward, terminal)
+            self._collect_initial(h, action, reward, terminal)
         else:
-            y = self._target(h, action, reward, h_next, terminal, next_action)
-            self.models[action].partial_fit_one(h, y, is_hidden=True)
-            if self._memory is not None:
-                self._remember(h, action, reward, h_next, terminal, next_action)
-                self._replay()
+            y = self._target(h, action, reward, h2, terminal, next_action)
+            self.outputs[action].update(h, y)
         self.steps += 1
         if self.steps % self.target_sync == 0:
             self.sync_target()
 
     def sync_target(self):
-        for a, m in enumerate(self.models):
-            self.beta_target[:, a] = m.beta_[:, 0]
+        for a, o in enumerate(self.outputs):
+            self.beta_target[:, a] = o.beta
 
-    def _collect_initial(self, obs, action, reward, terminal):
+    def _store(self, x, a, r, x2, terminal, a2):
+        i = self.head
+        self.X[i], self.X2[i], self.A[i], self.R[i], self.T[i] = x, x2, a, r, terminal
+        self.A2[i] = -1 if a2 is None else a2
+        self.head = (i + 1) % self.cap
+        self.n = min(self.n + 1, self.cap)
+
+    def _collect_initial(self, h, action, reward, terminal):
         """Paper's initialisation phase (Step 1): random actions until every action has
         N0 = n_hidden samples, then one batch fit per action (eq. 7).  Q is zero before
-        the fit, so eq. 1 gives the targets y = kappa R."""
-        y = eq1_target(0.0, reward, 0.0, self.kappa, self.gamma, terminal)
-        self._init_buffer.append((self.features(obs), action, y))
+        the fit, so eq. 1 gives the targets y = kappa R (less the offset)."""
+        y = eq1_target(self.q_offset, reward, self.q_offset, self.kappa, self.gamma, terminal)
+        self._init_buffer.append((h.copy(), action, y - self.q_offset))
         counts = np.bincount([s[1] for s in self._init_buffer], minlength=self.n_actions)
         if counts.min() < self.n_hidden:
             return
-        for a in range(self.n_actions):
-            X = np.array([s[0] for s in self._init_buffer if s[1] == a])
-            Y = np.array([[s[2]] for s in self._init_buffer if s[1] == a])
-            m = OSELMRegressor(n_hidden=self.n_hidden, activation=self.cfg["activation"],
-                               alpha=self.cfg["alpha"], init="paper",
-                               forgetting=self.cfg["forgetting"])
-            m.fit_with_weights(X, Y, self.W, self.b)
-            self.models[a] = m
+        for a, o in enumerate(self.outputs):
+            rows = [s for s in self._init_buffer if s[1] == a]
+            o.initialize(np.array([s[0] for s in rows]), np.array([s[2] for s in rows]))
         self._init_buffer = None
         self.sync_target()
 
-    def _remember(self, h, action, reward, h_next, terminal, next_action):
-        item = (h.copy(), action, reward, h_next.copy(), terminal, next_action)
-        if len(self._memory) < self._memory_cap:
-            self._memory.append(item)
-        else:
-            self._memory[int(self.rng.integers(self._memory_cap))] = item
+    def end_episode(self) -> dict:
+        if self.refit and self.n and self._init_buffer is None:
+            self.refit_from_storage()
+        self._cache = {}
+        return super().end_episode()
 
-    def _replay(self):
-        """Optional (beyond the paper): re-learn `replay` past transitions per step."""
-        n = len(self._memory)
-        for i in self.rng.integers(n, size=min(self.replay, n)):
-            h, a, r, h2, term, na = self._memory[int(i)]
-            y = self._target(h, a, r, h2, term, na)
-            self.models[a].partial_fit_one(h, y, is_hidden=True)
+    def targets(self) -> np.ndarray:
+        """Eq. 1 targets (offset removed) for every stored transition, current network."""
+        n, off = self.n, self.q_offset
+        H = self.hidden(self.X[:n])
+        H2 = self.hidden(self.X2[:n])
+        B = np.column_stack([o.beta for o in self.outputs])
+        Q = H @ B + off
+        Q2 = H2 @ B + off
+        q_sa = Q[np.arange(n), self.A[:n]]
+        if self.sarsa:
+            a2 = np.where(self.A2[:n] >= 0, self.A2[:n], Q2.argmax(1))
+            q_next = Q2[np.arange(n), a2]
+        else:
+            q_next = Q2.max(1)
+        return eq1_target(q_sa, self.R[:n], q_next, self.kappa, self.gamma, self.T[:n]) - off, H
+
+    def refit_from_storage(self) -> None:
+        """Re-initialise every action's OS-ELM (Step 1, eq. 7) on the stored transitions."""
+        for _ in range(self.refit_rounds):
+            y, H = self.targets()
+            a = self.A[: self.n]
+            for k, o in enumerate(self.outputs):
+                m = a == k
+                if m.any():
+                    o.initialize(H[m], y[m])
+        self.sync_target()
 
     def get_state(self) -> dict:
         state = super().get_state()
         state["_cache"] = {}
         return state
+
+
+__all__ = ["ActionOutput", "QOSELMAgent"]
