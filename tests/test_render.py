@@ -167,7 +167,8 @@ def test_beams_end_at_the_readings(rr):
     mujoco.mj_forward(rr.model, d)
     beams = R.beam_segments(rr.model, d)
     assert len(beams) == rr.cfg["env"]["n_beams"]
-    ranges = d.sensordata[:len(beams)]
+    rf = rr.model.sensor_type == mujoco.mjtSensor.mjSENS_RANGEFINDER
+    ranges = d.sensordata[rr.model.sensor_adr[rf]]
     for (a, b, rgba), r in zip(beams, ranges):
         length = np.linalg.norm(b - a)
         assert abs(length - (r if r >= 0 else rr.cfg["env"]["cutoff"])) < 1e-9
