@@ -76,9 +76,11 @@ class FrameRenderer:
             try:
                 self._r = mujoco.Renderer(model, height, width, max_geom=max_geom)
             except Exception as e:  # context creation fails in backend-specific ways
-                raise _gl_error("cannot create an OpenGL context", e, caught) from None
-        for w in caught:  # it worked: pass on what the backend warned about
+                raise _gl_error("cannot create an OpenGL context", e,
+                                _DEFERRED_WARNINGS + list(caught)) from None
+        for w in _DEFERRED_WARNINGS + list(caught):  # it worked: pass on the warnings
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        _DEFERRED_WARNINGS.clear()
         self.model = model
         self.width, self.height = width, height
         self._opt = mujoco.MjvOption()
@@ -308,9 +310,7 @@ def scenario_overlay(scenario, plan=None) -> Overlay:
 
 def preview_scenario(scenario, path, size=(640, 480)) -> None:
     """Top-down PNG of a scenario with the robot at the start and the shortest path."""
-    from .task import build_model
-
-    model = build_model(scenario)
+    model = _task().build_model(scenario)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     with FrameRenderer(model, *size) as fr:
@@ -838,15 +838,27 @@ def _gl_error(what: str, exc: BaseException, caught=()) -> RenderError:
                        + (f" ({hint})" if hint else ""))
 
 
+_DEFERRED_WARNINGS: list = []  # GL warnings from importing dm_control, shown with errors
+
+
 def _task():
     """qoselm_mj.task, with dm_control's GL set-up failure (raised when dm_control is
-    first imported) turned into a RenderError."""
-    try:
-        from . import task
-    except ImportError as e:
-        if "dm_control" in str(getattr(e, "name", "") or "") or "GL" in str(e):
-            raise _gl_error("cannot initialise OpenGL", e) from None
-        raise
+    first imported) turned into a RenderError.  What the GL back end warns about on that
+    import (glfw: no display) is held back and becomes part of a context error, or is
+    shown once a context works."""
+    import sys
+
+    if "qoselm_mj.task" in sys.modules:
+        return sys.modules["qoselm_mj.task"]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            from . import task
+        except ImportError as e:
+            if "dm_control" in str(getattr(e, "name", "") or "") or "GL" in str(e):
+                raise _gl_error("cannot initialise OpenGL", e, caught) from None
+            raise
+    _DEFERRED_WARNINGS.extend(caught)
     return task
 
 

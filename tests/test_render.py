@@ -298,7 +298,10 @@ def test_render_bad_inputs_exit_2_with_one_line_and_write_nothing(run, tmp_path,
 # ------------------------------------------------------------------------------ GL back ends
 
 def _cli(args, env_changes, cwd):
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    # A user's shell: no display, and no PYOPENGL_PLATFORM (qoselm_mj set it in this
+    # process when it chose egl; it would carry over and hide a MUJOCO_GL problem).
+    drop = ("DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")
+    env = {k: v for k, v in os.environ.items() if k not in drop}
     env.update(env_changes)
     return subprocess.run([sys.executable, "-m", "qoselm_mj.cli"] + args, env=env,
                           cwd=cwd, capture_output=True, text=True, timeout=120)
@@ -321,10 +324,9 @@ def test_glfw_without_a_display_is_a_one_line_error(tmp_path):
     p = _cli(["scenario", "preview", "paper_fig7", "-o", str(out)], {"MUJOCO_GL": "glfw"},
              tmp_path)
     assert p.returncode == 2, p.stderr
-    errors = [ln for ln in p.stderr.splitlines() if ln.startswith("qoselm-mj:")]
-    # (glfw itself warns once when mujoco is imported, before the CLI runs)
-    assert len(errors) == 1 and "MUJOCO_GL=glfw" in errors[0]
-    assert p.stderr.strip().splitlines()[-1] == errors[0]
+    lines = p.stderr.strip().splitlines()
+    # glfw's own warnings (no DISPLAY) are folded into the one line
+    assert len(lines) == 1 and "MUJOCO_GL=glfw" in lines[0] and "DISPLAY" in lines[0]
     assert not out.exists()
 
 
