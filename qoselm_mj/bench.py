@@ -18,8 +18,8 @@ def _one_blas_thread():
     return threadpool_limits(1)
 
 
-def bench_env(scenario: str = "paper_pso14", steps: int = 3000, repeats: int = 5,
-              seed: int = 0) -> dict:
+def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5,
+              seed: int = 0, control_timestep: float | None = None) -> dict:
     """Raw mj_step throughput vs dm_control env.step for the same physics substeps.
 
     The environment runs a random wheel-command policy (new command every 5 control
@@ -32,7 +32,8 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 3000, repeats: int = 5
     from .task import load
 
     with _one_blas_thread():
-        env = load(scenario)
+        env = load(scenario) if control_timestep is None else load(
+            scenario, control_timestep=control_timestep)
         physics = env.physics
         task = env.task
         m, d = physics.model.ptr, physics.data.ptr
@@ -242,3 +243,133 @@ def _steer_episode(sc, steps: int):
     return Episode(label="bench", number=1, kind="train", pose=np.array(poses),
                    qpos=np.array(qpos), qvel=np.array(qvel), reward=np.zeros(steps),
                    outcome="timeout")
+
+
+def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5) -> dict:
+    """bench_env at the default control step and at 10 substeps (the NOTES' setting)."""
+    from .task import DEFAULT_CONTROL_TIMESTEP
+
+    out = {"default": bench_env(scenario, steps, repeats)}
+    if abs(DEFAULT_CONTROL_TIMESTEP - 0.05) > 1e-12:
+        out["10_substeps"] = bench_env(scenario, steps, repeats, control_timestep=0.05)
+    return out
+
+
+def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0) -> dict:
+    """(a) OS-ELM one-sample update + predict vs an in-place rank-1 BLAS update;
+    (b) full Q-OSELM training throughput vs raw physics for the same substeps;
+    (c) PSO-ELM refit time per episode at the paper's swarm sizes."""
+    import mujoco
+
+    from .bench_kernels import oselm_kernel_benchmark
+    from .config import resolve
+    from .train import build_agent, make_env, run_episode
+
+    with _one_blas_thread():
+        kernels = oselm_kernel_benchmark(hidden_sizes=(64, 128, 256))
+
+        # (b) training steps (env + agent, learning) against raw mj_step on the same model.
+        cfg = resolve("q-oselm", None, None, scenario="paper_fig7", seed=seed)
+        env = make_env(cfg)
+        agent = build_agent(cfg)
+        physics = env.physics
+        m, d = physics.model.ptr, physics.data.ptr
+        nsub = int(round(env.control_timestep() / m.opt.timestep))
+
+        def run_train():
+            n, t = 0, 0.0
+            while n < steps:
+                t0 = time.perf_counter()
+                ro = run_episode(env, agent, learn=True, greedy=False)
+                agent.end_episode()
+                t += time.perf_counter() - t0
+                n += ro.steps
+            return t / n
+
+        def run_raw():
+            mujoco.mj_resetData(m, d)
+            physics.set_robot_pose(*env.task.scenario.start)
+            mujoco.mj_forward(m, d)
+            d.ctrl[:] = [10.0, 10.0]
+            t0 = time.perf_counter()
+            for i in range(steps):
+                mujoco.mj_step(m, d, nsub)
+                if i % 40 == 39:  # drive somewhere new: reset before the walls
+                    mujoco.mj_resetData(m, d)
+                    physics.set_robot_pose(*env.task.scenario.start)
+            return (time.perf_counter() - t0) / steps
+
+        run_raw()
+        tr, rw = [], []
+        for _ in range(repeats):
+            rw.append(run_raw())
+            tr.append(run_train())
+        train_s, raw_s = statistics.median(tr), statistics.median(rw)
+
+        # (c) PSO-ELM refit on a buffer of real transitions, at 70 and 80 particles.
+        refit = {}
+        for particles in (70, 80):
+            pcfg = resolve("pso-elm", None, [f"agent.n_particles={particles}"],
+                           scenario="paper_pso14", seed=seed)
+            penv = make_env(pcfg)
+            pa = build_agent(pcfg)
+            episodes = 0
+            while pa.n < 1500 and episodes < 50:
+                run_episode(penv, pa, learn=True, greedy=False)
+                pa.episode += 1  # no refit while collecting
+                episodes += 1
+            t0 = time.perf_counter()
+            pa.refit()
+            refit[str(particles)] = {"samples": int(pa.n), "refit_s": time.perf_counter() - t0,
+                                     "pso_iterations": pcfg["agent"]["pso_iterations"],
+                                     "fit_rounds": pcfg["agent"]["fit_rounds"],
+                                     "n_hidden": pcfg["agent"]["n_hidden"]}
+    return {
+        "benchmark": "learn",
+        "oselm_kernels": kernels,
+        "training": {
+            "substeps_per_control_step": nsub,
+            "train_us_per_control_step": train_s * 1e6,
+            "raw_physics_us_per_control_step": raw_s * 1e6,
+            "train_steps_per_s": 1 / train_s,
+            "raw_steps_per_s": 1 / raw_s,
+            "ratio_train_over_raw_throughput": raw_s / train_s,
+            "target_ratio": 0.65,
+            "note": "training includes the greedy-free training episodes, the agent's per-step "
+                    "update and its end-of-episode refit",
+        },
+        "pso_elm_refit": refit,
+    }
+
+
+def _sweep_spec(i, out):
+    return {"name": f"s{i}", "algo": "q-oselm", "scenario": "paper_fig7", "episodes": 6,
+            "seed": i, "sets": [], "path": str(out / f"s{i}")}
+
+
+def bench_sweep(runs: int = 20) -> dict:
+    """The same `runs` short training runs on 1 process and on 2: speed-up (target >= 1.8)."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from .experiments import run_many
+
+    times = {}
+    for jobs in (1, 2):
+        d = Path(tempfile.mkdtemp(prefix="qoselm_sweep_"))
+        try:
+            t0 = time.perf_counter()
+            run_many([_sweep_spec(i, d) for i in range(runs)], jobs, progress=False)
+            times[jobs] = time.perf_counter() - t0
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
+    return {"benchmark": "sweep", "runs": runs, "wall_s_1_process": times[1],
+            "wall_s_2_processes": times[2], "speedup": times[1] / times[2],
+            "target_speedup": 1.8}
+
+
+def bench_all() -> dict:
+    """env, learn, render and sweep scaling, in one JSON."""
+    return {"env": bench_env_substeps(), "learn": bench_learn(), "render": bench_render(),
+            "sweep": bench_sweep()}

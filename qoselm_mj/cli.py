@@ -69,6 +69,13 @@ def _nonneg_int(text):
     return v
 
 
+def _positive_int(text):
+    v = _nonneg_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
+    return v
+
+
 # ------------------------------------------------------------------------------ commands
 
 def cmd_list(args):
@@ -149,31 +156,45 @@ def cmd_scenario_edit(args):
 
 
 def cmd_demo(args):
-    """Run the environment on the default scenario and write a preview image."""
+    """The main job: train Q-OSELM on paper_fig7, render the greedy episode, write the report.
+
+    Re-running it reuses a finished runs/demo (same configuration) and resumes an
+    interrupted one; a runs/demo trained with other settings is left alone (an error).
+    """
     from pathlib import Path
 
-    import numpy as np
+    from .config import resolve
+    from .render import RunRenderer
+    from .report import write_report
+    from .rundir import RunDir
+    from .train import summarize, train
 
-    from .render import preview_scenario
-    from .task import load
-
+    cfg = resolve("q-oselm", None, None, scenario="paper_fig7", episodes=args.episodes,
+                  seed=args.seed)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    env = load("paper_fig7", seed=args.seed)
-    rng = np.random.default_rng(args.seed)
-    lim = env.action_spec().maximum
-    outcomes = []
-    for ep in range(args.episodes):
-        ts = env.reset()
-        ret = 0.0
-        while not ts.last():
-            ts = env.step(rng.uniform(0.2, 1.0, 2) * lim)
-            ret += ts.reward
-        outcomes.append(env.task.outcome or "timeout")
-        print(f"episode {ep}: random policy, return {ret:+.1f}, {outcomes[-1]}")
-    png = out / "preview.png"
-    preview_scenario(env.task.scenario, png)
-    print(f"wrote {png}")
+    run = RunDir(out)
+    if run.is_run():
+        from .experiments import _toml_roundtrip
+
+        if run.load_config() != _toml_roundtrip(cfg):
+            raise UsageError(f"{out}: holds a run with other settings; use --out elsewhere")
+        if not run.status().get("complete"):
+            train(cfg, out, resume=True, quiet=args.quiet)
+    else:
+        train(cfg, out, quiet=args.quiet)
+    s = summarize(run.read_metrics())
+    video = out / "video_greedy.mp4"
+    with RunRenderer(run) as rr:
+        ep = rr.episode("greedy")
+        rr.video(ep, video, fps=args.fps)
+    rep = write_report([out], out / "report.html", video=True)
+    conv = s["converged_at"]
+    err = s["path_error_at_convergence"]
+    print(f"trained Q-OSELM on paper_fig7 for {s['episodes']} episodes: "
+          + (f"converged at episode {conv}, path error {100 * err:.1f}%" if conv else
+             "did not converge") + f"; greedy episode now: {ep.outcome}")
+    print(f"video:  {video}")
+    print(f"report: {rep['path']}")
     return 0
 
 
@@ -182,7 +203,7 @@ def cmd_bench(args):
 
     which = args.which
     if which == "env":
-        res = bench.bench_env(steps=args.steps)
+        res = bench.bench_env_substeps(steps=args.steps)
     else:
         fn = getattr(bench, f"bench_{which}", None)
         if fn is None:
@@ -256,16 +277,19 @@ def build_parser() -> argparse.ArgumentParser:
         e.add_argument("-o", "--output", help="write here instead of editing in place")
     ed.set_defaults(func=cmd_scenario_edit)
 
-    s = sub.add_parser("demo", help="the main job: run the default scenario, write outputs")
+    s = sub.add_parser("demo", help="the main job: train Q-OSELM on paper_fig7, video + report")
     s.add_argument("--out", default="runs/demo")
-    s.add_argument("--episodes", type=_nonneg_int, default=3)
+    s.add_argument("--episodes", type=_positive_int, default=40)
     s.add_argument("--seed", type=_nonneg_int, default=0)
+    s.add_argument("--fps", type=_positive, default=12.0,
+                   help="video frame rate (12 = 3x real time at 0.25 s per decision)")
+    s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
-    s.add_argument("which", choices=["env", "learn", "render", "all"])
+    s.add_argument("which", choices=["env", "learn", "render", "sweep", "all"])
     s.add_argument("--json", action="store_true")
-    s.add_argument("--steps", type=_nonneg_int, default=3000, help="control steps (env)")
+    s.add_argument("--steps", type=_nonneg_int, default=2000, help="control steps (env)")
     s.set_defaults(func=cmd_bench)
 
     _register_extra(sub)
@@ -287,6 +311,19 @@ def _register_extra(sub):
 
 
 def main(argv=None) -> int:
+    import os
+    import warnings
+
+    try:  # mujoco loads its GL back end (MUJOCO_GL) on import; some fail right there
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # glfw warns without a display; render says why
+            import mujoco  # noqa: F401
+    except (ImportError, RuntimeError, AttributeError, OSError) as e:
+        msg = " ".join(str(e).split()) or type(e).__name__
+        print(f"qoselm-mj: error: cannot load MuJoCo with MUJOCO_GL="
+              f"{os.environ.get('MUJOCO_GL', '(unset)')}: {msg} (unset it, or MUJOCO_GL=egl "
+              f"for off-screen rendering)", file=sys.stderr)
+        return 2
     errors = _user_errors()
     try:
         args = build_parser().parse_args(argv)

@@ -15,6 +15,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -142,8 +143,6 @@ def one_blas_thread():
 
 
 def default_out(cfg: dict) -> str:
-    from pathlib import Path
-
     sc = Path(str(cfg["scenario"])).stem
     return f"runs/{cfg['algo']}_{sc}_s{cfg['seed']}"
 
@@ -343,7 +342,10 @@ def _cmd_train(args):
         cfg = resolve(saved.get("algo"), None, args.set, episodes=args.episodes)
         cfg = _merge_saved(saved, cfg, args)
     else:
-        cfg = resolve(args.algo, args.config, args.set, scenario=args.scenario,
+        scenario = args.scenario
+        if scenario is not None and Path(scenario).is_file():
+            scenario = str(Path(scenario).resolve())  # the run must not depend on the cwd
+        cfg = resolve(args.algo, args.config, args.set, scenario=scenario,
                       episodes=args.episodes, seed=args.seed)
         load_scenario(cfg["scenario"])  # a bad scenario fails before anything is written
     out = args.out or default_out(cfg)

@@ -330,8 +330,6 @@ def test_glfw_without_a_display_is_a_one_line_error(tmp_path):
     assert not out.exists()
 
 
-@pytest.mark.xfail(strict=True, reason="mujoco raises while being imported (before the CLI "
-                   "can map errors) for an unusable MUJOCO_GL: needs a guard in cli.main")
 @pytest.mark.parametrize("backend", ["osmesa", "bogus"])
 def test_unusable_backend_at_import_is_one_line(tmp_path, backend):
     p = _cli(["scenario", "preview", "paper_fig7", "-o", str(tmp_path / "x.png")],
