@@ -255,7 +255,8 @@ def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats
     return out
 
 
-def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0) -> dict:
+def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repeats: int = 2000,
+                pso_samples: int = 1500) -> dict:
     """(a) OS-ELM one-sample update + predict vs an in-place rank-1 BLAS update;
     (b) full Q-OSELM training throughput vs raw physics for the same substeps;
     (c) PSO-ELM refit time per episode at the paper's swarm sizes."""
@@ -266,7 +267,7 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0) -> dict:
     from .train import build_agent, make_env, run_episode
 
     with _one_blas_thread():
-        kernels = oselm_kernel_benchmark(hidden_sizes=(64, 128, 256))
+        kernels = oselm_kernel_benchmark(hidden_sizes=(64, 128, 256), repeats=kernel_repeats)
 
         # (b) training steps (env + agent, learning) against raw mj_step on the same model.
         cfg = resolve("q-oselm", None, None, scenario="paper_fig7", seed=seed)
@@ -314,7 +315,7 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0) -> dict:
             penv = make_env(pcfg)
             pa = build_agent(pcfg)
             episodes = 0
-            while pa.n < 1500 and episodes < 50:
+            while pa.n < pso_samples and episodes < 50:
                 run_episode(penv, pa, learn=True, greedy=False)
                 pa.episode += 1  # no refit while collecting
                 episodes += 1
@@ -342,12 +343,12 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0) -> dict:
     }
 
 
-def _sweep_spec(i, out):
-    return {"name": f"s{i}", "algo": "q-oselm", "scenario": "paper_fig7", "episodes": 6,
+def _sweep_spec(i, out, episodes):
+    return {"name": f"s{i}", "algo": "q-oselm", "scenario": "paper_fig7", "episodes": episodes,
             "seed": i, "sets": [], "path": str(out / f"s{i}")}
 
 
-def bench_sweep(runs: int = 20) -> dict:
+def bench_sweep(runs: int = 20, episodes: int = 8) -> dict:
     """The same `runs` short training runs on 1 process and on 2: speed-up (target >= 1.8)."""
     import shutil
     import tempfile
@@ -360,7 +361,7 @@ def bench_sweep(runs: int = 20) -> dict:
         d = Path(tempfile.mkdtemp(prefix="qoselm_sweep_"))
         try:
             t0 = time.perf_counter()
-            run_many([_sweep_spec(i, d) for i in range(runs)], jobs, progress=False)
+            run_many([_sweep_spec(i, d, episodes) for i in range(runs)], jobs, progress=False)
             times[jobs] = time.perf_counter() - t0
         finally:
             shutil.rmtree(d, ignore_errors=True)

@@ -1,0 +1,24 @@
+"""Benchmarks run and report consistent ratios (the figures themselves are not asserted:
+the machines are shared and noisy)."""
+
+from qoselm_mj.bench import bench_env, bench_learn, bench_sweep
+
+
+def test_bench_env_smoke():
+    r = bench_env(steps=100, repeats=1)
+    assert r["substeps_per_control_step"] == 50
+    assert r["ratio_env_over_raw"] > 0.5 and r["task_code_us_per_step"] > 0
+    assert abs(r["ratio_env_over_raw"] - r["env_step_us_per_control_step"]
+               / r["raw_physics_us_per_control_step"]) < 1e-9
+
+
+def test_bench_learn_smoke():
+    r = bench_learn(steps=100, repeats=1, kernel_repeats=50, pso_samples=200)
+    assert set(r["oselm_kernels"]) and r["training"]["ratio_train_over_raw_throughput"] > 0
+    assert set(r["pso_elm_refit"]) == {"70", "80"}
+    assert all(v["refit_s"] > 0 for v in r["pso_elm_refit"].values())
+
+
+def test_bench_sweep_smoke():
+    r = bench_sweep(runs=2, episodes=1)
+    assert r["runs"] == 2 and r["speedup"] > 0

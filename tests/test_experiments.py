@@ -1,0 +1,70 @@
+"""`qoselm-mj reproduce --quick`: every experiment runs, writes results.json and REPORT.md,
+and a second call reuses the finished runs and gives the same numbers."""
+
+import json
+import time
+
+import pytest
+
+from qoselm_mj.cli import main
+from qoselm_mj.experiments import classify, reproduce
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("repro")
+    t0 = time.perf_counter()
+    res = reproduce("all", out, runs=1, jobs=2, quick=True, progress=False)
+    return out, res, time.perf_counter() - t0
+
+
+def test_all_experiments_write_results_and_report(quick):
+    out, res, _ = quick
+    assert set(res) == {"table1", "pso10", "pso14", "adapt", "fig13", "heldout", "dqn"}
+    doc = json.loads((out / "results.json").read_text())
+    assert "converged_at" in doc["definitions"] and doc["paper"]["table1"]["td"]["iterations"] == 100
+    t1 = doc["experiments"]["table1"]
+    for algo in ("td", "q-oselm"):
+        g = t1[algo]
+        assert g["runs"] == 1 and g["converged"] + g["failures"] == 1
+        run = g["per_run"][0]["run"]
+        assert (out / "runs").is_dir() and run.startswith(str(out))
+    f13 = doc["experiments"]["fig13"]
+    assert len(f13["q-oselm"]) == f13["episodes"] and all(0 <= v <= 1 for v in f13["q-oselm"])
+    ad = doc["experiments"]["adapt"]
+    assert len(ad["curve"]) == doc["settings"]["adapt_episodes"]
+    ho = doc["experiments"]["heldout"]
+    assert set(ho["algos"]) == {"q-oselm", "pso-elm", "td"}
+    assert all(len(r["outcomes"]) == ho["eval_arenas"] for rows in ho["algos"].values() for r in rows)
+    md = (out / "REPORT.md").read_text()
+    for heading in ("Table 1", "phase 1", "phase 2", "changing the arena", "Fig. 13",
+                    "unseen arenas", "DQN"):
+        assert heading in md
+    assert "| TD | 100 |" in md and "| Q-OSELM | 25 |" in md
+    assert (out / "plots" / "fig13_accuracy.png").is_file()
+
+
+def test_second_call_reuses_runs_and_matches(quick):
+    out, res, first_s = quick
+    t0 = time.perf_counter()
+    again = reproduce("table1", out, runs=1, jobs=1, quick=True, progress=False)
+    assert time.perf_counter() - t0 < max(5.0, first_s / 3)
+    for algo in ("td", "q-oselm"):
+        a, b = res["table1"][algo], again["table1"][algo]
+        assert a["per_run"] == b["per_run"]
+
+
+def test_classification():
+    assert classify(None) == "failure"
+    assert classify(0.05) == "optimal"
+    assert classify(0.051) == "near_optimal"
+    assert classify(0.2) == "near_optimal"
+    assert classify(0.21) == "sub_optimal"
+
+
+def test_cli_errors(tmp_path, capsys):
+    assert main(["reproduce", "nope"]) == 2
+    assert "invalid choice" in capsys.readouterr().err
+    assert main(["reproduce", "table1", "--runs", "0"]) == 2
+    assert main(["reproduce", "table1", "--out", str(tmp_path / "f" / "x"), "--runs", "1",
+                 "--quick", "--quiet", "--jobs", "1"]) == 0
