@@ -260,6 +260,9 @@ def validate(cfg: dict) -> None:
             raise ConfigError(f"agent.{k} must be at least 1, got {a[k]}")
     if "alpha" in a and a["alpha"] < 0:
         raise ConfigError(f"agent.alpha must be >= 0, got {a['alpha']}")
+    if cfg["algo"] == "pso-elm" and a.get("activation") == "rbf":
+        raise ConfigError("agent.activation = 'rbf' is for q-oselm; PSO-ELM particles code "
+                          "additive nodes (weights and biases in [-bound, bound])")
     from .agents.actions import ACTION_SETS
 
     if a["actions"] not in ACTION_SETS:

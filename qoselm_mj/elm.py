@@ -117,6 +117,7 @@ __all__ = [
     "pack_weights",
     "unpack_weights",
     "make_pso_elm_objective",
+    "output_weights_per_output",
     "ELMRegressor",
     "OSELMRegressor",
 ]
@@ -313,8 +314,24 @@ def unpack_weights(theta, n_features, n_hidden):
     return theta[:k].reshape(n_features, n_hidden), theta[k:]
 
 
+def output_weights_per_output(H, outputs, T, n_outputs, alpha):
+    """Eq. 6 solved separately for each output column on the samples that carry it.
+
+    ``outputs`` (n,) names the output column each target in ``T`` (n,) belongs to (for
+    Q-learning: the action taken); column k is the ridge solution over the rows with
+    ``outputs == k`` (zero if there are none).  Returns beta of shape (L, n_outputs).
+    """
+    beta = np.zeros((H.shape[1], int(n_outputs)))
+    for k in range(int(n_outputs)):
+        m = outputs == k
+        if m.any():
+            beta[:, k] = output_weights_ridge(H[m], T[m], alpha)
+    return beta
+
+
 def make_pso_elm_objective(
-    X_train, T_train, X_val, T_val, n_hidden, activation="sigmoid", alpha=1e-6, beta_penalty=0.0
+    X_train, T_train, X_val, T_val, n_hidden, activation="sigmoid", alpha=1e-6, beta_penalty=0.0,
+    outputs_train=None, outputs_val=None, n_outputs=None,
 ):
     """PSO-ELM fitness (sec. 2.6 Step 3) as a swarm objective.
 
@@ -322,22 +339,36 @@ def make_pso_elm_objective(
     of packed ``(W, b)`` to the validation RMSE of the ridge ELM fitted on the
     training split, plus ``beta_penalty * mean(beta**2)``.  Particles are evaluated
     in a loop (stacking them into one batched array was slower in NOTES.md).
+
+    With ``outputs_train``/``outputs_val`` (the output column of each 1-D target, e.g.
+    the action taken) each column is fitted on its own samples
+    (:func:`output_weights_per_output`) and scored on the validation samples of that
+    column.
     """
     X_train = np.ascontiguousarray(X_train, dtype=np.float64)
     X_val = np.ascontiguousarray(X_val, dtype=np.float64)
     T_train = np.asarray(T_train, dtype=np.float64)
     T_val = np.asarray(T_val, dtype=np.float64)
     n_features = X_train.shape[1]
-    S = activation_function(activation)
+    per_output = outputs_train is not None
+    S = "rbf" if activation == "rbf" else activation_function(activation)
     bp = float(beta_penalty)
+
+    def fit_predict(W, b):
+        if not per_output:
+            return ridge_fit_predict(X_train, T_train, X_val, W, b, alpha, S)
+        beta = output_weights_per_output(hidden_layer(X_train, W, b, S), outputs_train,
+                                         T_train, n_outputs, alpha)
+        Hv = hidden_layer(X_val, W, b, S)
+        return beta, np.einsum("ij,ji->i", Hv, beta[:, outputs_val])
 
     def objective(positions):
         positions = np.asarray(positions, dtype=np.float64)
         costs = np.empty(len(positions))
         for i, theta in enumerate(positions):
             W, b = unpack_weights(theta, n_features, n_hidden)
-            beta, pred = ridge_fit_predict(X_train, T_train, X_val, W, b, alpha, S)
-            cost = math.sqrt(float(np.mean((pred - T_val) ** 2)))
+            beta, pred = fit_predict(W, b)
+            cost = math.sqrt(float(np.mean((pred - T_val) ** 2))) if len(T_val) else 0.0
             if bp:
                 cost += bp * float(np.mean(beta * beta))
             costs[i] = cost if math.isfinite(cost) else np.inf

@@ -77,10 +77,6 @@ class FeatureMap:
         return out
 
 
-def n_features(n_beams: int) -> int:
-    return n_beams + 3
-
-
 class Discretizer:
     """Tabular state for the TD baseline.
 

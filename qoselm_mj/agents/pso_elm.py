@@ -19,11 +19,10 @@ transitions.  After each training episode it refits (Steps 1-7 of sec. 2.6):
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from ..elm import activation_function, hidden_layer, output_weights_ridge, pack_weights, unpack_weights
+from ..elm import (activation_function, hidden_layer, make_pso_elm_objective,
+                   output_weights_per_output, pack_weights, unpack_weights)
 from ..pso import ParticleSwarm
 from .base import Agent, eq1_target
 from .features import FeatureMap
@@ -105,32 +104,6 @@ class PSOELMAgent(Agent):
             q_next = Q2.max(1)
         return eq1_target(q_sa, self.R[:n], q_next, self.kappa, self.gamma, self.T[:n]) - off
 
-    def _solve_beta(self, H, a, y):
-        """Ridge output weights (eq. 6), one column per action from that action's samples."""
-        beta = np.zeros((self.L, self.n_actions))
-        for k in range(self.n_actions):
-            m = a == k
-            if m.any():
-                beta[:, k] = output_weights_ridge(H[m], y[m], self.alpha)
-        return beta
-
-    def _objective(self, X_tr, a_tr, y_tr, X_va, a_va, y_va):
-        """PSO fitness (Step 3): validation RMSE of the ELM coded by each particle."""
-        d, L = self.d, self.L
-
-        def objective(positions):
-            costs = np.empty(len(positions))
-            for j, theta in enumerate(positions):
-                W, b = unpack_weights(theta, d, L)
-                beta = self._solve_beta(hidden_layer(X_tr, W, b, self.S), a_tr, y_tr)
-                Hv = hidden_layer(X_va, W, b, self.S)
-                pred = np.einsum("ij,ji->i", Hv, beta[:, a_va])
-                err = math.sqrt(float(np.mean((pred - y_va) ** 2))) if len(y_va) else 0.0
-                costs[j] = err if math.isfinite(err) else np.inf
-            return costs
-
-        return objective
-
     def refit(self) -> dict:
         cfg = self.cfg
         n = self.n
@@ -142,8 +115,10 @@ class PSOELMAgent(Agent):
         history = []
         for _ in range(int(cfg["fit_rounds"])):
             y = self.targets(self.W, self.b, self.beta)
-            objective = self._objective(self.X[:n][tr], self.A[:n][tr], y[tr],
-                                        self.X[:n][va], self.A[:n][va], y[va])
+            A = self.A[:n]
+            objective = make_pso_elm_objective(
+                self.X[:n][tr], y[tr], self.X[:n][va], y[va], self.L, cfg["activation"],
+                self.alpha, outputs_train=A[tr], outputs_val=A[va], n_outputs=self.n_actions)
             bound = float(cfg["weight_bound"])
             swarm = ParticleSwarm(
                 n_particles=int(cfg["n_particles"]), c1=cfg["c1"], c2=cfg["c2"],
@@ -157,8 +132,9 @@ class PSOELMAgent(Agent):
             W, b = unpack_weights(res.best_position, self.d, self.L)
             self.W, self.b = W.copy(), b.copy()
             # Step 7: the optimal network, output weights from all the experience.
-            self.beta = self._solve_beta(hidden_layer(self.X[:n], self.W, self.b, self.S),
-                                         self.A[:n], y)
+            self.beta = output_weights_per_output(
+                hidden_layer(self.X[:n], self.W, self.b, self.S), self.A[:n], y,
+                self.n_actions, self.alpha)
             history.append(float(res.best_cost))
         self.last_fit = {"fitness": history, "samples": n}
         return self.last_fit
