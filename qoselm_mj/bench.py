@@ -323,6 +323,7 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
             pa.refit()
             refit[str(particles)] = {"samples": int(pa.n), "refit_s": time.perf_counter() - t0,
                                      "pso_iterations": pcfg["agent"]["pso_iterations"],
+                                     "pso_rounds": pcfg["agent"]["pso_rounds"],
                                      "fit_rounds": pcfg["agent"]["fit_rounds"],
                                      "n_hidden": pcfg["agent"]["n_hidden"]}
     return {

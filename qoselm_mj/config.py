@@ -92,7 +92,8 @@ AGENT_DEFAULTS = {
         "validation_fraction": 0.3,
         "max_samples": 6000,
         "target": "max",
-        "fit_rounds": 2,  # target recomputation rounds per refit (fitted Q iteration)
+        "pso_rounds": 1,  # swarm searches per refit (each with fresh eq. 1 targets)
+        "fit_rounds": 4,  # then fitted-Q rounds with the chosen hidden layer (no swarm)
         "q_offset": 0.0,
     },
     "td": {
@@ -255,7 +256,7 @@ def validate(cfg: dict) -> None:
         raise ConfigError(f"agent.target must be 'max' or 'sarsa', got {a.get('target')!r}")
     if e["time_limit"] <= 0 or e["control_timestep"] <= 0:
         raise ConfigError("env.time_limit and env.control_timestep must be positive")
-    for k in ("n_hidden", "n_particles", "pso_iterations"):
+    for k in ("n_hidden", "n_particles", "pso_iterations", "pso_rounds"):
         if k in a and a[k] < 1:
             raise ConfigError(f"agent.{k} must be at least 1, got {a[k]}")
     if "alpha" in a and a["alpha"] < 0:

@@ -92,7 +92,7 @@ def settings(quick: bool, runs: int | None) -> dict:
 def _pso_sets(particles: int, small: bool) -> list[str]:
     sets = [f"agent.n_particles={particles}"]
     if small:
-        sets += ["agent.n_particles=10", "agent.pso_iterations=2", "agent.fit_rounds=2"]
+        sets += ["agent.n_particles=10", "agent.pso_iterations=2"]
     return sets
 
 

@@ -14,7 +14,8 @@ transitions.  After each training episode it refits (Steps 1-7 of sec. 2.6):
   from the current network and the previous swarm's personal bests;
 * the best particle becomes the network, with output weights refit on all samples.
 
-`fit_rounds` > 1 repeats target computation and refit (fitted Q iteration).
+`pso_rounds` swarm searches run per refit; then `fit_rounds` cheap rounds of fitted Q
+iteration (targets from the network just fitted, output weights again, hidden layer kept).
 """
 
 from __future__ import annotations
@@ -105,6 +106,7 @@ class PSOELMAgent(Agent):
         return eq1_target(q_sa, self.R[:n], q_next, self.kappa, self.gamma, self.T[:n]) - off
 
     def refit(self) -> dict:
+        """Steps 1-7 of sec. 2.6 on the stored experience, then fitted-Q rounds."""
         cfg = self.cfg
         n = self.n
         val = self.is_val[:n]
@@ -112,10 +114,10 @@ class PSOELMAgent(Agent):
             tr = va = np.ones(n, bool)
         else:
             tr, va = ~val, val
+        A = self.A[:n]
         history = []
-        for _ in range(int(cfg["fit_rounds"])):
+        for r in range(int(cfg["pso_rounds"])):
             y = self.targets(self.W, self.b, self.beta)
-            A = self.A[:n]
             objective = make_pso_elm_objective(
                 self.X[:n][tr], y[tr], self.X[:n][va], y[va], self.L, cfg["activation"],
                 self.alpha, outputs_train=A[tr], outputs_val=A[va], n_outputs=self.n_actions)
@@ -133,8 +135,14 @@ class PSOELMAgent(Agent):
             self.W, self.b = W.copy(), b.copy()
             # Step 7: the optimal network, output weights from all the experience.
             self.beta = output_weights_per_output(
-                hidden_layer(self.X[:n], self.W, self.b, self.S), self.A[:n], y,
-                self.n_actions, self.alpha)
+                hidden_layer(self.X[:n], self.W, self.b, self.S), A, y, self.n_actions,
+                self.alpha)
             history.append(float(res.best_cost))
+        # Fitted Q iteration with the chosen hidden layer: targets from the network just
+        # fitted, output weights again (cheap: no swarm).
+        H = hidden_layer(self.X[:n], self.W, self.b, self.S)
+        for _ in range(int(cfg["fit_rounds"])):
+            y = self.targets(self.W, self.b, self.beta)
+            self.beta = output_weights_per_output(H, A, y, self.n_actions, self.alpha)
         self.last_fit = {"fitness": history, "samples": n}
         return self.last_fit
