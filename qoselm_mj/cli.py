@@ -10,6 +10,8 @@ import argparse
 import json
 import sys
 
+from . import argtypes
+
 
 class UsageError(ValueError):
     """A bad command-line request (one-line message)."""
@@ -42,38 +44,10 @@ def _user_errors():
     return tuple(errs)
 
 
-def _float(text):
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if v != v or v in (float("inf"), float("-inf")):
-        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
-    return v
-
-
-def _positive(text):
-    v = _float(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive: {text!r}")
-    return v
-
-
-def _nonneg_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
-    return v
-
-
-def _positive_int(text):
-    v = _nonneg_int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
-    return v
+_float = argtypes.number()
+_positive = argtypes.number(0.0, lo_open=True)
+_nonneg_int = argtypes.integer(0)
+_positive_int = argtypes.integer(1)
 
 
 # ------------------------------------------------------------------------------ commands

@@ -488,16 +488,9 @@ def _cmd_reproduce(args):
 
 
 def register_cli(sub, parser_class):
-    import argparse
+    from . import argtypes
 
-    def pos_int(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"must be >= 1: {text!r}")
-        return v
+    pos_int = argtypes.integer(1)
 
     p = sub.add_parser("reproduce", help="the paper's experiments beside its numbers")
     p.add_argument("which", choices=list(EXPERIMENTS) + ["all"])

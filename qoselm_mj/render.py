@@ -929,23 +929,10 @@ def register_cli(sub, parser_class):
         except ValueError as e:
             raise argparse.ArgumentTypeError(str(e)) from None
 
-    def fps(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (0 < v <= 240):
-            raise argparse.ArgumentTypeError(f"must be in (0, 240]: {text!r}")
-        return v
+    from . import argtypes
 
-    def seconds(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (0 <= v <= 60):
-            raise argparse.ArgumentTypeError(f"must be in [0, 60]: {text!r}")
-        return v
+    fps = argtypes.number(0.0, 240.0, lo_open=True)
+    seconds = argtypes.number(0.0, 60.0)
 
     p = sub.add_parser(
         "render", help="video of an episode of a run, or a still of all its paths",

@@ -417,14 +417,9 @@ def _cmd_report(args):
 def register_cli(sub, parser_class):
     import argparse
 
-    def limit(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (v >= 0 and math.isfinite(v)):
-            raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
-        return v
+    from . import argtypes
+
+    limit = argtypes.number(0.0)
 
     p = sub.add_parser("report", help="one self-contained HTML page about one or more runs",
                        description="Configuration, outcome summary (first stable success, "

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import argtypes
 from .agents import make_agent
 from .config import ConfigError, resolve
 from .robot import beam_angles
@@ -396,32 +397,9 @@ def _cmd_evaluate(args):
 def register_cli(sub, parser_class):
     from .config import ALGOS
 
-    def pos_int(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise __import__("argparse").ArgumentTypeError(f"not an integer: {text!r}") from None
-        if v < 1:
-            raise __import__("argparse").ArgumentTypeError(f"must be >= 1: {text!r}")
-        return v
-
-    def nonneg_int(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise __import__("argparse").ArgumentTypeError(f"not an integer: {text!r}") from None
-        if v < 0:
-            raise __import__("argparse").ArgumentTypeError(f"must be >= 0: {text!r}")
-        return v
-
-    def nonneg_float(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise __import__("argparse").ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (v >= 0 and math.isfinite(v)):
-            raise __import__("argparse").ArgumentTypeError(f"must be >= 0: {text!r}")
-        return v
+    pos_int = argtypes.integer(1)
+    nonneg_int = argtypes.integer(0)
+    nonneg_float = argtypes.number(0.0)
 
     p = sub.add_parser("train", help="train an agent; writes a run directory")
     p.add_argument("--algo", choices=ALGOS)
