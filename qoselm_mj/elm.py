@@ -629,7 +629,24 @@ def _require_fitted(est):
 # ---------------------------------------------------------------------------
 
 
-class ELMRegressor(_TagsMixin, _RegressorMixin, _BaseEstimator):
+class _HiddenLayerMixin:
+    """What ELM and OS-ELM share once fitted: the hidden matrix and the prediction."""
+
+    def hidden_matrix(self, X):
+        """Hidden-layer matrix H of eq. 5 for (validated) X, shape (n_samples, L)."""
+        _require_fitted(self)
+        X = _check_X(self, X, reset=False)
+        return hidden_layer(X, self.W_, self.b_, self.activation)
+
+    def predict(self, X):
+        """``H beta`` (eq. 5) for validated X."""
+        _require_fitted(self)
+        X = _check_X(self, X, reset=False)
+        out = hidden_layer(X, self.W_, self.b_, self.activation) @ self.beta_
+        return out.ravel() if self._y_ndim == 1 else out
+
+
+class ELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstimator):
     """Batch extreme learning machine regressor (paper sec. 2.3, eq. 4-6).
 
     Parameters
@@ -688,21 +705,9 @@ class ELMRegressor(_TagsMixin, _RegressorMixin, _BaseEstimator):
         self._y_ndim = y.ndim
         return self
 
-    def hidden_matrix(self, X):
-        """Hidden-layer matrix H of eq. 5 for (validated) X, shape (n_samples, L)."""
-        _require_fitted(self)
-        X = _check_X(self, X, reset=False)
-        return hidden_layer(X, self.W_, self.b_, self.activation)
-
-    def predict(self, X):
-        """``H beta`` (eq. 5)."""
-        _require_fitted(self)
-        X = _check_X(self, X, reset=False)
-        out = hidden_layer(X, self.W_, self.b_, self.activation) @ self.beta_
-        return out.ravel() if self._y_ndim == 1 else out
 
 
-class OSELMRegressor(_TagsMixin, _RegressorMixin, _BaseEstimator):
+class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstimator):
     """Online sequential ELM regressor (paper sec. 2.4, Steps 1-4, eq. 7-20).
 
     Parameters
@@ -1091,18 +1096,6 @@ class OSELMRegressor(_TagsMixin, _RegressorMixin, _BaseEstimator):
         _require_fitted(self)
         return self._scale * _symmetric_from_upper(self._P)
 
-    def hidden_matrix(self, X):
-        """Hidden-layer matrix H of eq. 5 for (validated) X, shape (n_samples, L)."""
-        _require_fitted(self)
-        X = _check_X(self, X, reset=False)
-        return hidden_layer(X, self.W_, self.b_, self.activation)
-
-    def predict(self, X):
-        """``H beta`` (eq. 5) for validated X."""
-        _require_fitted(self)
-        X = _check_X(self, X, reset=False)
-        out = hidden_layer(X, self.W_, self.b_, self.activation) @ self.beta_
-        return out.ravel() if self._y_ndim == 1 else out
 
     _STATE_KEYS = (
         "W_", "b_", "beta_", "_P", "n_features_in_", "n_outputs_", "n_updates_",
