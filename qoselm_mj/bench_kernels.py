@@ -150,6 +150,9 @@ def oselm_kernel_benchmark(hidden_sizes=(64, 128, 256), repeats=2000, seed=0, n_
                 "update_predict_hidden_reuse_us": _median_us(samples["reuse"]),
                 "rls_reference_us": _median_us(samples["rls"]),
                 "ratio_vs_rls_reference": upd_pred / _median_us(samples["rls"]),
+                # like for like: both from a precomputed hidden vector
+                "ratio_hidden_reuse_vs_rls_reference": (_median_us(samples["reuse"])
+                                                        / _median_us(samples["rls"])),
                 "dger_in_place": in_place,
                 "P_positive_definite": bool(np.linalg.eigvalsh(P_final)[0] > 0),
                 "n_repairs": int(est.n_repairs_),
