@@ -92,8 +92,8 @@ AGENT_DEFAULTS = {
         "validation_fraction": 0.3,
         "max_samples": 6000,
         "target": "max",
-        "pso_rounds": 1,  # swarm searches per refit (each with fresh eq. 1 targets)
-        "fit_rounds": 4,  # then fitted-Q rounds with the chosen hidden layer (no swarm)
+        "pso_rounds": 2,  # swarm searches per refit (each with fresh eq. 1 targets)
+        "fit_rounds": 0,  # then fitted-Q rounds with the chosen hidden layer (no swarm)
         "q_offset": 0.0,
     },
     "td": {
