@@ -277,34 +277,40 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
         m, d = physics.model.ptr, physics.data.ptr
         nsub = int(round(env.control_timestep() / m.opt.timestep))
 
+        episodes = []  # wheel commands of each training episode, for the raw replay
+
         def run_train():
             n, t = 0, 0.0
+            episodes.clear()
             while n < steps:
                 t0 = time.perf_counter()
                 ro = run_episode(env, agent, learn=True, greedy=False)
                 agent.end_episode()
                 t += time.perf_counter() - t0
                 n += ro.steps
+                episodes.append([agent.actions.command(a) for a in ro.action])
             return t / n
 
         def run_raw():
-            mujoco.mj_resetData(m, d)
-            physics.set_robot_pose(*env.task.scenario.start)
-            mujoco.mj_forward(m, d)
-            d.ctrl[:] = [10.0, 10.0]
-            t0 = time.perf_counter()
-            for i in range(steps):
-                mujoco.mj_step(m, d, nsub)
-                if i % 40 == 39:  # drive somewhere new: reset before the walls
-                    mujoco.mj_resetData(m, d)
-                    physics.set_robot_pose(*env.task.scenario.start)
-            return (time.perf_counter() - t0) / steps
+            """The same wheel commands, episode by episode, on the same model: raw mj_step."""
+            start = env.task.scenario.start
+            n, t = 0, 0.0
+            for cmds in episodes:
+                mujoco.mj_resetData(m, d)
+                physics.set_robot_pose(*start)
+                mujoco.mj_forward(m, d)
+                t0 = time.perf_counter()
+                for c in cmds:
+                    d.ctrl[:] = c
+                    mujoco.mj_step(m, d, nsub)
+                t += time.perf_counter() - t0
+                n += len(cmds)
+            return t / n
 
-        run_raw()
         tr, rw = [], []
         for _ in range(repeats):
-            rw.append(run_raw())
             tr.append(run_train())
+            rw.append(run_raw())  # replays the episodes just trained
         train_s, raw_s = statistics.median(tr), statistics.median(rw)
 
         # (c) PSO-ELM refit on a buffer of real transitions, at 70 and 80 particles.
@@ -337,8 +343,9 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
             "raw_steps_per_s": 1 / raw_s,
             "ratio_train_over_raw_throughput": raw_s / train_s,
             "target_ratio": 0.65,
-            "note": "training includes the greedy-free training episodes, the agent's per-step "
-                    "update and its end-of-episode refit",
+            "note": "training episodes (environment, agent choice and per-step update, the "
+                    "end-of-episode refit) against raw mj_step replaying the same wheel "
+                    "commands episode by episode on the same model",
         },
         "pso_elm_refit": refit,
     }

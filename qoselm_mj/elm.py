@@ -179,6 +179,14 @@ _ACTIVATIONS_ONE = {
 }
 
 
+def one_sample_activation(name):
+    """The in-place one-row kernel ``S(z, z)`` of an activation (for :func:`hidden_vector`)."""
+    try:
+        return _ACTIVATIONS_ONE[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"activation must be one of {sorted(_ACTIVATIONS_ONE)}, got {name!r}") from None
+
+
 def activation_function(name):
     """Return the hidden-node mapping ``S`` of eq. 4 as ``S(Z, out) -> out``."""
     try:

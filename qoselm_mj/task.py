@@ -169,7 +169,7 @@ class Navigation(base.Task):
         self.heading_noise = float(heading_noise)
         self._robot = robot_info()
         self._tracker = ClearanceTracker(scenario.box_set(), horizon=self.influence
-                                         + self._robot.radius)
+                                         + self._robot.radius, slack=1.0)
         self._xmin, self._ymin, self._xmax, self._ymax = scenario.bounds
         self._gx, self._gy = scenario.goal
         self.outcome = None  # None while running, then "success" or "collision"

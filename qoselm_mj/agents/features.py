@@ -56,6 +56,9 @@ class FeatureMap:
                     g = np.array([int(np.argmin(np.abs(deg - (lo + hi) / 2)))])
                 groups.append(g)
             self.groups = groups
+            # One reduceat over the beams gathered sector by sector gives all the minima.
+            self._order = np.concatenate(groups)
+            self._starts = np.cumsum([0] + [len(g) for g in groups[:-1]])
             self.n_features = n_sectors + 3
         else:
             self.groups = None
@@ -65,12 +68,13 @@ class FeatureMap:
         if self.groups is None:
             return feature_vector(obs)
         r = obs["ranges"]
-        dist, s, c = obs["goal"]
+        dist, s, c = obs["goal"].tolist()
         n = len(self.groups)
         out = np.empty(n + 3)
-        for i, g in enumerate(self.groups):
-            near = min(float(r[g].min()) * self.scale, 1.0)  # range / near, clipped at 1
-            out[i] = 1.0 - 2.0 * near  # proximity 1 - range/near, in [-1, 1]
+        m = np.minimum.reduceat(r[self._order], self._starts)  # nearest reading per sector
+        np.minimum(m * self.scale, 1.0, out=out[:n])  # range / near, clipped at 1
+        out[:n] *= -2.0
+        out[:n] += 1.0  # proximity 1 - range/near, in [-1, 1]
         out[n] = s
         out[n + 1] = c
         out[n + 2] = 2.0 * min(dist / GOAL_SCALE, 1.0) - 1.0

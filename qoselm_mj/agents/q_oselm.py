@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..elm import (NumericalBreakdown, hidden_layer, init_hidden_weights, oselm_initial_state,
-                   oselm_prior_state, oselm_update_one)
+from ..elm import (NumericalBreakdown, hidden_layer, hidden_vector, init_hidden_weights,
+                   one_sample_activation, oselm_initial_state, oselm_prior_state,
+                   oselm_update_one)
 from .base import Agent, eq1_target
 from .features import FeatureMap
 
@@ -38,11 +39,16 @@ from .features import FeatureMap
 class ActionOutput:
     """The OS-ELM output layer of one action: P (the paper's Y_k, upper triangle) and beta."""
 
-    def __init__(self, n_hidden: int, alpha: float, forgetting: float = 1.0):
+    def __init__(self, n_hidden: int, alpha: float, forgetting: float = 1.0, beta=None):
+        """beta: optional (L,) contiguous array to hold the output weights (a column of a
+        shared Fortran-ordered matrix, so all actions' Q values are one product)."""
         self.alpha = float(alpha)
         self.lam = float(forgetting)
-        self.P, beta = oselm_prior_state(n_hidden, 1, self.alpha)
-        self.beta = np.ascontiguousarray(beta[:, 0])
+        self.P, beta0 = oselm_prior_state(n_hidden, 1, self.alpha)
+        if beta is None:
+            beta = np.empty(n_hidden)
+        beta[:] = beta0[:, 0]
+        self.beta = beta
         self.g = np.empty(n_hidden)
         self.scale = 1.0  # true P = scale * P (forgetting in O(1))
         self.trace_cap = n_hidden / self.alpha
@@ -81,12 +87,16 @@ class QOSELMAgent(Agent):
         L = int(cfg["n_hidden"])
         self.n_hidden = L
         self.activation = cfg["activation"]
+        self._S_one = None if self.activation == "rbf" else one_sample_activation(self.activation)
         self.W, self.b = init_hidden_weights(d, L, self.rng, cfg["weight_scale"])
         if self.activation == "rbf":
             # RBF nodes (eq. 4 as S(a_i, b_i, x)): centres in the input box, widths ~ rbf_width.
             self.b = cfg["rbf_width"] * self.rng.uniform(0.5, 1.5, L)
-        self.outputs = [ActionOutput(L, cfg["alpha"], cfg["forgetting"])
-                        for _ in range(self.n_actions)]
+        # Output weights of all actions side by side (Fortran order: each column, one
+        # action's beta, is contiguous and updated in place by its ActionOutput).
+        self.B = np.zeros((L, self.n_actions), order="F")
+        self.outputs = [ActionOutput(L, cfg["alpha"], cfg["forgetting"], self.B[:, k])
+                        for k in range(self.n_actions)]
         self.beta_target = np.zeros((L, self.n_actions))
         # Q = h beta + q_offset: a constant prior value (0 in the paper); a positive one is
         # optimistic and makes untried actions look worth trying.
@@ -113,20 +123,28 @@ class QOSELMAgent(Agent):
     def hidden(self, X) -> np.ndarray:
         return hidden_layer(np.atleast_2d(X), self.W, self.b, self.activation)
 
+    def hidden_one(self, x) -> np.ndarray:
+        """h for one sample (eq. 4); the additive nodes take the one-row kernel."""
+        if self.activation == "rbf":
+            return self.hidden(x)[0]
+        return hidden_vector(x, self.W, self.b, self._S_one, np.empty(self.n_hidden))
+
     def _hidden(self, obs) -> np.ndarray:
         key = id(obs)
         hit = self._cache.get(key)
         if hit is not None and hit[0] is obs:
             return hit[1], hit[2]
         x = self.features(obs)
-        h = self.hidden(x)[0]
+        h = self.hidden_one(x)
         if len(self._cache) > 4:
             self._cache.clear()
         self._cache[key] = (obs, x, h)
         return x, h
 
     def _q(self, h) -> np.ndarray:
-        return np.array([o.predict(h) for o in self.outputs]) + self.q_offset
+        q = h @ self.B
+        q += self.q_offset
+        return q
 
     def q_values(self, obs) -> np.ndarray:
         return self._q(self._hidden(obs)[1])
@@ -163,8 +181,7 @@ class QOSELMAgent(Agent):
             self.sync_target()
 
     def sync_target(self):
-        for a, o in enumerate(self.outputs):
-            self.beta_target[:, a] = o.beta
+        self.beta_target[...] = self.B
 
     def _store(self, x, a, r, x2, terminal, a2):
         i = self.head
@@ -199,9 +216,8 @@ class QOSELMAgent(Agent):
         n, off = self.n, self.q_offset
         H = self.hidden(self.X[:n])
         H2 = self.hidden(self.X2[:n])
-        B = np.column_stack([o.beta for o in self.outputs])
-        Q = H @ B + off
-        Q2 = H2 @ B + off
+        Q = H @ self.B + off
+        Q2 = H2 @ self.B + off
         q_sa = Q[np.arange(n), self.A[:n]]
         if self.sarsa:
             a2 = np.where(self.A2[:n] >= 0, self.A2[:n], Q2.argmax(1))
@@ -225,6 +241,14 @@ class QOSELMAgent(Agent):
         state = super().get_state()
         state["_cache"] = {}
         return state
+
+    def set_state(self, state: dict) -> None:
+        super().set_state(state)
+        # A copied state holds B and each output's beta as separate arrays with equal
+        # values: make the betas views of B's columns again.
+        for k, o in enumerate(self.outputs):
+            self.B[:, k] = o.beta
+            o.beta = self.B[:, k]
 
 
 __all__ = ["ActionOutput", "QOSELMAgent"]
