@@ -86,9 +86,14 @@ class Agent:
         self.episode += 1
         return {}
 
+    # Built from the configuration, not learned: never part of a checkpoint, so a
+    # checkpoint holds only learned and random state and survives changes to these helpers.
+    DERIVED = ("cfg", "actions", "features", "disc")
+
     def get_state(self) -> dict:
         """Everything needed to continue bit for bit (deep copies)."""
-        return copy.deepcopy({k: v for k, v in self.__dict__.items() if k != "cfg"})
+        return copy.deepcopy({k: v for k, v in self.__dict__.items() if k not in self.DERIVED})
 
     def set_state(self, state: dict) -> None:
-        self.__dict__.update(copy.deepcopy(state))
+        self.__dict__.update(copy.deepcopy({k: v for k, v in state.items()
+                                            if k not in self.DERIVED}))
