@@ -242,33 +242,100 @@ def resolve(algo=None, config_file=None, sets=None, **run) -> dict:
     return cfg
 
 
+# Value rules: key -> (low, high, low_open, high_open); None is unbounded.
+_RANGES = {
+    "env.time_limit": (0, None, True, False),
+    "env.control_timestep": (0, None, True, False),
+    "env.n_beams": (1, 360, False, False),
+    "env.fov": (0, 360, True, False),
+    "env.cutoff": (0, None, True, False),
+    "env.influence": (0, None, True, False),
+    "env.dead_band": (0, None, False, False),
+    "env.goal_cone": (0, 90, False, False),
+    "env.obstacle_cone": (0, 90, False, False),
+    "env.start_noise": (0, None, False, False),
+    "env.heading_noise": (0, 180, False, False),
+    "agent.gamma": (0, 1, True, True),
+    "agent.kappa": (0, 1, True, False),
+    "agent.epsilon_start": (0, 1, False, False),
+    "agent.epsilon_end": (0, 1, False, False),
+    "agent.epsilon_decay_episodes": (0, None, False, False),
+    "agent.n_hidden": (1, 4096, False, False),
+    "agent.n_sectors": (1, 360, False, False),
+    "agent.sector_span": (0, 360, True, False),
+    "agent.near": (0, None, True, False),
+    "agent.alpha": (0, None, False, False),
+    "agent.weight_scale": (0, None, True, False),
+    "agent.rbf_width": (0, None, True, False),
+    "agent.forgetting": (0, 1, True, False),
+    "agent.target_sync": (1, None, False, False),
+    "agent.refit_rounds": (0, None, False, False),
+    "agent.max_samples": (1, 10_000_000, False, False),
+    "agent.n_particles": (1, None, False, False),
+    "agent.pso_iterations": (1, None, False, False),
+    "agent.pso_rounds": (0, None, False, False),
+    "agent.fit_rounds": (0, None, False, False),
+    "agent.c1": (0, None, False, False),
+    "agent.c2": (0, None, False, False),
+    "agent.inertia_start": (0, 2, False, False),
+    "agent.inertia_end": (0, 2, False, False),
+    "agent.weight_bound": (0, None, True, False),
+    "agent.validation_fraction": (0, 1, False, True),
+    "agent.bearing_bins": (1, 360, False, False),
+    "agent.range_near": (0, None, True, False),
+    "agent.range_mid": (0, None, True, False),
+    "agent.q_init": (0, None, False, False),
+    "train.random_obstacles": (0, 400, False, False),
+    "train.arena_seed": (0, None, False, False),
+}
+_CHOICES = {
+    "agent.target": ("max", "sarsa"),
+    "agent.features": ("sectors", "raw"),
+    "agent.init": ("ridge", "paper"),
+}
+
+
 def validate(cfg: dict) -> None:
-    a, e = cfg["agent"], cfg["env"]
+    """Every setting's type was checked on merge; here every value's range and choice."""
+    from .agents.actions import ACTION_SETS
+    from .elm import ACTIVATIONS
+
+    a = cfg["agent"]
     if cfg["episodes"] < 1:
         raise ConfigError(f"episodes must be at least 1, got {cfg['episodes']}")
     if cfg["seed"] < 0:
         raise ConfigError(f"seed must be >= 0, got {cfg['seed']}")
-    if not 0 < a["gamma"] < 1:
-        raise ConfigError(f"agent.gamma must be in (0, 1), got {a['gamma']}")
-    if not 0 < a["kappa"] <= 1:
-        raise ConfigError(f"agent.kappa must be in (0, 1], got {a['kappa']}")
-    if a.get("target") not in ("max", "sarsa"):
-        raise ConfigError(f"agent.target must be 'max' or 'sarsa', got {a.get('target')!r}")
-    if e["time_limit"] <= 0 or e["control_timestep"] <= 0:
-        raise ConfigError("env.time_limit and env.control_timestep must be positive")
-    for k in ("n_hidden", "n_particles", "pso_iterations", "pso_rounds"):
-        if k in a and a[k] < 1:
-            raise ConfigError(f"agent.{k} must be at least 1, got {a[k]}")
-    if "alpha" in a and a["alpha"] < 0:
-        raise ConfigError(f"agent.alpha must be >= 0, got {a['alpha']}")
-    if cfg["algo"] == "pso-elm" and a.get("activation") == "rbf":
-        raise ConfigError("agent.activation = 'rbf' is for q-oselm; PSO-ELM particles code "
-                          "additive nodes (weights and biases in [-bound, bound])")
-    from .agents.actions import ACTION_SETS
+    for key, (lo, hi, lo_open, hi_open) in _RANGES.items():
+        sec, k = key.split(".")
+        if k not in cfg[sec]:
+            continue
+        v = cfg[sec][k]
+        bad = ((lo is not None and (v <= lo if lo_open else v < lo))
+               or (hi is not None and (v >= hi if hi_open else v > hi)))
+        if bad:
+            left = "(" if lo_open else "["
+            right = ")" if hi_open else "]"
+            rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
+            raise ConfigError(f"{key} must be in {rng}, got {v!r}")
+    choices = dict(_CHOICES, **{"agent.actions": tuple(ACTION_SETS)})
+    activations = tuple(ACTIVATIONS) + (("rbf",) if cfg["algo"] == "q-oselm" else ())
+    choices["agent.activation"] = activations
+    for key, allowed in choices.items():
+        sec, k = key.split(".")
+        if k in cfg[sec] and cfg[sec][k] not in allowed:
+            raise ConfigError(f"{key} must be one of {', '.join(allowed)}, got {cfg[sec][k]!r}")
+    if cfg["algo"] == "q-oselm" and a["alpha"] == 0 and a["init"] == "ridge":
+        raise ConfigError("agent.alpha = 0 needs agent.init = 'paper' (the ridge start P0 = "
+                          "I/alpha needs alpha > 0)")
+    if cfg["algo"] == "td" and a["range_mid"] <= a["range_near"]:
+        raise ConfigError("agent.range_mid must be larger than agent.range_near")
+    from .robot import robot_info
 
-    if a["actions"] not in ACTION_SETS:
-        raise ConfigError(f"agent.actions must be one of {', '.join(ACTION_SETS)}, "
-                          f"got {a['actions']!r}")
+    dt = robot_info().timestep
+    ratio = cfg["env"]["control_timestep"] / dt
+    if abs(ratio - round(ratio)) > 1e-6:
+        raise ConfigError(f"env.control_timestep must be a multiple of the {dt:g} s physics "
+                          f"step, got {cfg['env']['control_timestep']!r}")
 
 
 def to_toml(cfg: dict) -> str:

@@ -269,8 +269,9 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if a.out:
-        with open(a.out, "w", encoding="utf-8") as f:
-            json.dump(res, f, indent=1)
+        from .fileio import write_text
+
+        write_text(a.out, json.dumps(res, indent=1))
     if a.json:
         print(json.dumps(res, indent=1))
     else:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import stat
 import tempfile
 import xml.parsers.expat
 from dataclasses import dataclass
@@ -266,6 +267,9 @@ class ScenarioEditor:
         try:
             with os.fdopen(fd, "wb") as f:
                 f.write(self.data)
+            # The edited file keeps the permissions of the file it replaces.
+            src = target if target.exists() else self.path
+            os.chmod(tmp, stat.S_IMODE(os.stat(src).st_mode))
             try:
                 load_scenario(tmp)
             except ScenarioError as e:

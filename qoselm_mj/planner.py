@@ -65,7 +65,8 @@ def plan(bounds, boxes, start, goal, goal_radius, radius, arc_step=ARC_STEP):
             and point_in_rect(goal, bounds, radius - _TOL)[0]):
         return None
 
-    # Nodes: 0 = start, 1 = goal, then polygon vertices that lie in free space.
+    # Nodes: 0 = start, then polygon vertices that lie in free space; the goal disc is a
+    # sink reached from any node along the radial segment to its nearest disc point.
     verts, owner, prev, nxt = [], [], [], []
     for k, p in enumerate(polys):
         verts.append(p)
@@ -84,12 +85,12 @@ def plan(bounds, boxes, start, goal, goal_radius, radius, arc_step=ARC_STEP):
         verts = np.zeros((0, 2))
         owner = np.zeros(0, int)
         prev = nxt = verts
-    nodes = np.concatenate([start[None], goal[None], verts])
+    nodes = np.concatenate([start[None], verts])
     n = len(nodes)
-    # Free endpoints (start, goal) have no polygon: every direction is "tangent" there.
-    node_prev = np.concatenate([nodes[:2], prev])
-    node_next = np.concatenate([nodes[:2], nxt])
-    node_owner = np.concatenate([[-1, -1], owner])
+    # The start has no polygon: every direction is "tangent" there.
+    node_prev = np.concatenate([nodes[:1], prev])
+    node_next = np.concatenate([nodes[:1], nxt])
+    node_owner = np.concatenate([[-1], owner])
 
     halfplanes = [polygon_halfplanes(p) for p in polys]
     aabbs = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()]
@@ -114,44 +115,38 @@ def plan(bounds, boxes, start, goal, goal_radius, radius, arc_step=ARC_STEP):
         rows.append(ii)
         cols.append(jj)
         weights.append(np.maximum(np.hypot(*(b - a).T), 1e-12))
-    if not rows:
-        return None
+    # Sink edges: from each node straight toward the goal centre to the disc's edge (the
+    # shortest way into a disc from a point that sees it); a shortest path into the disc
+    # ends with such a segment from its last bend.
+    entry, to_goal = _disc_entries(nodes, goal, goal_radius)
+    free = _segments_free(nodes, entry, halfplanes, aabbs)
+    sink = n
+    rows.append(np.flatnonzero(free))
+    cols.append(np.full(int(free.sum()), sink))
+    weights.append(np.maximum(to_goal[free], 1e-12))
     rows = np.concatenate(rows)
     cols = np.concatenate(cols)
     weights = np.concatenate(weights)
-    graph = coo_matrix((weights, (rows, cols)), shape=(n, n)).tocsr()
+    graph = coo_matrix((weights, (rows, cols)), shape=(n + 1, n + 1)).tocsr()
     dist, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)
-    if not np.isfinite(dist[1]):
+    if not np.isfinite(dist[sink]):
         return None
-    order = [1]
+    order = [int(pred[sink])]
     while order[-1] != 0:
         order.append(int(pred[order[-1]]))
-    pts = nodes[order[::-1]]
-    return _clip_to_goal(pts, goal, goal_radius, radius)
+    order = order[::-1]
+    pts = np.concatenate([nodes[order], entry[order[-1]][None]])
+    return PlannedPath(float(dist[sink]), pts, radius)
 
 
-def _clip_to_goal(pts, goal, goal_radius, radius):
-    """Cut the path where it first enters the goal disc."""
-    total = 0.0
-    out = [pts[0]]
-    for p, q in zip(pts[:-1], pts[1:]):
-        seg = q - p
-        L = float(np.hypot(*seg))
-        # Does this segment enter the goal disc?  Solve |p + t seg - goal| = goal_radius.
-        f = p - goal
-        A = L * L
-        B = 2 * float(f @ seg)
-        C = float(f @ f) - goal_radius ** 2
-        disc = B * B - 4 * A * C
-        if A > 0 and disc >= 0:
-            t = (-B - np.sqrt(disc)) / (2 * A)
-            if 0.0 <= t <= 1.0:
-                out.append(p + t * seg)
-                total += t * L
-                return PlannedPath(total, np.array(out), radius)
-        out.append(q)
-        total += L
-    return PlannedPath(total, np.array(out), radius)
+def _disc_entries(points, goal, goal_radius):
+    """Nearest point of the goal disc to each point, and the distance to it."""
+    v = points - goal
+    d = np.hypot(v[:, 0], v[:, 1])
+    inside = d <= goal_radius
+    scale = np.where(inside, 1.0, goal_radius / np.maximum(d, 1e-300))
+    entry = np.where(inside[:, None], points, goal + v * scale[:, None])
+    return entry, np.where(inside, 0.0, d - goal_radius)
 
 
 def _tangent(d, a, prev, nxt, constrained):

@@ -20,6 +20,13 @@ def _q(stats, key="median", pct=False):
     return f"{f(stats[key])} [{f(stats['q1'])}, {f(stats['q3'])}]"
 
 
+def _save(fig, path: Path) -> None:
+    from .fileio import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+
+
 def _plots(out: Path, doc: dict) -> dict:
     import matplotlib
 
@@ -45,7 +52,7 @@ def _plots(out: Path, doc: dict) -> dict:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         fig.tight_layout()
-        fig.savefig(pdir / "fig13_accuracy.png", dpi=110)
+        _save(fig, pdir / "fig13_accuracy.png")
         plt.close(fig)
         made["fig13"] = "plots/fig13_accuracy.png"
     if "adapt" in ex:
@@ -67,7 +74,7 @@ def _plots(out: Path, doc: dict) -> dict:
         ax.grid(alpha=0.3)
         fig.legend(fontsize=8, loc="lower right")
         fig.tight_layout()
-        fig.savefig(pdir / "adapt_curve.png", dpi=110)
+        _save(fig, pdir / "adapt_curve.png")
         plt.close(fig)
         made["adapt"] = "plots/adapt_curve.png"
     if "table1" in ex:
@@ -86,7 +93,7 @@ def _plots(out: Path, doc: dict) -> dict:
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
         fig.tight_layout()
-        fig.savefig(pdir / "table1.png", dpi=110)
+        _save(fig, pdir / "table1.png")
         plt.close(fig)
         made["table1"] = "plots/table1.png"
     return made

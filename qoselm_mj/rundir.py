@@ -17,7 +17,9 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import pickle
+import re
 import shutil
 from pathlib import Path
 
@@ -67,8 +69,22 @@ class RunDir:
     def episode_path(self, episode: int) -> Path:
         return self.episodes_dir / f"{episode:06d}.npz"
 
+    # What a run directory may hold (anything else makes --force refuse to delete it).
+    LAYOUT = re.compile(r"^(config\.toml|metrics\.csv|checkpoint\.pkl|status\.json|episodes|"
+                        r"arenas|report\.html|video_.*\.(mp4|gif)|paths.*\.png|\..*\.part.*)$")
+
     def is_run(self) -> bool:
-        return self.config_path.is_file()
+        """A directory whose config.toml is a run configuration (not any config.toml)."""
+        if not self.config_path.is_file():
+            return False
+        try:
+            cfg = read_toml(self.config_path)
+        except ConfigError:
+            return False
+        from .config import ALGOS
+
+        return cfg.get("algo") in ALGOS and all(isinstance(cfg.get(k), dict)
+                                                for k in ("env", "agent", "train"))
 
     # -- creation ------------------------------------------------------------------------------
 
@@ -81,15 +97,21 @@ class RunDir:
                                f"to start over)")
             if not p.is_dir():
                 raise RunError(f"{p}: exists and is not a directory")
-            if any(p.iterdir()) and not self.is_run():
+            entries = list(p.iterdir())
+            if entries and not self.is_run():
                 raise RunError(f"{p}: is not a run directory; refusing to delete it")
+            foreign = sorted(e.name for e in entries if not self.LAYOUT.match(e.name))
+            if foreign:
+                raise RunError(f"{p}: holds files a run does not write ({', '.join(foreign[:3])}"
+                               f"{', ...' if len(foreign) > 3 else ''}); refusing to delete it")
             shutil.rmtree(p)
         try:
             p.mkdir(parents=True)
+            # config.toml first: a directory killed right here is still a (resumable) run.
+            write_text(self.config_path, to_toml(cfg))
             self.episodes_dir.mkdir()
         except OSError as e:
             raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
-        write_text(self.config_path, to_toml(cfg))
 
     def load_config(self) -> dict:
         if not self.path.is_dir():
@@ -111,9 +133,12 @@ class RunDir:
                 continue
             for k, v in r.arrays().items():
                 arrays[f"{kind}_{k}"] = v
+        self.episodes_dir.mkdir(exist_ok=True)
         with atomic_path(self.episode_path(episode), suffix=".npz") as tmp:
             with open(tmp, "wb") as f:
                 np.savez_compressed(f, **arrays)
+                f.flush()
+                os.fsync(f.fileno())
 
     def load_episode(self, episode: int) -> dict:
         p = self.episode_path(episode)
@@ -127,6 +152,8 @@ class RunDir:
         with atomic_path(self.checkpoint_path) as tmp:
             with open(tmp, "wb") as f:
                 pickle.dump(state, f, protocol=pickle.HIGHEST_PROTOCOL)
+                f.flush()
+                os.fsync(f.fileno())
 
     def load_checkpoint(self) -> dict | None:
         if not self.checkpoint_path.is_file():

@@ -21,6 +21,7 @@ import math
 import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
+from xml.sax.saxutils import quoteattr
 from pathlib import Path
 
 import mujoco
@@ -435,7 +436,7 @@ def scenario_xml(name: str, bounds, obstacles, start, goal, goal_radius, *,
     if comment:
         out += [f"  {line}".rstrip() for line in comment.strip().splitlines()] + ["-->"]
     out += [
-        f'<mujoco model="{name}">',
+        f'<mujoco model={quoteattr(str(name))}>',
         "  <default>",
         '    <default class="wall">',
         f'      <geom type="box" rgba="0.55 0.57 0.62 1"/>',

@@ -171,6 +171,33 @@ def converged_at(rows: list[dict]) -> int | None:
     return None
 
 
+# Settings that fix the shape of an agent's learned state: an agent can only start from
+# another run's agent when these agree.
+_STRUCTURAL = {
+    "env": ("n_beams", "fov", "cutoff"),
+    "agent": ("actions", "features", "n_sectors", "sector_span", "near", "n_hidden",
+              "activation", "max_samples", "bearing_bins", "range_near", "range_mid"),
+}
+
+
+def _init_source(cfg: dict) -> dict:
+    """The agent state of [train] init_from, after checking it fits this configuration."""
+    src = RunDir(cfg["train"]["init_from"])
+    src_cfg = src.load_config()
+    state = src.load_checkpoint()
+    if state is None:
+        raise RunError(f"{src.path}: no checkpoint to start from")
+    if src_cfg.get("algo") != cfg["algo"]:
+        raise RunError(f"{src.path}: its agent is {src_cfg.get('algo')}, this run trains "
+                       f"{cfg['algo']}")
+    for sec, keys in _STRUCTURAL.items():
+        for k in keys:
+            if k in cfg[sec] and src_cfg.get(sec, {}).get(k) != cfg[sec][k]:
+                raise RunError(f"{src.path}: its agent has {sec}.{k} = "
+                               f"{src_cfg.get(sec, {}).get(k)!r}, this run {cfg[sec][k]!r}")
+    return state["agent"]
+
+
 class ArenaSequence:
     """Training on a new random arena every episode ([train] random_obstacles > 0).
 
@@ -207,21 +234,23 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
     tcfg = cfg["train"]
     arenas = ArenaSequence(cfg, run) if tcfg["random_obstacles"] > 0 else None
     scenario = None if arenas else load_scenario(cfg["scenario"])
-    init_state = None
-    if tcfg["init_from"] and not resume:
-        src = RunDir(tcfg["init_from"]).load_checkpoint()
-        if src is None:
-            raise RunError(f"{tcfg['init_from']}: no checkpoint to start from")
-        init_state = src["agent"]
+    source = _init_source(cfg) if tcfg["init_from"] else None
     state = run.load_checkpoint() if resume else None
-    if not resume:
-        run.create(cfg, force=force)
 
     with one_blas_thread():
-        env = make_env(cfg, scenario) if scenario is not None else None
-        agent = build_agent(cfg)
-        if init_state is not None:
-            agent.set_state(init_state)
+        # Everything that can reject the settings happens before the run directory exists.
+        try:
+            env = make_env(cfg, scenario if scenario is not None else load_scenario("paper_fig7"))
+            agent = build_agent(cfg)
+        except ValueError as e:
+            raise ConfigError(f"settings rejected: {' '.join(str(e).split())}") from None
+        if arenas is not None:
+            env = None
+        if not resume:
+            run.create(cfg, force=force)
+        if state is None and source is not None:
+            agent.set_state(source)  # a trained agent from another run...
+            agent.apply_config(cfg["agent"])  # ...with this run's hyper-parameters
         rows: list[dict] = []
         start = 0
         if state is not None:

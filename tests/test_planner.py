@@ -107,3 +107,11 @@ def test_shipped_paths_keep_the_disc_clear(name):
     # No shorter than the straight line, and not absurdly longer.
     straight = math.hypot(sc.goal[0] - sc.start[0], sc.goal[1] - sc.start[1]) - sc.goal_radius
     assert straight - 1e-9 <= res.length < 1.5 * straight
+
+
+def test_goal_disc_entered_from_its_near_side():
+    # A wall just below a large goal disc: the centre is reached around the wall, but the
+    # disc itself is entered straight from above, 10 - 2 - 1.5 = 6.5 m from the start.
+    res = plan((0, 0, 20, 12), [((10, 2.4), (3, 0.1), 0.0)], (10, 10), (10, 2), 1.5, 0.2)
+    assert res.length == pytest.approx(6.5, abs=1e-9)
+    assert np.hypot(*(res.waypoints[-1] - np.array([10, 2]))) == pytest.approx(1.5)

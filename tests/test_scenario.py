@@ -232,6 +232,21 @@ def test_rejected_edit_writes_nothing(tmp_path):
         ScenarioEditor(p).add_box("box_a", 1, 1, 1, 1)
 
 
+def test_edit_keeps_the_file_mode(tmp_path):
+    p = _write(tmp_path, BASE)
+    p.chmod(0o644)
+    ed = ScenarioEditor(p)
+    ed.move("goal", 8.5, 9.0)
+    ed.save()
+    assert p.stat().st_mode & 0o777 == 0o644
+
+
+def test_generated_names_are_escaped(tmp_path, capsys):
+    out = tmp_path / "x&y.xml"
+    assert main(["scenario", "new", "--obstacles", "3", "--seed", "1", "-o", str(out)]) == 0
+    assert load_scenario(out).name == "x&y"
+
+
 def test_edit_respects_radian_compiler(tmp_path):
     text = BASE.replace("<default>", '<compiler angle="radian"/>\n  <default>', 1)
     text = text.replace('euler="0 0 30"', 'euler="0 0 0.5235987755982988"')

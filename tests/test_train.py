@@ -114,6 +114,18 @@ def test_existing_run_is_not_overwritten(tmp_path, capsys):
     assert main(["train", "--algo", "td", "--episodes", "1", "--out", str(other), "--force",
                  "--quiet"]) == 2
     assert (other / "thesis.txt").is_file()
+    # Nor one whose config.toml is somebody else's, nor a run someone added files to.
+    site = tmp_path / "site"
+    (site / "src").mkdir(parents=True)
+    (site / "config.toml").write_text('title = "my site"\n')
+    (site / "src" / "main.c").write_text("int main(){}")
+    assert main(["train", "--algo", "td", "--episodes", "1", "--out", str(site), "--force",
+                 "--quiet"]) == 2
+    assert (site / "src" / "main.c").is_file()
+    (out / "my_notes.txt").write_text("keep")
+    assert main(base + ["--force"]) == 2
+    assert "refusing to delete" in capsys.readouterr().err
+    assert (out / "my_notes.txt").is_file()
 
 
 @pytest.mark.parametrize("argv,needle", [
@@ -124,6 +136,16 @@ def test_existing_run_is_not_overwritten(tmp_path, capsys):
     (["train", "--set", "agent.bogus=1"], "unknown key agent.bogus"),
     (["train", "--set", "agent.n_hidden=abc"], "expected an integer"),
     (["train", "--set", "noequals"], "expected KEY=VALUE"),
+    (["train", "--set", "env.control_timestep=0.123"], "multiple of the 0.005 s"),
+    (["train", "--set", "env.n_beams=0"], "env.n_beams must be in"),
+    (["train", "--set", "env.cutoff=0.0"], "env.cutoff must be in"),
+    (["train", "--set", 'agent.features="foo"'], "agent.features must be one of"),
+    (["train", "--set", 'agent.activation="foo"'], "agent.activation must be one of"),
+    (["train", "--set", "agent.n_sectors=0"], "agent.n_sectors must be in"),
+    (["train", "--set", "agent.target_sync=0"], "agent.target_sync must be in"),
+    (["train", "--set", "agent.max_samples=0"], "agent.max_samples must be in"),
+    (["train", "--set", 'agent.init="foo"'], "agent.init must be one of"),
+    (["train", "--algo", "pso-elm", "--set", 'agent.activation="rbf"'], "must be one of"),
     (["train", "--config", "missing.toml"], "no such config file"),
     (["evaluate", "no/such/run"], "no such run directory"),
     (["train", "--resume", "--out", "no/such/run"], "no such run directory"),
@@ -170,6 +192,26 @@ def test_resume_refuses_conflicting_flags(tmp_path, capsys):
     # Extending the budget of a finished run continues it.
     assert main(["train", "--out", str(out), "--resume", "--episodes", "3", "--quiet"]) == 0
     assert len(_metrics(out)) == 3
+
+
+def test_init_from_checks_the_source_and_takes_the_new_settings(tmp_path):
+    from qoselm_mj.rundir import RunError
+
+    src = train(_cfg("q-oselm", 2), tmp_path / "src", quiet=True)
+    cfg = _cfg("q-oselm", 2, sets=[f'train.init_from="{src.path}"', "agent.kappa=0.3"])
+    run = train(cfg, tmp_path / "dst", quiet=True)
+    from qoselm_mj.train import build_agent
+
+    agent = build_agent(run.load_config())
+    agent.set_state(run.load_checkpoint()["agent"])
+    assert agent.episode == 4  # continued from the source's 2 episodes
+    bad = _cfg("q-oselm", 1, sets=[f'train.init_from="{src.path}"', "agent.n_hidden=16"])
+    with pytest.raises(RunError, match="n_hidden"):
+        train(bad, tmp_path / "bad", quiet=True)
+    assert not (tmp_path / "bad").exists()
+    other = _cfg("td", 1, sets=[f'train.init_from="{src.path}"'])
+    with pytest.raises(RunError, match="q-oselm"):
+        train(other, tmp_path / "bad2", quiet=True)
 
 
 def test_evaluate_in_another_scenario(tmp_path, capsys):

@@ -94,6 +94,14 @@ class Agent:
         """Everything needed to continue bit for bit (deep copies)."""
         return copy.deepcopy({k: v for k, v in self.__dict__.items() if k not in self.DERIVED})
 
+    def apply_config(self, cfg: dict) -> None:
+        """Take this configuration's scalar hyper-parameters (after loading another run's
+        learned state, e.g. [train] init_from); the learned arrays stay as they are."""
+        self.cfg = dict(cfg)
+        self.gamma = float(cfg["gamma"])
+        self.kappa = float(cfg["kappa"])
+        self.sarsa = cfg.get("target") == "sarsa"
+
     def set_state(self, state: dict) -> None:
         self.__dict__.update(copy.deepcopy({k: v for k, v in state.items()
                                             if k not in self.DERIVED}))

@@ -60,6 +60,11 @@ class PSOELMAgent(Agent):
         self.swarm_positions = None  # personal bests carried to the next refit
         self.last_fit = {}
 
+    def apply_config(self, cfg: dict) -> None:
+        super().apply_config(cfg)
+        self.alpha = float(cfg["alpha"])
+        self.q_offset = float(cfg["q_offset"])
+
     # -- acting --------------------------------------------------------------------------------
 
     def _h(self, X):

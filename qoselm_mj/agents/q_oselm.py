@@ -242,6 +242,16 @@ class QOSELMAgent(Agent):
         state["_cache"] = {}
         return state
 
+    def apply_config(self, cfg: dict) -> None:
+        super().apply_config(cfg)
+        self.q_offset = float(cfg["q_offset"])
+        self.target_sync = int(cfg["target_sync"])
+        self.refit = bool(cfg["episode_refit"])
+        self.refit_rounds = int(cfg["refit_rounds"])
+        for o in self.outputs:
+            o.alpha = float(cfg["alpha"])
+            o.lam = float(cfg["forgetting"])
+
     def set_state(self, state: dict) -> None:
         super().set_state(state)
         # A copied state holds B and each output's beta as separate arrays with equal
