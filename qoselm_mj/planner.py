@@ -11,7 +11,8 @@ vertex along a line tangent to its polygon, so the graph keeps only tangent segm
 vertices that lie inside another polygon or outside the arena, checks each segment
 against every polygon (Cyrus-Beck clipping), and solves it with scipy's Dijkstra.
 
-The goal is a disc of the scenario's goal radius: the path ends where it first enters it.
+The goal is a disc of the scenario's goal radius: the path ends on its edge, reached from its last
+bend straight toward the centre (the shortest way into a disc from a point that sees it).
 """
 
 from __future__ import annotations
