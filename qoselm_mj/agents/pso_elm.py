@@ -25,8 +25,9 @@ import numpy as np
 from ..elm import (activation_function, hidden_layer, make_pso_elm_objective,
                    output_weights_per_output, pack_weights, unpack_weights)
 from ..pso import ParticleSwarm
-from .base import Agent, eq1_target
+from .base import Agent
 from .features import FeatureMap
+from .memory import TransitionStore
 
 
 class PSOELMAgent(Agent):
@@ -46,17 +47,8 @@ class PSOELMAgent(Agent):
         self.beta = np.zeros((self.L, self.n_actions))
         self.q_offset = float(cfg["q_offset"])
         self.sarsa = cfg["target"] == "sarsa"
-        cap = int(cfg["max_samples"])
-        self.cap = cap
-        self.X = np.zeros((cap, self.d))
-        self.X2 = np.zeros((cap, self.d))
-        self.A = np.zeros(cap, np.int64)
-        self.A2 = np.full(cap, -1, np.int64)
-        self.R = np.zeros(cap)
-        self.T = np.zeros(cap, bool)
-        self.is_val = np.zeros(cap, bool)
-        self.n = 0  # samples stored (<= cap)
-        self.head = 0  # next slot (ring buffer: the oldest samples go first)
+        self.memory = TransitionStore(cfg["max_samples"], self.d)
+        self.is_val = np.zeros(self.memory.capacity, bool)  # held out for the fitness
         self.swarm_positions = None  # personal bests carried to the next refit
         self.last_fit = {}
 
@@ -76,17 +68,14 @@ class PSOELMAgent(Agent):
     # -- experience ----------------------------------------------------------------------------
 
     def learn(self, obs, action, reward, next_obs, terminal, next_action=None) -> None:
-        i = self.head
-        self.X[i] = self.features(obs)
-        self.X2[i] = self.features(next_obs)
-        self.A[i] = action
-        self.A2[i] = -1 if next_action is None else next_action
-        self.R[i] = reward
-        self.T[i] = terminal
+        i = self.memory.add(self.features(obs), action, reward, self.features(next_obs),
+                            terminal, next_action)
         self.is_val[i] = self.rng.random() < self.cfg["validation_fraction"]
-        self.head = (i + 1) % self.cap
-        self.n = min(self.n + 1, self.cap)
         self.steps += 1
+
+    @property
+    def n(self) -> int:
+        return len(self.memory)
 
     def end_episode(self) -> dict:
         stats = self.refit() if self.n else {}
@@ -97,34 +86,30 @@ class PSOELMAgent(Agent):
 
     def targets(self, W, b, beta) -> np.ndarray:
         """Eq. 1 targets (offset removed) for all stored transitions under network (W, b, beta)."""
-        n = self.n
         off = self.q_offset
-        Q = hidden_layer(self.X[:n], W, b, self.S) @ beta + off
-        Q2 = hidden_layer(self.X2[:n], W, b, self.S) @ beta + off
-        a = self.A[:n]
-        q_sa = Q[np.arange(n), a]
-        if self.sarsa:
-            a2 = np.where(self.A2[:n] >= 0, self.A2[:n], Q2.argmax(1))
-            q_next = Q2[np.arange(n), a2]
-        else:
-            q_next = Q2.max(1)
-        return eq1_target(q_sa, self.R[:n], q_next, self.kappa, self.gamma, self.T[:n]) - off
+
+        def q_of(X):
+            return hidden_layer(X, W, b, self.S) @ beta + off
+
+        return self.memory.targets(q_of, self.kappa, self.gamma, self.sarsa) - off
 
     def refit(self) -> dict:
         """Steps 1-7 of sec. 2.6 on the stored experience, then fitted-Q rounds."""
         cfg = self.cfg
-        n = self.n
+        mem = self.memory
+        n = mem.n
+        X = mem.X[:n]
         val = self.is_val[:n]
         if val.all() or not val.any():  # too few samples for a split: use them all for both
             tr = va = np.ones(n, bool)
         else:
             tr, va = ~val, val
-        A = self.A[:n]
+        A = mem.A[:n]
         history = []
         for r in range(int(cfg["pso_rounds"])):
             y = self.targets(self.W, self.b, self.beta)
             objective = make_pso_elm_objective(
-                self.X[:n][tr], y[tr], self.X[:n][va], y[va], self.L, cfg["activation"],
+                X[tr], y[tr], X[va], y[va], self.L, cfg["activation"],
                 self.alpha, outputs_train=A[tr], outputs_val=A[va], n_outputs=self.n_actions)
             bound = float(cfg["weight_bound"])
             swarm = ParticleSwarm(
@@ -140,12 +125,11 @@ class PSOELMAgent(Agent):
             self.W, self.b = W.copy(), b.copy()
             # Step 7: the optimal network, output weights from all the experience.
             self.beta = output_weights_per_output(
-                hidden_layer(self.X[:n], self.W, self.b, self.S), A, y, self.n_actions,
-                self.alpha)
+                hidden_layer(X, self.W, self.b, self.S), A, y, self.n_actions, self.alpha)
             history.append(float(res.best_cost))
         # Fitted Q iteration with the chosen hidden layer: targets from the network just
         # fitted, output weights again (cheap: no swarm).
-        H = hidden_layer(self.X[:n], self.W, self.b, self.S)
+        H = hidden_layer(X, self.W, self.b, self.S)
         for _ in range(int(cfg["fit_rounds"])):
             y = self.targets(self.W, self.b, self.beta)
             self.beta = output_weights_per_output(H, A, y, self.n_actions, self.alpha)

@@ -34,6 +34,7 @@ from ..elm import (NumericalBreakdown, hidden_layer, hidden_vector, init_hidden_
                    oselm_update_one)
 from .base import Agent, eq1_target
 from .features import FeatureMap
+from .memory import TransitionStore
 
 
 class ActionOutput:
@@ -106,16 +107,7 @@ class QOSELMAgent(Agent):
         self.refit = bool(cfg["episode_refit"])
         self.refit_rounds = int(cfg["refit_rounds"])
         self._init_buffer = [] if cfg["init"] == "paper" else None
-        cap = int(cfg["max_samples"])
-        self.cap = cap
-        self.X = np.zeros((cap, d))
-        self.X2 = np.zeros((cap, d))
-        self.A = np.zeros(cap, np.int64)
-        self.A2 = np.full(cap, -1, np.int64)
-        self.R = np.zeros(cap)
-        self.T = np.zeros(cap, bool)
-        self.n = 0
-        self.head = 0
+        self.memory = TransitionStore(cfg["max_samples"], d)
         self._cache = {}
 
     # -- Q values ------------------------------------------------------------------------------
@@ -149,6 +141,9 @@ class QOSELMAgent(Agent):
     def q_values(self, obs) -> np.ndarray:
         return self._q(self._hidden(obs)[1])
 
+    def _q_batch(self, X) -> np.ndarray:
+        return self.hidden(X) @ self.B + self.q_offset
+
     def act(self, obs, greedy: bool = False) -> int:
         if self._init_buffer is not None and not greedy:
             return int(self.rng.integers(self.n_actions))  # Step 1: random initial stage
@@ -170,7 +165,7 @@ class QOSELMAgent(Agent):
     def learn(self, obs, action, reward, next_obs, terminal, next_action=None) -> None:
         x, h = self._hidden(obs)
         x2, h2 = self._hidden(next_obs)
-        self._store(x, action, reward, x2, terminal, next_action)
+        self.memory.add(x, action, reward, x2, terminal, next_action)
         if self._init_buffer is not None:
             self._collect_initial(h, action, reward, terminal)
         else:
@@ -182,13 +177,6 @@ class QOSELMAgent(Agent):
 
     def sync_target(self):
         self.beta_target[...] = self.B
-
-    def _store(self, x, a, r, x2, terminal, a2):
-        i = self.head
-        self.X[i], self.X2[i], self.A[i], self.R[i], self.T[i] = x, x2, a, r, terminal
-        self.A2[i] = -1 if a2 is None else a2
-        self.head = (i + 1) % self.cap
-        self.n = min(self.n + 1, self.cap)
 
     def _collect_initial(self, h, action, reward, terminal):
         """Paper's initialisation phase (Step 1): random actions until every action has
@@ -206,31 +194,18 @@ class QOSELMAgent(Agent):
         self.sync_target()
 
     def end_episode(self) -> dict:
-        if self.refit and self.n and self._init_buffer is None:
+        if self.refit and len(self.memory) and self._init_buffer is None:
             self.refit_from_storage()
         self._cache = {}
         return super().end_episode()
 
-    def targets(self) -> np.ndarray:
-        """Eq. 1 targets (offset removed) for every stored transition, current network."""
-        n, off = self.n, self.q_offset
-        H = self.hidden(self.X[:n])
-        H2 = self.hidden(self.X2[:n])
-        Q = H @ self.B + off
-        Q2 = H2 @ self.B + off
-        q_sa = Q[np.arange(n), self.A[:n]]
-        if self.sarsa:
-            a2 = np.where(self.A2[:n] >= 0, self.A2[:n], Q2.argmax(1))
-            q_next = Q2[np.arange(n), a2]
-        else:
-            q_next = Q2.max(1)
-        return eq1_target(q_sa, self.R[:n], q_next, self.kappa, self.gamma, self.T[:n]) - off, H
-
     def refit_from_storage(self) -> None:
         """Re-initialise every action's OS-ELM (Step 1, eq. 7) on the stored transitions."""
+        mem = self.memory
+        H = self.hidden(mem.X[:mem.n])
+        a = mem.A[:mem.n]
         for _ in range(self.refit_rounds):
-            y, H = self.targets()
-            a = self.A[: self.n]
+            y = mem.targets(self._q_batch, self.kappa, self.gamma, self.sarsa) - self.q_offset
             for k, o in enumerate(self.outputs):
                 m = a == k
                 if m.any():
