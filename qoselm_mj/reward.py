@@ -46,6 +46,12 @@ def movement_threshold(step_length: float, cone_deg: float, dead_band: float) ->
     return max(dead_band, step_length * math.cos(math.radians(cone_deg)))
 
 
+def movement(change: float, step_length: float, cone: float, dead_band: float) -> int:
+    """-1 toward, +1 away, 0 another movement state, for a distance change over one step."""
+    t = movement_threshold(step_length, cone, dead_band)
+    return -1 if change < -t else (1 if change > t else 0)
+
+
 def obstacle_reward(clearance_before: float, clearance_after: float, collided: bool,
                     step_length: float = 0.0, influence: float = DEFAULT_INFLUENCE,
                     dead_band: float = DEFAULT_DEAD_BAND,
@@ -54,24 +60,15 @@ def obstacle_reward(clearance_before: float, clearance_after: float, collided: b
     if collided:
         return R_COLLISION
     change = min(clearance_after, influence) - min(clearance_before, influence)
-    t = movement_threshold(step_length, cone, dead_band)
-    if change < -t:
-        return R_TOWARD_OBSTACLE
-    if change > t:
-        return R_AWAY_FROM_OBSTACLE
-    return 0.0
+    m = movement(change, step_length, cone, dead_band)
+    return {-1: R_TOWARD_OBSTACLE, 0: 0.0, 1: R_AWAY_FROM_OBSTACLE}[m]
 
 
 def goal_reward(distance_before: float, distance_after: float, step_length: float = 0.0,
                 dead_band: float = DEFAULT_DEAD_BAND, cone: float = DEFAULT_GOAL_CONE) -> float:
     """R_goal of the paper's sec. 4.1 table (right)."""
-    change = distance_after - distance_before
-    t = movement_threshold(step_length, cone, dead_band)
-    if change < -t:
-        return R_CLOSER_TO_GOAL
-    if change > t:
-        return R_FARTHER_FROM_GOAL
-    return 0.0
+    m = movement(distance_after - distance_before, step_length, cone, dead_band)
+    return {-1: R_CLOSER_TO_GOAL, 0: 0.0, 1: R_FARTHER_FROM_GOAL}[m]
 
 
 def paper_reward(clearance_before, clearance_after, collided, distance_before,
