@@ -14,17 +14,10 @@ import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl before mujoco is impo
 import mujoco  # noqa: E402
 from qoselm_mj import render as R
 from qoselm_mj.cli import main
-from qoselm_mj.config import resolve
-from qoselm_mj.train import train
+from conftest import make_run
 from qoselm_mj.video import probe
 
 SMALL = "160x128"
-
-
-def make_run(path, episodes=3, seed=0, time_limit=8.0):
-    cfg = resolve("td", None, [f"env.time_limit={time_limit}"], scenario="paper_fig7",
-                  episodes=episodes, seed=seed)
-    return train(cfg, path, quiet=True)
 
 
 @pytest.fixture(scope="module")

@@ -14,19 +14,12 @@ import pytest
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl before mujoco is imported)
 from qoselm_mj.cli import main
-from qoselm_mj.config import resolve
+from conftest import make_run
 from qoselm_mj.report import write_report
-from qoselm_mj.train import train
 from qoselm_mj.video import probe
 
 CHROMIUM = "/usr/bin/chromium"
 SIZE = (320, 240)
-
-
-def make_run(path, episodes=3, seed=0, time_limit=8.0):
-    cfg = resolve("td", None, [f"env.time_limit={time_limit}"], scenario="paper_fig7",
-                  episodes=episodes, seed=seed)
-    return train(cfg, path, quiet=True)
 
 
 @pytest.fixture(scope="module")
