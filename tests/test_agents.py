@@ -182,3 +182,35 @@ def test_agent_state_round_trip_continues_identically():
         a.end_episode()
         b.end_episode()
         assert np.array_equal(a.q_values(obs[0]), b.q_values(obs[0]))
+
+
+def _plain(tree):
+    """True if tree holds only dicts, lists, numpy arrays (not object arrays) and scalars."""
+    if isinstance(tree, dict):
+        return all(isinstance(k, str) and _plain(v) for k, v in tree.items())
+    if isinstance(tree, list):
+        return all(_plain(v) for v in tree)
+    if isinstance(tree, np.ndarray):
+        return tree.dtype.kind in "biuf"
+    return tree is None or isinstance(tree, (bool, int, float, str))
+
+
+def test_agent_state_is_a_plain_tree_and_a_foreign_one_is_refused():
+    states = {}
+    for algo in ("td", "q-oselm", "pso-elm"):
+        extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if algo == "pso-elm" else {}
+        a = _agent(algo, **extra)
+        rng = np.random.default_rng(0)
+        obs = [_obs(rng.uniform(0, 1, 16)) for _ in range(6)]
+        for o, o2 in zip(obs, obs[1:]):
+            a.learn(o, a.act(o), 0.5, o2, False)
+        a.end_episode()
+        states[algo] = a.get_state()
+        assert _plain(states[algo]), algo
+    with pytest.raises(ValueError, match="td"):
+        _agent("q-oselm").set_state(states["td"])
+    with pytest.raises(ValueError, match="shape"):
+        _agent("q-oselm", n_hidden=8).set_state(states["q-oselm"])
+    bad = dict(states["q-oselm"], memory=dict(states["q-oselm"]["memory"], n=10**9))
+    with pytest.raises(ValueError, match="memory"):
+        _agent("q-oselm").set_state(bad)

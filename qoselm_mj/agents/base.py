@@ -86,13 +86,41 @@ class Agent:
         self.episode += 1
         return {}
 
-    # Built from the configuration, not learned: never part of a checkpoint, so a
-    # checkpoint holds only learned and random state and survives changes to these helpers.
-    DERIVED = ("cfg", "actions", "features", "disc")
+    # -- state ------------------------------------------------------------------------------
+    #
+    # A state is a plain tree: nested dicts of numpy arrays, Python scalars (int, float, bool),
+    # strings, None and lists of those -- nothing that needs code to rebuild, so a checkpoint
+    # can be stored without pickle.  Things built from the configuration (feature map, action
+    # set, discretiser) are never part of it.
 
     def get_state(self) -> dict:
-        """Everything needed to continue bit for bit (deep copies)."""
-        return copy.deepcopy({k: v for k, v in self.__dict__.items() if k not in self.DERIVED})
+        """Everything learned or random, as a plain tree of copies (continues bit for bit)."""
+        return {"algo": self.algo, "episode": int(self.episode), "steps": int(self.steps),
+                "rng": rng_state(self.rng), **self._learned_state()}
+
+    def set_state(self, state: dict) -> None:
+        """Restore get_state() output; raises ValueError if it does not fit this agent."""
+        if not isinstance(state, dict):
+            raise ValueError(f"agent: expected a table, got {type(state).__name__}")
+        if state.get("algo") != self.algo:
+            raise ValueError(f"agent: the state is of a {state.get('algo')!r} agent, "
+                             f"this is {self.algo!r}")
+        template = self.get_state()
+        for k in self.VARIABLE:  # entries whose length varies: the agent checks them
+            template[k] = None
+        check_state(template, state)
+        self.episode = int(state["episode"])
+        self.steps = int(state["steps"])
+        self.rng = make_rng(state["rng"])
+        self._set_learned_state(state)
+
+    VARIABLE: tuple = ()  # state entries of varying length (None or an array)
+
+    def _learned_state(self) -> dict:
+        raise NotImplementedError
+
+    def _set_learned_state(self, state: dict) -> None:
+        raise NotImplementedError
 
     def apply_config(self, cfg: dict) -> None:
         """Take this configuration's scalar hyper-parameters (after loading another run's
@@ -102,6 +130,72 @@ class Agent:
         self.kappa = float(cfg["kappa"])
         self.sarsa = cfg.get("target") == "sarsa"
 
-    def set_state(self, state: dict) -> None:
-        self.__dict__.update(copy.deepcopy({k: v for k, v in state.items()
-                                            if k not in self.DERIVED}))
+
+def rng_state(rng: np.random.Generator) -> dict:
+    """A numpy Generator's state as a plain (JSON-able) tree."""
+    return copy.deepcopy(rng.bit_generator.state)
+
+
+def make_rng(state: dict) -> np.random.Generator:
+    """The Generator whose state is `state` (from rng_state); only numpy's bit generators."""
+    name = state.get("bit_generator") if isinstance(state, dict) else None
+    if name not in ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64"):
+        raise ValueError(f"unknown random generator state {name!r}")
+    bg = getattr(np.random, name)()
+    try:
+        bg.state = state
+    except (TypeError, ValueError, KeyError) as e:
+        raise ValueError(f"bad random generator state: {e}") from None
+    return np.random.Generator(bg)
+
+
+def check_state(template, state, where: str = "agent") -> None:
+    """Raise ValueError unless `state` has the keys, types and array shapes of `template`.
+
+    Arrays must match in dtype kind and shape.  Where the template holds None (something
+    not there yet, e.g. a swarm before its first search) the state may hold None or an
+    array; the agent checks that array itself.
+    """
+    if isinstance(template, dict):
+        if not isinstance(state, dict):
+            raise ValueError(f"{where}: expected a table, got {type(state).__name__}")
+        missing = [str(k) for k in template if k not in state]
+        extra = [str(k) for k in state if k not in template]
+        if missing or extra:
+            parts = ([f"missing {', '.join(missing)}"] if missing else []) + \
+                    ([f"unexpected {', '.join(extra)}"] if extra else [])
+            raise ValueError(f"{where}: {'; '.join(parts)}")
+        for k, v in template.items():
+            check_state(v, state[k], f"{where}.{k}")
+    elif isinstance(template, np.ndarray):
+        if not isinstance(state, np.ndarray):
+            raise ValueError(f"{where}: expected an array, got {type(state).__name__}")
+        if state.dtype.kind != template.dtype.kind or state.shape != template.shape:
+            raise ValueError(f"{where}: expected a {template.dtype} array of shape "
+                             f"{template.shape}, got {state.dtype} {state.shape}")
+    elif template is None:
+        if state is not None and not isinstance(state, np.ndarray):
+            raise ValueError(f"{where}: expected nothing or an array, got {type(state).__name__}")
+    elif isinstance(template, list):
+        if not isinstance(state, list):
+            raise ValueError(f"{where}: expected a list, got {type(state).__name__}")
+    elif isinstance(template, bool):
+        if not isinstance(state, (bool, np.bool_)):
+            raise ValueError(f"{where}: expected true or false, got {state!r}")
+    elif isinstance(template, (int, float)):
+        if isinstance(state, bool) or not isinstance(state, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{where}: expected a number, got {state!r}")
+    elif isinstance(template, str):
+        if not isinstance(state, str):
+            raise ValueError(f"{where}: expected a string, got {state!r}")
+        if where.endswith(".algo") and state != template:
+            raise ValueError(f"{where}: the state is of a {state!r} agent, this is {template!r}")
+
+
+def check_rows(value, trailing, where: str, kind: str = "f") -> None:
+    """For a None-in-template entry: None, or an array of shape (k, *trailing)."""
+    if value is None:
+        return
+    if value.dtype.kind != kind or value.ndim != 1 + len(trailing) or value.shape[1:] != tuple(trailing):
+        raise ValueError(f"{where}: expected an array of shape (k, {', '.join(map(str, trailing))}), "
+                         f"got {value.dtype} {value.shape}")

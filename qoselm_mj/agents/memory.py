@@ -38,6 +38,22 @@ class TransitionStore:
         self.n = min(self.n + 1, self.capacity)
         return i
 
+    _ARRAYS = ("X", "X2", "A", "A2", "R", "T")
+
+    def get_state(self) -> dict:
+        return {**{k: getattr(self, k).copy() for k in self._ARRAYS},
+                "n": int(self.n), "head": int(self.head)}
+
+    def set_state(self, state: dict) -> None:
+        """Restore get_state() output (shapes were checked against this store's)."""
+        n, head = int(state["n"]), int(state["head"])
+        if not (0 <= n <= self.capacity and 0 <= head < self.capacity):
+            raise ValueError(f"agent.memory: {n} transitions at slot {head} do not fit "
+                             f"a store of {self.capacity}")
+        for k in self._ARRAYS:
+            getattr(self, k)[...] = state[k]
+        self.n, self.head = n, head
+
     def targets(self, q_of, kappa: float, gamma: float, sarsa: bool) -> np.ndarray:
         """Eq. 1 for every stored transition: Q(s,a) + kappa [R + gamma Q(s', a') - Q(s,a)].
 

@@ -135,3 +135,28 @@ class PSOELMAgent(Agent):
             self.beta = output_weights_per_output(H, A, y, self.n_actions, self.alpha)
         self.last_fit = {"fitness": history, "samples": n}
         return self.last_fit
+
+    VARIABLE = ("swarm_positions",)
+
+    def _learned_state(self) -> dict:
+        fit = self.last_fit
+        return {"W": self.W.copy(), "b": self.b.copy(), "beta": self.beta.copy(),
+                "memory": self.memory.get_state(), "is_val": self.is_val.copy(),
+                "swarm_positions": None if self.swarm_positions is None
+                else self.swarm_positions.copy(),
+                "last_fitness": [float(f) for f in fit.get("fitness", [])],
+                "last_samples": int(fit.get("samples", 0))}
+
+    def _set_learned_state(self, state: dict) -> None:
+        from .base import check_rows
+
+        self.W[...] = state["W"]
+        self.b[...] = state["b"]
+        self.beta[...] = state["beta"]
+        self.memory.set_state(state["memory"])
+        self.is_val[...] = state["is_val"]
+        sp = state["swarm_positions"]
+        check_rows(sp, (self.d * self.L + self.L,), "agent.swarm_positions")
+        self.swarm_positions = None if sp is None else sp.astype(np.float64, copy=True)
+        self.last_fit = ({"fitness": [float(f) for f in state["last_fitness"]],
+                          "samples": int(state["last_samples"])} if state["last_fitness"] else {})

@@ -212,10 +212,44 @@ class QOSELMAgent(Agent):
                     o.initialize(H[m], y[m])
         self.sync_target()
 
-    def get_state(self) -> dict:
-        state = super().get_state()
-        state["_cache"] = {}
-        return state
+    VARIABLE = ("init_h", "init_a", "init_y")
+
+    def _learned_state(self) -> dict:
+        buf = self._init_buffer
+        L = self.n_hidden
+        return {
+            "W": self.W.copy(), "b": self.b.copy(), "B": np.array(self.B),
+            "P": np.stack([o.P for o in self.outputs]),
+            "P_scale": np.array([o.scale for o in self.outputs]),
+            "beta_target": self.beta_target.copy(),
+            "memory": self.memory.get_state(),
+            "init_h": None if buf is None else np.array([s[0] for s in buf]).reshape(-1, L),
+            "init_a": None if buf is None else np.array([s[1] for s in buf], np.int64),
+            "init_y": None if buf is None else np.array([s[2] for s in buf], np.float64),
+        }
+
+    def _set_learned_state(self, state: dict) -> None:
+        from .base import check_rows
+
+        self.W[...] = state["W"]
+        self.b[...] = state["b"]
+        self.B[...] = state["B"]
+        for k, o in enumerate(self.outputs):
+            o.P[...] = state["P"][k]
+            o.scale = float(state["P_scale"][k])
+        self.beta_target[...] = state["beta_target"]
+        self.memory.set_state(state["memory"])
+        h, a, y = state["init_h"], state["init_a"], state["init_y"]
+        if h is None:
+            self._init_buffer = None
+        else:
+            check_rows(h, (self.n_hidden,), "agent.init_h")
+            a = np.asarray(a, np.int64).reshape(-1)
+            y = np.asarray(y, np.float64).reshape(-1)
+            if len(a) != len(h) or len(y) != len(h):
+                raise ValueError("agent.init_h/init_a/init_y: lengths differ")
+            self._init_buffer = [(hh.copy(), int(aa), float(yy)) for hh, aa, yy in zip(h, a, y)]
+        self._cache = {}
 
     def apply_config(self, cfg: dict) -> None:
         super().apply_config(cfg)
@@ -226,14 +260,6 @@ class QOSELMAgent(Agent):
         for o in self.outputs:
             o.alpha = float(cfg["alpha"])
             o.lam = float(cfg["forgetting"])
-
-    def set_state(self, state: dict) -> None:
-        super().set_state(state)
-        # A copied state holds B and each output's beta as separate arrays with equal
-        # values: make the betas views of B's columns again.
-        for k, o in enumerate(self.outputs):
-            self.B[:, k] = o.beta
-            o.beta = self.B[:, k]
 
 
 __all__ = ["ActionOutput", "QOSELMAgent"]

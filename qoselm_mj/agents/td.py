@@ -33,3 +33,9 @@ class TDAgent(Agent):
         self.q[s, action] = eq1_target(self.q[s, action], reward, q_next, self.kappa,
                                        self.gamma, terminal)
         self.steps += 1
+
+    def _learned_state(self) -> dict:
+        return {"q": self.q.copy()}
+
+    def _set_learned_state(self, state: dict) -> None:
+        self.q = state["q"].astype(np.float64, copy=True)
