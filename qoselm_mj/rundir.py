@@ -31,7 +31,8 @@ from .fileio import atomic_path, write_text
 METRIC_FIELDS = (
     "episode", "steps", "return", "success", "collision", "timeout", "path_length",
     "shortest_length", "path_error", "greedy_steps", "greedy_return", "greedy_success",
-    "greedy_collision", "greedy_path_length", "greedy_path_error", "epsilon", "wall_s",
+    "greedy_collision", "greedy_path_length", "greedy_path_error", "epsilon", "td_error",
+    "wall_s",
 )
 CHECKPOINT_VERSION = 1
 

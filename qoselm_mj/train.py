@@ -275,10 +275,11 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
                 shortest = scenario.shortest.length
                 eps = agent.epsilon
                 train_ro = run_episode(env, agent, learn=True, greedy=False)
-                agent.end_episode()
+                stats = agent.end_episode()
                 greedy_ro = (run_episode(env, agent, learn=False, greedy=True)
                              if tcfg["greedy_eval"] else None)
-                row = {"episode": episode + 1, "shortest_length": shortest, "epsilon": eps}
+                row = {"episode": episode + 1, "shortest_length": shortest, "epsilon": eps,
+                       "td_error": stats.get("td_error")}
                 row.update(episode_metrics(train_ro, shortest))
                 if greedy_ro is not None:
                     row.update(episode_metrics(greedy_ro, shortest, "greedy_"))

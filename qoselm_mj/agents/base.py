@@ -60,6 +60,8 @@ class Agent:
         self.rng = np.random.default_rng(seed)
         self.episode = 0  # training episodes finished
         self.steps = 0  # training transitions learned
+        self._td_abs = 0.0  # sum of |TD error| (eq. 1's bracket) over this episode's updates
+        self._td_n = 0
 
     # -- to be provided by learners --------------------------------------------------------
 
@@ -82,9 +84,18 @@ class Agent:
             return int(self.rng.integers(self.n_actions))
         return greedy_index(self.q_values(obs))
 
+    def record_td_error(self, delta) -> None:
+        """Add TD errors R + gamma Q(s', a') - Q(s, a) (scalar or array) to this episode's."""
+        d = np.abs(np.asarray(delta, dtype=np.float64))
+        self._td_abs += float(d.sum())
+        self._td_n += int(d.size)
+
     def end_episode(self) -> dict:
+        """Close a training episode; returns its statistics (mean |TD error| at least)."""
         self.episode += 1
-        return {}
+        td = self._td_abs / self._td_n if self._td_n else None
+        self._td_abs, self._td_n = 0.0, 0
+        return {"td_error": td}
 
     # -- state ------------------------------------------------------------------------------
     #
@@ -96,7 +107,8 @@ class Agent:
     def get_state(self) -> dict:
         """Everything learned or random, as a plain tree of copies (continues bit for bit)."""
         return {"algo": self.algo, "episode": int(self.episode), "steps": int(self.steps),
-                "rng": rng_state(self.rng), **self._learned_state()}
+                "rng": rng_state(self.rng), "td_abs": float(self._td_abs),
+                "td_n": int(self._td_n), **self._learned_state()}
 
     def set_state(self, state: dict) -> None:
         """Restore get_state() output; raises ValueError if it does not fit this agent."""
@@ -112,6 +124,7 @@ class Agent:
         self.episode = int(state["episode"])
         self.steps = int(state["steps"])
         self.rng = make_rng(state["rng"])
+        self._td_abs, self._td_n = float(state["td_abs"]), int(state["td_n"])
         self._set_learned_state(state)
 
     VARIABLE: tuple = ()  # state entries of varying length (None or an array)

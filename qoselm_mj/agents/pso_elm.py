@@ -51,6 +51,7 @@ class PSOELMAgent(Agent):
         self.is_val = np.zeros(self.memory.capacity, bool)  # held out for the fitness
         self.swarm_positions = None  # personal bests carried to the next refit
         self.last_fit = {}
+        self._steps_at_refit = 0
 
     def apply_config(self, cfg: dict) -> None:
         super().apply_config(cfg)
@@ -78,9 +79,24 @@ class PSOELMAgent(Agent):
         return len(self.memory)
 
     def end_episode(self) -> dict:
+        if self.n:
+            self.record_td_error(self._episode_td_errors())
         stats = self.refit() if self.n else {}
-        self.episode += 1
-        return stats
+        return {**stats, **super().end_episode()}
+
+    def _episode_td_errors(self) -> np.ndarray:
+        """TD errors of this episode's transitions under the network that chose them."""
+        mem = self.memory
+        k = min(self.steps - self._steps_at_refit, mem.n)
+        self._steps_at_refit = self.steps
+        idx = (mem.head - 1 - np.arange(k)) % mem.capacity
+        Q = self._h(mem.X[idx]) @ self.beta + self.q_offset
+        Q2 = self._h(mem.X2[idx]) @ self.beta + self.q_offset
+        rows = np.arange(k)
+        a2 = mem.A2[idx]
+        q_next = Q2.max(1) if not self.sarsa else Q2[rows, np.where(a2 >= 0, a2, Q2.argmax(1))]
+        q_next = np.where(mem.T[idx], 0.0, q_next)
+        return mem.R[idx] + self.gamma * q_next - Q[rows, mem.A[idx]]
 
     # -- refit (sec. 2.6) -------------------------------------------------------------------------
 
@@ -145,7 +161,8 @@ class PSOELMAgent(Agent):
                 "swarm_positions": None if self.swarm_positions is None
                 else self.swarm_positions.copy(),
                 "last_fitness": [float(f) for f in fit.get("fitness", [])],
-                "last_samples": int(fit.get("samples", 0))}
+                "last_samples": int(fit.get("samples", 0)),
+                "steps_at_refit": int(self._steps_at_refit)}
 
     def _set_learned_state(self, state: dict) -> None:
         from .base import check_rows
@@ -158,5 +175,6 @@ class PSOELMAgent(Agent):
         sp = state["swarm_positions"]
         check_rows(sp, (self.d * self.L + self.L,), "agent.swarm_positions")
         self.swarm_positions = None if sp is None else sp.astype(np.float64, copy=True)
+        self._steps_at_refit = int(state["steps_at_refit"])
         self.last_fit = ({"fitness": [float(f) for f in state["last_fitness"]],
                           "samples": int(state["last_samples"])} if state["last_fitness"] else {})

@@ -30,8 +30,9 @@ class TDAgent(Agent):
         s, s2 = self.disc(obs), self.disc(next_obs)
         row = self.q[s2]
         q_next = row[next_action] if (self.sarsa and next_action is not None) else row.max()
-        self.q[s, action] = eq1_target(self.q[s, action], reward, q_next, self.kappa,
-                                       self.gamma, terminal)
+        q_sa = self.q[s, action]
+        self.record_td_error(reward + (0.0 if terminal else self.gamma * q_next) - q_sa)
+        self.q[s, action] = eq1_target(q_sa, reward, q_next, self.kappa, self.gamma, terminal)
         self.steps += 1
 
     def _learned_state(self) -> dict:
