@@ -117,8 +117,11 @@ __all__ = [
     "pack_weights",
     "unpack_weights",
     "make_pso_elm_objective",
+    "pso_elm_fitness",
+    "gram_factor",
     "output_weights_per_output",
     "ELMRegressor",
+    "OSELMCore",
     "OSELMRegressor",
 ]
 
@@ -337,50 +340,112 @@ def output_weights_per_output(H, outputs, T, n_outputs, alpha):
     return beta
 
 
-def make_pso_elm_objective(
-    X_train, T_train, X_val, T_val, n_hidden, activation="sigmoid", alpha=1e-6, beta_penalty=0.0,
-    outputs_train=None, outputs_val=None, n_outputs=None,
-):
-    """PSO-ELM fitness (sec. 2.6 Step 3) as a swarm objective.
+def _output_groups(T, outputs, n_outputs):
+    """Rows sorted by output column and the (start, stop) of each column's block.
 
-    Returns ``objective(positions) -> costs`` mapping an (n_particles, d*L + L) array
-    of packed ``(W, b)`` to the validation RMSE of the ridge ELM fitted on the
-    training split, plus ``beta_penalty * mean(beta**2)``.  Particles are evaluated
-    in a loop (stacking them into one batched array was slower in NOTES.md).
-
-    With ``outputs_train``/``outputs_val`` (the output column of each 1-D target, e.g.
-    the action taken) each column is fitted on its own samples
-    (:func:`output_weights_per_output`) and scored on the validation samples of that
-    column.
+    Multi-output targets (``outputs`` None) are one block of all rows, (N, m); per-output
+    targets are 1-D with ``outputs[i]`` naming the column of row i (Q-learning: the action).
     """
-    X_train = np.ascontiguousarray(X_train, dtype=np.float64)
-    X_val = np.ascontiguousarray(X_val, dtype=np.float64)
-    T_train = np.asarray(T_train, dtype=np.float64)
-    T_val = np.asarray(T_val, dtype=np.float64)
-    n_features = X_train.shape[1]
-    per_output = outputs_train is not None
-    S = "rbf" if activation == "rbf" else activation_function(activation)
-    bp = float(beta_penalty)
+    T = np.asarray(T, dtype=np.float64)
+    if outputs is None:
+        T2 = T.reshape(len(T), -1)
+        return np.arange(len(T)), T2, [(0, len(T))]
+    outputs = np.asarray(outputs)
+    order = np.argsort(outputs, kind="stable")
+    counts = np.bincount(outputs, minlength=int(n_outputs))
+    edges = np.concatenate([[0], np.cumsum(counts)])
+    return order, T[order].reshape(-1, 1), [(int(edges[k]), int(edges[k + 1]))
+                                           for k in range(int(n_outputs))]
 
-    def fit_predict(W, b):
-        if not per_output:
-            return ridge_fit_predict(X_train, T_train, X_val, W, b, alpha, S)
-        beta = output_weights_per_output(hidden_layer(X_train, W, b, S), outputs_train,
-                                         T_train, n_outputs, alpha)
-        Hv = hidden_layer(X_val, W, b, S)
-        return beta, np.einsum("ij,ji->i", Hv, beta[:, outputs_val])
 
+def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid", outputs=None,
+                    n_outputs=None, X_val=None, T_val=None, outputs_val=None, block=16,
+                    dtype=np.float32):
+    """PSO-ELM fitness of a whole swarm (sec. 2.6 Step 3), all particles batched.
+
+    A particle codes ``(W, b)`` (:func:`pack_weights`); its ELM takes the ridge output
+    weights of eq. 6 on ``(X, T)`` -- with ``outputs`` each output column fitted on its
+    own rows (:func:`output_weights_per_output`).  The fitness is the RMSE of "the output
+    matrix of the training samples" (Step 3) against T, or with ``X_val`` the RMSE on the
+    validation samples.  Hidden matrices of ``block`` particles at a time are stacked
+    (block, N, L), their Gram matrices formed and solved in batched LAPACK calls; the
+    training error comes from the normal equations, ``||T - H beta||^2 = T'T - beta'H'T
+    - alpha ||beta||^2``, without forming the predictions.  The hidden matrices and their
+    Gram products are computed in ``dtype`` (float32 by default: 4x faster, and the
+    fitness only ranks particles -- its relative error is about 1e-5), the solves and sums in
+    float64.  Returns (n_particles,) costs; a non-finite cost becomes inf.
+    """
+    positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+    X = np.asarray(X, dtype=np.float64)
+    n_p = len(positions)
+    d, L = X.shape[1], int(n_hidden)
+    if positions.shape[1] != d * L + L:
+        raise ValueError(f"particles must have {d * L + L} values, got {positions.shape[1]}")
+    S = activation if callable(activation) else activation_function(activation)
+    alpha = float(alpha)
+    order, Ts, groups = _output_groups(T, outputs, n_outputs)
+    Xs = X[order].astype(dtype)
+    validate = X_val is not None
+    if validate:
+        vorder, Tv, vgroups = _output_groups(T_val, outputs_val, n_outputs)
+        Xv = np.asarray(X_val, dtype=np.float64)[vorder].astype(dtype)
+        n_values = Tv.size
+    else:
+        n_values = Ts.size
+    costs = np.full(n_p, np.inf)
+    if n_values == 0:
+        return np.zeros(n_p)
+    diag = np.arange(L)
+    for lo in range(0, n_p, int(block)):
+        P = positions[lo:lo + int(block)]
+        W = P[:, :d * L].reshape(-1, d, L).astype(dtype)
+        b = P[:, d * L:].astype(dtype)
+        H = np.matmul(Xs, W)  # (p, N, L): eq. 4-5 for every particle
+        H += b[:, None, :]
+        S(H, H)
+        if validate:
+            Hv = np.matmul(Xv, W)
+            Hv += b[:, None, :]
+            S(Hv, Hv)
+        sse = np.zeros(len(P))
+        for g, (a, z) in enumerate(groups):
+            if z <= a:
+                continue
+            Hg = H[:, a:z, :]
+            Tg = Ts[a:z]
+            HgT = Hg.transpose(0, 2, 1)
+            G = np.matmul(HgT, Hg).astype(np.float64)  # (p, L, L)
+            G[:, diag, diag] += alpha
+            C = np.matmul(HgT, Tg.astype(dtype)).astype(np.float64)  # (p, L, m)
+            try:
+                beta = np.linalg.solve(G, C)  # eq. 6 with the ridge term, batched
+            except np.linalg.LinAlgError:  # singular (alpha = 0): the pseudo-inverse
+                beta = np.stack([output_weights_pinv(h.astype(np.float64), Tg) for h in Hg])
+            if validate:
+                va, vz = vgroups[g]
+                if vz > va:
+                    r = Tv[va:vz] - np.matmul(Hv[:, va:vz, :].astype(np.float64), beta)
+                    sse += np.einsum("pij,pij->p", r, r)
+            else:
+                sse += (float(np.sum(Tg * Tg)) - np.einsum("plm,plm->p", beta, C)
+                        - alpha * np.einsum("plm,plm->p", beta, beta))
+        with np.errstate(invalid="ignore"):
+            c = np.sqrt(np.maximum(sse, 0.0) / n_values)
+        costs[lo:lo + len(P)] = np.where(np.isfinite(c), c, np.inf)
+    return costs
+
+
+def make_pso_elm_objective(X_train, T_train, X_val, T_val, n_hidden, activation="sigmoid",
+                           alpha=1e-6, outputs_train=None, outputs_val=None, n_outputs=None,
+                           dtype=np.float32):
+    """PSO-ELM fitness (sec. 2.6 Step 3) as a swarm objective ``objective(positions) -> costs``.
+
+    ``X_val = None``: the training-sample RMSE (the paper's Step 3); otherwise the
+    validation RMSE.  See :func:`pso_elm_fitness`.
+    """
     def objective(positions):
-        positions = np.asarray(positions, dtype=np.float64)
-        costs = np.empty(len(positions))
-        for i, theta in enumerate(positions):
-            W, b = unpack_weights(theta, n_features, n_hidden)
-            beta, pred = fit_predict(W, b)
-            cost = math.sqrt(float(np.mean((pred - T_val) ** 2))) if len(T_val) else 0.0
-            if bp:
-                cost += bp * float(np.mean(beta * beta))
-            costs[i] = cost if math.isfinite(cost) else np.inf
-        return costs
+        return pso_elm_fitness(positions, X_train, T_train, n_hidden, alpha, activation,
+                               outputs_train, n_outputs, X_val, T_val, outputs_val, dtype=dtype)
 
     return objective
 
@@ -405,24 +470,31 @@ def oselm_prior_state(n_hidden, n_outputs, alpha):
     return P, beta
 
 
-def oselm_initial_state(H0, T0, alpha=0.0):
-    """Initialisation phase, Step 1.2, eq. 7 and 12.
-
-    ``P0 = (H0'H0 + alpha I)^-1`` (the paper's ``Y_0``; ``alpha=0`` is the paper
-    exactly and needs rank(H0) = L, hence N0 >= L) and ``beta0 = P0 H0'T0``.
-    Computed through one Cholesky factorisation.  ``T0`` is 2-D (N0, m).
-    """
+def gram_factor(H0, alpha=0.0):
+    """Cholesky factor of ``H0'H0 + alpha I``, the inverse of the paper's ``Y_0`` (eq. 12)."""
     N0, L = H0.shape
     A = H0.T @ H0
     A.flat[:: L + 1] += float(alpha)
     try:
-        cf = scipy.linalg.cho_factor(A, lower=False, overwrite_a=True, check_finite=False)
+        return scipy.linalg.cho_factor(A, lower=False, overwrite_a=True, check_finite=False)
     except np.linalg.LinAlgError:
         raise np.linalg.LinAlgError(
             f"H0'H0 + alpha I is not positive definite (N0={N0}, L={L}, alpha={alpha}); "
             "the paper's start needs N0 >= L linearly independent hidden rows, "
             "or use alpha > 0 / init='ridge'"
         ) from None
+
+
+def oselm_initial_state(H0, T0, alpha=0.0, factor=None):
+    """Initialisation phase, Step 1.2, eq. 7 and 12.
+
+    ``P0 = (H0'H0 + alpha I)^-1`` (the paper's ``Y_0``; ``alpha=0`` is the paper
+    exactly and needs rank(H0) = L, hence N0 >= L) and ``beta0 = P0 H0'T0``.
+    Computed through one Cholesky factorisation (:func:`gram_factor`, or ``factor``
+    when the same H0 is refitted to new targets).  ``T0`` is 2-D (N0, m).
+    """
+    L = H0.shape[1]
+    cf = gram_factor(H0, alpha) if factor is None else factor
     P0 = np.asfortranarray(scipy.linalg.cho_solve(cf, np.eye(L), check_finite=False))
     P0 = np.asfortranarray(0.5 * (P0 + P0.T))
     beta0 = np.asfortranarray(scipy.linalg.cho_solve(cf, H0.T @ T0, check_finite=False))
@@ -715,6 +787,238 @@ class ELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstimato
 
 
 
+class OSELMCore:
+    """The sequential phase of OS-ELM (sec. 2.4) on hidden vectors, with its guards.
+
+    The one implementation of every OS-ELM step; :class:`OSELMRegressor` and the
+    Q-learning agents (:mod:`qoselm_mj.agents.q_oselm`) both run on it:
+
+    * :meth:`reset`        -- the ridge start ``P0 = I/alpha, beta0 = 0`` (:func:`oselm_prior_state`)
+    * :meth:`initialize`   -- Step 1, eq. 7 and 12 on a batch (:func:`oselm_initial_state`)
+    * :meth:`update_one`   -- Step 3, eq. 16 and 20 for one sample, in place (:func:`oselm_update_one`)
+    * :meth:`update_chunk` -- Step 3 for a chunk (:func:`oselm_update_chunk`)
+    * forgetting (``forgetting < 1``: P <- P/lambda before each sample) limited by a trace
+      cap, a periodic check every ``check_every`` updates, and :meth:`repair`.
+
+    Storage: ``P`` (the paper's Y_k) is Fortran-ordered and only its upper triangle is read
+    and written; the true matrix is ``scale * P`` (forgetting acts on the scalar in O(1)).
+    ``beta`` is (L, m), Fortran-ordered; pass ``beta=`` a Fortran-contiguous (L, m) view to
+    keep the output weights inside a larger matrix (the agents keep all actions' columns in
+    one matrix, so all Q values are one product).  P and beta are only ever updated in place.
+
+    The trace cap is ``max_trace`` or, by default, the trace of the prior (L / alpha, or of
+    P0 when alpha = 0).  Checks: a non-finite P is reset to the prior, a non-finite beta to
+    0, a P whose Cholesky factorisation fails is repaired by flooring its eigenvalues; each
+    event warns (RuntimeWarning) and counts in ``n_repairs``.
+    """
+
+    def __init__(self, n_hidden, n_outputs=1, alpha=1e-3, forgetting=1.0, max_trace=None,
+                 check_every=2000, beta=None):
+        L = self.n_hidden = int(n_hidden)
+        self.n_outputs = int(n_outputs)
+        self.alpha = float(alpha)
+        self.forgetting = float(forgetting)
+        self.max_trace = None if max_trace is None else float(max_trace)
+        self.check_every = int(check_every)
+        self.P = np.zeros((L, L), order="F")
+        if beta is None:
+            beta = np.zeros((L, self.n_outputs), order="F")
+        elif beta.shape != (L, self.n_outputs) or not beta.flags.f_contiguous \
+                or beta.dtype != np.float64:
+            raise ValueError(f"beta storage must be a Fortran-contiguous float64 array of "
+                             f"shape {(L, self.n_outputs)}")
+        self.beta = beta
+        self._make_buffers()
+        self._set_prior_scale(1.0 / self.alpha if self.alpha > 0 else 1.0)
+        self._restart_counters()
+
+    # -- buffers ------------------------------------------------------------------------
+
+    def _make_buffers(self):
+        L = self.n_hidden
+        self._g = np.empty(L)
+        self._ones = np.ones(L)
+        self._Pflat = self.P.reshape(-1, order="F")  # a view: diagonal = [:: L + 1]
+        self._cols = tuple(self.beta[:, j] for j in range(self.n_outputs))  # views
+
+    _BUFFERS = ("_g", "_ones", "_Pflat", "_cols")
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k not in self._BUFFERS}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._make_buffers()
+
+    def _set_prior_scale(self, p_prior):
+        self.p_prior = float(p_prior)
+        self.trace_cap = self.max_trace if self.max_trace is not None else self.p_prior * self.n_hidden
+
+    def _restart_counters(self):
+        self.scale = 1.0
+        self.n_updates = 0
+        self.n_repairs = 0
+        self.next_check = self.check_every if self.check_every else -1
+
+    # -- Step 1 ---------------------------------------------------------------------------
+
+    def reset(self):
+        """The ridge start ``P0 = I/alpha``, ``beta0 = 0`` (needs alpha > 0)."""
+        P0, beta0 = oselm_prior_state(self.n_hidden, self.n_outputs, self.alpha)
+        self.P[...] = P0
+        self.beta[...] = beta0
+        self._set_prior_scale(1.0 / self.alpha)
+        self._restart_counters()
+        return self
+
+    def initialize(self, H0, T0, factor=None):
+        """Step 1 (eq. 7, with the ridge term): ``P0 = (H0'H0 + alpha I)^-1``, ``beta0 = P0 H0'T0``.
+
+        ``factor``: :func:`gram_factor` of H0, when the same rows are refitted repeatedly."""
+        T0 = np.asarray(T0, dtype=np.float64).reshape(len(H0), self.n_outputs)
+        P0, beta0 = oselm_initial_state(H0, T0, self.alpha, factor)
+        self.P[...] = P0
+        self.beta[...] = beta0
+        if self.alpha <= 0:
+            self._set_prior_scale(float(np.trace(P0)) / self.n_hidden)
+        self._restart_counters()
+        return self
+
+    # -- Step 3 ---------------------------------------------------------------------------
+
+    def update_one(self, h, t, column=None):
+        """Eq. 16 and 20 for one hidden vector ``h`` (L,): all outputs move towards ``t``
+        (m,), or with ``column=j`` only output j towards the scalar ``t``.  Returns the
+        prior error ``t - h'beta``."""
+        if self.forgetting != 1.0:
+            self._forget()
+        beta = self.beta if column is None else self._cols[column]
+        try:
+            e = oselm_update_one(self.P, beta, h, t, self._g, self.scale)
+        except NumericalBreakdown:
+            e = self._update_after_repair(h, t, beta)
+        n = self.n_updates = self.n_updates + 1
+        if n == self.next_check:
+            self.check()
+        return e
+
+    def update_chunk(self, H, T):
+        """Eq. 16 and 20 for a chunk of k hidden rows ``H`` (k, L) and targets ``T`` (k, m)."""
+        P = self.scale * _symmetric_from_upper(self.P)
+        lam = self.forgetting
+        try:
+            P_new, beta_new = oselm_update_chunk(P, self.beta, H, T, lam)
+        except np.linalg.LinAlgError:
+            self.repair()
+            P = self.scale * _symmetric_from_upper(self.P)
+            P_new, beta_new = oselm_update_chunk(P, self.beta, H, T, lam)
+        if lam < 1.0:  # trace guard
+            tr = float(np.trace(P_new))
+            if tr > self.trace_cap:
+                P_new *= max(lam ** len(H), self.trace_cap / tr)
+        self.P[...] = P_new
+        self.beta[...] = beta_new
+        self.scale = 1.0
+        if not (np.isfinite(P_new).all() and np.isfinite(beta_new).all()):
+            self.check()
+
+    def _stored_trace(self):
+        """trace of the stored matrix (P / scale): one strided BLAS dot, O(L)."""
+        L = self.n_hidden
+        return _ddot(self._Pflat, self._ones, L, 0, L + 1, 0, 1)
+
+    def _forget(self):
+        """Forgetting: P <- P/lambda, limited so that trace(P) <= trace cap (O(1))."""
+        s = self.scale
+        tr = s * self._stored_trace()  # current trace(P), exact
+        f = 1.0 / self.forgetting
+        if tr * f > self.trace_cap:
+            f = max(1.0, self.trace_cap / tr)
+        s *= f
+        if s > 1e8:  # fold the scalar into the matrix now and then
+            self.P *= s
+            s = 1.0
+        self.scale = s
+
+    def _update_after_repair(self, h, t, beta):
+        if not np.isfinite(h).all():
+            raise ValueError("non-finite hidden vector (input contains NaN or infinity)")
+        self.repair()
+        return oselm_update_one(self.P, beta, h, t, self._g, self.scale, -np.inf)
+
+    # -- guards ---------------------------------------------------------------------------
+
+    def check(self):
+        """The periodic check: fold the scale, reset non-finite P/beta, repair an indefinite P."""
+        if self.check_every:
+            self.next_check = self.n_updates + self.check_every
+        if self.scale != 1.0:
+            self.P *= self.scale
+            self.scale = 1.0
+        if not np.isfinite(self.beta).all():
+            self.beta[...] = 0.0
+            self.n_repairs += 1
+            warnings.warn("OS-ELM: non-finite beta was reset to 0", RuntimeWarning, stacklevel=3)
+        if not np.isfinite(np.triu(self.P)).all():
+            self._reset_P()
+            return
+        _, info = _lapack.dpotrf(self.P, lower=0, clean=0, overwrite_a=0)
+        if info != 0:
+            self.repair()
+
+    def _reset_P(self):
+        self.P[...] = 0.0
+        self.P.flat[:: self.n_hidden + 1] = self.p_prior
+        self.scale = 1.0
+        self.n_repairs += 1
+        warnings.warn("OS-ELM: non-finite P was reset to the prior I/alpha", RuntimeWarning,
+                      stacklevel=3)
+
+    def repair(self):
+        """Restore a positive definite P: eigenvalues floored (or reset if non-finite)."""
+        P = self.scale * _symmetric_from_upper(self.P)
+        if not np.isfinite(P).all():
+            self._reset_P()
+            return
+        w, V = np.linalg.eigh(P)
+        top = max(float(w[-1]), self.p_prior * 1e-12, np.finfo(float).tiny)
+        w = np.clip(w, top * self.n_hidden * 1e-14, None)
+        P = (V * w) @ V.T
+        self.P[...] = 0.5 * (P + P.T)
+        self.scale = 1.0
+        self.n_repairs += 1
+        warnings.warn("OS-ELM: P lost positive definiteness; eigenvalues were floored",
+                      RuntimeWarning, stacklevel=3)
+
+    # -- state ------------------------------------------------------------------------------
+
+    def full_P(self):
+        """The current P (the paper's Y_k) as a full symmetric copy."""
+        return self.scale * _symmetric_from_upper(self.P)
+
+    _STATE = ("scale", "n_updates", "n_repairs", "p_prior", "trace_cap", "next_check")
+
+    def get_state(self, beta=True):
+        """P, beta (unless beta=False) and the scalars, as a plain tree of copies."""
+        state = {"P": np.array(self.P, order="F"), **{k: getattr(self, k) for k in self._STATE}}
+        if beta:
+            state["beta"] = np.array(self.beta, order="F")
+        return state
+
+    def set_state(self, state):
+        """Restore :meth:`get_state` output in place (continues bit-identically)."""
+        self.P[...] = state["P"]
+        if "beta" in state:
+            self.beta[...] = np.asarray(state["beta"]).reshape(self.beta.shape)
+        self.scale = float(state["scale"])
+        self.n_updates = int(state["n_updates"])
+        self.n_repairs = int(state["n_repairs"])
+        self.p_prior = float(state["p_prior"])
+        self.trace_cap = float(state["trace_cap"])
+        self.next_check = int(state["next_check"])
+        return self
+
+
 class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstimator):
     """Online sequential ELM regressor (paper sec. 2.4, Steps 1-4, eq. 7-20).
 
@@ -822,45 +1126,35 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
             raise ValueError("pass both W and b, or neither")
         return _check_weights(W, b, n_features, self.n_hidden)
 
-    def _set_model(self, W, b, P, beta, y_ndim):
-        L = self.n_hidden
+    def _new_core(self, W, b, n_outputs, y_ndim):
+        """A fresh OS-ELM core for weights (W, b): the parameters are read here."""
         self.W_ = W
         self.b_ = b
-        self._P = np.asfortranarray(P, dtype=np.float64)
-        self.beta_ = np.asfortranarray(beta, dtype=np.float64)
+        self._core = OSELMCore(self.n_hidden, n_outputs, self.alpha, self.forgetting,
+                               self.max_trace, self.check_every)
+        self._P = self._core.P  # the same arrays, updated in place
+        self.beta_ = self._core.beta
         self.n_features_in_ = W.shape[0]
-        self.n_outputs_ = self.beta_.shape[1]
-        self.n_updates_ = 0
-        self.n_repairs_ = 0
+        self.n_outputs_ = int(n_outputs)
         self._y_ndim = y_ndim
-        self._lam = float(self.forgetting)
-        self._scale = 1.0
-        if self.alpha > 0:
-            self._p_prior = 1.0 / float(self.alpha)
-        else:
-            self._p_prior = float(np.trace(self._P)) / L
-        self._trace_cap = (
-            float(self.max_trace) if self.max_trace is not None else self._p_prior * L
-        )
-        self._next_check = int(self.check_every) if self.check_every else -1
         self._make_buffers()
+        return self._core
 
     def _make_buffers(self):
-        L = self.n_hidden
-        self._hbuf = np.empty(L)
-        self._gbuf = np.empty(L)
-        self._ones = np.ones(L)
-        self._Pflat = self._P.reshape(-1, order="F")  # a view: diagonal = [:: L + 1]
-        assert np.shares_memory(self._Pflat, self._P)
-        self._cols = tuple(self.beta_[:, j] for j in range(self.beta_.shape[1]))  # views
+        self._hbuf = np.empty(self.n_hidden)
         self._act_one = _ACTIVATIONS_ONE[self.activation]
 
-    _BUFFERS = ("_hbuf", "_gbuf", "_ones", "_Pflat", "_cols", "_act_one")
+    _BUFFERS = ("_hbuf", "_act_one", "_P", "beta_")
 
-    def _stored_trace(self):
-        """trace of the stored matrix (P / scale): one strided BLAS dot, O(L)."""
-        L = self.n_hidden
-        return _ddot(self._Pflat, self._ones, L, 0, L + 1, 0, 1)
+    @property
+    def n_updates_(self):
+        """One-sample updates since the model was (re)initialised."""
+        return self._core.n_updates
+
+    @property
+    def n_repairs_(self):
+        """Guard events (resets and repairs) since the model was (re)initialised."""
+        return self._core.n_repairs
 
     def __getstate__(self):
         state = super().__getstate__() if hasattr(super(), "__getstate__") else None
@@ -874,7 +1168,9 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
             super().__setstate__(state)
         else:  # pragma: no cover
             self.__dict__.update(state)
-        if "_P" in self.__dict__:
+        if "_core" in self.__dict__:
+            self._P = self._core.P
+            self.beta_ = self._core.beta
             self._make_buffers()
 
     # -- initialisation phase (Step 1) -------------------------------------------------
@@ -891,8 +1187,7 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
                 "init='paper' needs an initial batch (Step 1, N0 >= n_hidden): call fit"
             )
         W, b = self._draw_weights(int(n_features), W, b)
-        P, beta = oselm_prior_state(self.n_hidden, int(n_outputs), self.alpha)
-        self._set_model(W, b, P, beta, 1 if n_outputs == 1 else 2)
+        self._new_core(W, b, int(n_outputs), 1 if n_outputs == 1 else 2).reset()
         return self
 
     def fit(self, X, y):
@@ -922,8 +1217,7 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
         W, b = self._draw_weights(X.shape[1], W, b)
         T = y.reshape(len(y), -1)
         H0 = hidden_layer(X, W, b, self.activation)
-        P0, beta0 = oselm_initial_state(H0, T, self.alpha)
-        self._set_model(W, b, P0, beta0, y.ndim)
+        self._new_core(W, b, T.shape[1], y.ndim).initialize(H0, T)
 
     # -- sequential phase (Steps 2-3) ---------------------------------------------------
 
@@ -946,8 +1240,7 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
                 return self
             W, b = self._draw_weights(X.shape[1], None, None)
             m = 1 if y.ndim == 1 else y.shape[1]
-            P, beta = oselm_prior_state(self.n_hidden, m, self.alpha)
-            self._set_model(W, b, P, beta, y.ndim)
+            self._new_core(W, b, m, y.ndim).reset()
         T = y.reshape(len(y), -1)
         if T.shape[1] != self.n_outputs_:
             raise ValueError(
@@ -961,27 +1254,8 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
         H = hidden_layer(X, self.W_, self.b_, self.activation)
         step = max(self.n_hidden, 1)
         for i in range(0, len(H), step):
-            self._update_chunk(H[i:i + step], T[i:i + step])
+            self._core.update_chunk(H[i:i + step], T[i:i + step])
         return self
-
-    def _update_chunk(self, H, T):
-        P = self._scale * _symmetric_from_upper(self._P)
-        lam = self._lam
-        try:
-            P_new, beta_new = oselm_update_chunk(P, self.beta_, H, T, lam)
-        except np.linalg.LinAlgError:
-            self._repair()
-            P = self._scale * _symmetric_from_upper(self._P)
-            P_new, beta_new = oselm_update_chunk(P, self.beta_, H, T, lam)
-        if lam < 1.0:  # trace guard (see max_trace)
-            tr = float(np.trace(P_new))
-            if tr > self._trace_cap:
-                P_new *= max(lam ** len(H), self._trace_cap / tr)
-        self._P[...] = P_new
-        self.beta_[...] = beta_new
-        self._scale = 1.0
-        if not (np.isfinite(P_new).all() and np.isfinite(beta_new).all()):
-            self._periodic_check()
 
     # -- fast one-sample path -----------------------------------------------------------
 
@@ -1013,88 +1287,8 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
         (or is a scalar when m = 1).  P is updated in place (BLAS ``dsyr`` on its
         upper triangle).  Returns the prior error ``target - prediction``.
         """
-        if is_hidden:
-            h = x
-        else:
-            h = hidden_vector(x, self.W_, self.b_, self._act_one, self._hbuf)
-        if self._lam != 1.0:
-            self._forget()
-        beta = self.beta_ if output_index is None else self._cols[output_index]
-        try:
-            e = oselm_update_one(self._P, beta, h, target, self._gbuf, self._scale)
-        except NumericalBreakdown:
-            e = self._update_after_repair(h, target, beta)
-        n = self.n_updates_ = self.n_updates_ + 1
-        if n == self._next_check:
-            self._periodic_check()
-        return e
-
-    def _forget(self):
-        """Forgetting: P <- P/lambda, limited so that trace(P) <= trace cap (O(1))."""
-        s = self._scale
-        tr = s * self._stored_trace()  # current trace(P), exact
-        f = 1.0 / self._lam
-        if tr * f > self._trace_cap:
-            f = max(1.0, self._trace_cap / tr)
-        s *= f
-        if s > 1e8:  # fold the scalar into the matrix now and then
-            self._P *= s
-            s = 1.0
-        self._scale = s
-
-    def _update_after_repair(self, h, target, beta):
-        if not np.isfinite(h).all():
-            raise ValueError("non-finite hidden vector (input contains NaN or infinity)")
-        self._repair()
-        return oselm_update_one(self._P, beta, h, target, self._gbuf, self._scale, -np.inf)
-
-    # -- guards ------------------------------------------------------------------------
-
-    def _periodic_check(self):
-        if self.check_every:
-            self._next_check = self.n_updates_ + int(self.check_every)
-        if self._scale != 1.0:
-            self._P *= self._scale
-            self._scale = 1.0
-        P = self._P
-        if not np.isfinite(self.beta_).all():
-            self.beta_[...] = 0.0
-            self.n_repairs_ += 1
-            warnings.warn("OSELMRegressor: non-finite beta was reset to 0", RuntimeWarning,
-                          stacklevel=3)
-        if not np.isfinite(np.triu(P)).all():
-            self._reset_P()
-            return
-        _, info = _lapack.dpotrf(P, lower=0, clean=0, overwrite_a=0)
-        if info != 0:
-            self._repair()
-
-    def _reset_P(self):
-        self._P[...] = 0.0
-        self._P.flat[:: self.n_hidden + 1] = self._p_prior
-        self._scale = 1.0
-        self.n_repairs_ += 1
-        warnings.warn("OSELMRegressor: non-finite P was reset to the prior I/alpha",
-                      RuntimeWarning, stacklevel=3)
-
-    def _repair(self):
-        """Restore a positive definite P: eigenvalues floored (or reset if non-finite)."""
-        P = self._scale * _symmetric_from_upper(self._P)
-        if not np.isfinite(P).all():
-            self._reset_P()
-            return
-        w, V = np.linalg.eigh(P)
-        top = max(float(w[-1]), self._p_prior * 1e-12, np.finfo(float).tiny)
-        w = np.clip(w, top * self.n_hidden * 1e-14, None)
-        P = (V * w) @ V.T
-        self._P[...] = 0.5 * (P + P.T)
-        self._scale = 1.0
-        self.n_repairs_ += 1
-        warnings.warn(
-            "OSELMRegressor: P lost positive definiteness; eigenvalues were floored",
-            RuntimeWarning,
-            stacklevel=3,
-        )
+        h = x if is_hidden else hidden_vector(x, self.W_, self.b_, self._act_one, self._hbuf)
+        return self._core.update_one(h, target, output_index)
 
     # -- prediction and state ------------------------------------------------------------
 
@@ -1102,14 +1296,9 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
     def P_(self):
         """Current inverse Gram matrix P (the paper's Y_k), as a full symmetric copy."""
         _require_fitted(self)
-        return self._scale * _symmetric_from_upper(self._P)
+        return self._core.full_P()
 
-
-    _STATE_KEYS = (
-        "W_", "b_", "beta_", "_P", "n_features_in_", "n_outputs_", "n_updates_",
-        "n_repairs_", "_y_ndim", "_lam", "_scale", "_p_prior", "_trace_cap",
-        "_next_check",
-    )
+    _STATE_KEYS = ("W_", "b_", "n_features_in_", "n_outputs_", "_y_ndim")
 
     def get_state(self):
         """Exact copy of the fitted numeric state (a dict of arrays and scalars)."""
@@ -1118,15 +1307,17 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
         for k in self._STATE_KEYS:
             v = getattr(self, k)
             state[k] = v.copy(order="K") if isinstance(v, np.ndarray) else v
+        core = self._core.get_state()
+        state["_P"] = core.pop("P")
+        state["beta_"] = core.pop("beta")
+        state["core"] = core
         return state
 
     def set_state(self, state):
         """Restore a state from :meth:`get_state` (continues bit-identically)."""
         self.set_params(**state["params"])
-        for k in self._STATE_KEYS:
-            v = state[k]
-            setattr(self, k, np.array(v, order="F") if isinstance(v, np.ndarray) else v)
-        self.W_ = np.ascontiguousarray(self.W_)
-        self.b_ = np.ascontiguousarray(self.b_)
-        self._make_buffers()
+        W = np.ascontiguousarray(state["W_"], dtype=np.float64)
+        b = np.ascontiguousarray(state["b_"], dtype=np.float64)
+        core = self._new_core(W, b, int(state["n_outputs_"]), state["_y_ndim"])
+        core.set_state({"P": state["_P"], "beta": state["beta_"], **state["core"]})
         return self

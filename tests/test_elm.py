@@ -19,6 +19,7 @@ from qoselm_mj.elm import (
     make_pso_elm_objective,
     oselm_update_chunk,
     output_weights_ridge,
+    pso_elm_fitness,
     pack_weights,
     ridge_fit_predict,
     unpack_weights,
@@ -101,10 +102,26 @@ def test_fit_with_weights_and_functional_helpers(data):
         unpack_weights(theta[:-1], 5, 16)
     with pytest.raises(ValueError):
         ELMRegressor(n_hidden=16).fit_with_weights(X, Y, W[:, :3], b)
-    obj = make_pso_elm_objective(X[:300], Y[:300], X[300:], Y[300:], 16, alpha=1e-3)
+    obj = make_pso_elm_objective(X[:300], Y[:300], X[300:], Y[300:], 16, alpha=1e-3,
+                                 dtype=np.float64)
     costs = obj(np.stack([theta, theta]))
     rmse = np.sqrt(np.mean((pred - Y[300:]) ** 2))
     np.testing.assert_allclose(costs, [rmse, rmse], rtol=1e-12)
+    fast = make_pso_elm_objective(X[:300], Y[:300], X[300:], Y[300:], 16, alpha=1e-3)
+    np.testing.assert_allclose(fast(np.stack([theta, theta])), [rmse, rmse], rtol=1e-4)
+    # Training-sample fitness (Step 3): the RMSE of the fitted outputs, from the normal
+    # equations, per output column on its own rows, for a whole swarm at once.
+    rng2 = np.random.default_rng(6)
+    swarm = rng2.uniform(-1, 1, (5, theta.size))
+    y1, cols = Y[:300, 0], rng2.integers(0, 3, 300)
+    got = pso_elm_fitness(swarm, X[:300], y1, 16, 1e-3, outputs=cols, n_outputs=3,
+                          dtype=np.float64, block=2)
+    for p, c in zip(swarm, got):
+        Wp, bp = unpack_weights(p, 5, 16)
+        H = hidden_layer(X[:300], Wp, bp, "sigmoid")
+        res = [y1[cols == k] - H[cols == k] @ output_weights_ridge(H[cols == k], y1[cols == k],
+                                                                     1e-3) for k in range(3)]
+        assert c == pytest.approx(np.sqrt(np.mean(np.concatenate(res) ** 2)), rel=1e-9)
 
 
 def test_ridge_fallback_when_cholesky_fails():
