@@ -18,7 +18,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-ALGOS = ("q-oselm", "pso-elm", "td")
+ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td")
 
 
 class ConfigError(ValueError):
@@ -38,6 +38,8 @@ ENV_DEFAULTS = {
     "start_noise": 0.0,
     "heading_noise": 0.0,
     "goal_bonus": 0.0,  # not in the paper: extra reward on reaching the goal
+    "goal_reward": "cone",  # the paper's R_goal table; "progress": in proportion to the change
+    "progress_step": 0.125,  # metres of progress that earn +0.5 with goal_reward "progress"
 }
 
 # Shared by all agents.
@@ -58,37 +60,54 @@ ELM_INPUT = {
     "near": 1.5,  # metres: proximity scale of "sectors"
 }
 
+Q_OSELM = {
+    **COMMON_AGENT,
+    **ELM_INPUT,
+    "n_hidden": 32,
+    "activation": "sigmoid",
+    "alpha": 0.01,  # ridge start P0 = I / alpha
+    "init": "ridge",  # or "paper": batch start from the first n_hidden samples
+    "weight_scale": 1.0,
+    "rbf_width": 1.0,  # activation "rbf": node widths b_i around this value
+    "forgetting": 1.0,
+    "target": "max",  # or "sarsa" (the paper's Q(s', a') with the next action taken)
+    "target_sync": 100,  # control steps between copies of the frozen target network
+    "q_offset": 0.0,  # prior Q value (0 = the paper); > 0 is optimistic
+    "episode_refit": True,  # re-initialise from the stored transitions after each episode
+    "refit_rounds": 5,
+    "max_samples": 6000,
+}
+
+# The swarm of sec. 2.2 / 2.6 (eq. 2-3).
+SWARM = {
+    "n_particles": 70,  # paper: 70 (10 obstacles) and 80 (14 obstacles)
+    "pso_iterations": 10,  # U_max per search
+    "c1": 2.0,
+    "c2": 2.0,
+    "inertia_start": 0.9,
+    "inertia_end": 0.4,
+    "weight_bound": 1.0,  # particle coordinates in [-bound, bound]
+}
+
 AGENT_DEFAULTS = {
-    "q-oselm": {
-        **COMMON_AGENT,
-        **ELM_INPUT,
-        "n_hidden": 32,
-        "activation": "sigmoid",
-        "alpha": 0.01,  # ridge start P0 = I / alpha
-        "init": "ridge",  # or "paper": batch start from the first n_hidden samples
-        "weight_scale": 1.0,
-        "rbf_width": 1.0,  # activation "rbf": node widths b_i around this value
-        "forgetting": 1.0,
-        "target": "max",  # or "sarsa" (the paper's Q(s', a') with the next action taken)
-        "target_sync": 100,  # control steps between copies of the frozen target network
-        "q_offset": 0.0,  # prior Q value (0 = the paper); > 0 is optimistic
-        "episode_refit": True,  # re-initialise from the stored transitions after each episode
-        "refit_rounds": 5,
-        "max_samples": 6000,
-    },
+    "q-oselm": Q_OSELM,
+    # Q-OSELM's learner whose hidden layer the swarm chooses (sec. 3: "replace the learning
+    # framework of Q-OSELM with PSO-ELM"), fitness on the training samples (Step 3).
     "pso-elm": {
+        **Q_OSELM,
+        **SWARM,
+        "swarm_every": 1,  # search after every k-th training episode
+        "swarm_patience": 0,  # stop searching after this many searches gaining < swarm_tol (0: never)
+        "swarm_tol": 0.01,  # relative fitness gain that counts as an improvement
+    },
+    # The batch reading: a PSO-optimised batch ELM refitted after each episode.
+    "pso-elm-batch": {
         **COMMON_AGENT,
         **ELM_INPUT,
+        **SWARM,
         "n_hidden": 64,
         "activation": "sigmoid",
         "alpha": 0.01,
-        "n_particles": 70,  # paper: 70 (10 obstacles) and 80 (14 obstacles)
-        "pso_iterations": 10,  # U_max per refit
-        "c1": 2.0,
-        "c2": 2.0,
-        "inertia_start": 0.9,
-        "inertia_end": 0.4,
-        "weight_bound": 1.0,  # particle coordinates in [-bound, bound]
         "validation_fraction": 0.3,
         "max_samples": 6000,
         "target": "max",
@@ -255,6 +274,7 @@ _RANGES = {
     "env.obstacle_cone": (0, 90, False, False),
     "env.start_noise": (0, None, False, False),
     "env.heading_noise": (0, 180, False, False),
+    "env.progress_step": (0, None, True, False),
     "agent.gamma": (0, 1, True, True),
     "agent.kappa": (0, 1, True, False),
     "agent.epsilon_start": (0, 1, False, False),
@@ -274,6 +294,9 @@ _RANGES = {
     "agent.n_particles": (1, None, False, False),
     "agent.pso_iterations": (1, None, False, False),
     "agent.pso_rounds": (0, None, False, False),
+    "agent.swarm_every": (1, None, False, False),
+    "agent.swarm_patience": (0, None, False, False),
+    "agent.swarm_tol": (0, None, False, False),
     "agent.fit_rounds": (0, None, False, False),
     "agent.c1": (0, None, False, False),
     "agent.c2": (0, None, False, False),
@@ -289,6 +312,7 @@ _RANGES = {
     "train.arena_seed": (0, None, False, False),
 }
 _CHOICES = {
+    "env.goal_reward": ("cone", "progress"),
     "agent.target": ("max", "sarsa"),
     "agent.features": ("sectors", "raw"),
     "agent.init": ("ridge", "paper"),
@@ -324,7 +348,7 @@ def validate(cfg: dict) -> None:
         sec, k = key.split(".")
         if k in cfg[sec] and cfg[sec][k] not in allowed:
             raise ConfigError(f"{key} must be one of {', '.join(allowed)}, got {cfg[sec][k]!r}")
-    if cfg["algo"] == "q-oselm" and a["alpha"] == 0 and a["init"] == "ridge":
+    if cfg["algo"] in ("q-oselm", "pso-elm") and a["alpha"] == 0 and a["init"] == "ridge":
         raise ConfigError("agent.alpha = 0 needs agent.init = 'paper' (the ridge start P0 = "
                           "I/alpha needs alpha > 0)")
     if cfg["algo"] == "td" and a["range_mid"] <= a["range_near"]:

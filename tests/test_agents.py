@@ -125,7 +125,7 @@ def test_q_oselm_target_network_is_frozen_between_syncs():
     assert np.array_equal(ag.beta_target, frozen)
     ag.learn(o1, 0, 0.5, o2, False)
     assert not np.array_equal(ag.beta_target, frozen)
-    assert np.array_equal(ag.beta_target[:, 0], ag.outputs[0].beta)
+    assert np.array_equal(ag.beta_target[:, 0], ag.outputs[0].beta[:, 0])
 
 
 def test_q_oselm_paper_init_collects_a_batch_first():
@@ -140,9 +140,9 @@ def test_q_oselm_paper_init_collects_a_batch_first():
     assert ag._init_buffer is None
 
 
-def test_pso_elm_refit_fits_the_experience_and_is_deterministic():
+def test_pso_elm_batch_refit_fits_the_experience_and_is_deterministic():
     def run():
-        ag = _agent("pso-elm", n_particles=8, pso_iterations=3, n_hidden=16, fit_rounds=1)
+        ag = _agent("pso-elm-batch", n_particles=8, pso_iterations=3, n_hidden=16, fit_rounds=1)
         rng = np.random.default_rng(2)
         for _ in range(120):
             o = _obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3))
@@ -155,7 +155,7 @@ def test_pso_elm_refit_fits_the_experience_and_is_deterministic():
     a1, s1 = run()
     a2, s2 = run()
     assert s1 == s2 and np.array_equal(a1.W, a2.W) and np.array_equal(a1.beta, a2.beta)
-    # Fitness history is non-increasing within a refit and the fit is good.
+    # The fit is good (validation RMSE of the terminal targets 0.7 R = +-0.35).
     assert s1["fitness"][-1] < 0.35
     o = _obs(np.full(16, 0.5))
     q = a1.q_values(o)
@@ -163,8 +163,8 @@ def test_pso_elm_refit_fits_the_experience_and_is_deterministic():
 
 
 def test_agent_state_round_trip_continues_identically():
-    for algo in ("td", "q-oselm", "pso-elm"):
-        extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if algo == "pso-elm" else {}
+    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch"):
+        extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if "pso" in algo else {}
         a = _agent(algo, **extra)
         rng = np.random.default_rng(0)
         obs = [_obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3)) for _ in range(40)]
@@ -197,8 +197,8 @@ def _plain(tree):
 
 def test_agent_state_is_a_plain_tree_and_a_foreign_one_is_refused():
     states = {}
-    for algo in ("td", "q-oselm", "pso-elm"):
-        extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if algo == "pso-elm" else {}
+    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch"):
+        extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if "pso" in algo else {}
         a = _agent(algo, **extra)
         rng = np.random.default_rng(0)
         obs = [_obs(rng.uniform(0, 1, 16)) for _ in range(6)]
@@ -214,3 +214,55 @@ def test_agent_state_is_a_plain_tree_and_a_foreign_one_is_refused():
     bad = dict(states["q-oselm"], memory=dict(states["q-oselm"]["memory"], n=10**9))
     with pytest.raises(ValueError, match="memory"):
         _agent("q-oselm").set_state(bad)
+
+
+def _terminal_experience(ag, n=120, seed=2):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        o = _obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3))
+        o2 = _obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3))
+        a = int(rng.integers(3))
+        ag.learn(o, a, 0.5 if a == 0 else -0.5, o2, True)  # terminal: target = 0.7 R
+
+
+def test_pso_elm_swarm_chooses_the_hidden_layer_of_q_oselms_learner():
+    from qoselm_mj.elm import hidden_layer, pack_weights, pso_elm_fitness
+
+    def run():
+        ag = _agent("pso-elm", n_particles=12, pso_iterations=4, n_hidden=8, refit_rounds=0)
+        _terminal_experience(ag)
+        W0 = ag.W.copy()
+        mem = ag.memory
+        q_sa = ag._q_batch(mem.X[:mem.n])[np.arange(mem.n), mem.A[:mem.n]]
+        y = q_sa + 0.7 * (mem.R[:mem.n] - q_sa)  # eq. 1 on terminal transitions
+        stats = ag.end_episode()
+        return ag, stats, W0, y
+
+    a1, s1, W0, y = run()
+    a2, s2, _, _ = run()
+    assert s1 == s2 and np.array_equal(a1.W, a2.W) and np.array_equal(a1.B, a2.B)
+    # The swarm started from the current layer and kept the best: never worse.
+    assert s1["fitness_after"] <= s1["fitness_before"]
+    assert s1["fitness_after"] < s1["fitness_before"] and not np.array_equal(a1.W, W0)
+    mem = a1.memory
+    cost = pso_elm_fitness(pack_weights(a1.W, a1.b)[None], mem.X[:mem.n], y, 8, 0.01,
+                           outputs=mem.A[:mem.n], n_outputs=3)[0]
+    assert cost == pytest.approx(s1["fitness_after"], rel=1e-9)
+    # Step 7: P and beta re-initialised for the new layer: the ridge fit of each action.
+    H = hidden_layer(mem.X[:mem.n], a1.W, a1.b, "sigmoid")
+    for k in range(3):
+        m = mem.A[:mem.n] == k
+        ref = np.linalg.solve(H[m].T @ H[m] + 0.01 * np.eye(8), H[m].T @ y[m])
+        np.testing.assert_allclose(a1.B[:, k], ref, rtol=1e-8, atol=1e-10)
+        np.testing.assert_allclose(a1.outputs[k].full_P(),
+                                   np.linalg.inv(H[m].T @ H[m] + 0.01 * np.eye(8)), rtol=1e-8)
+
+
+def test_pso_elm_swarm_patience_stops_the_search():
+    ag = _agent("pso-elm", n_particles=4, pso_iterations=2, n_hidden=8, swarm_patience=2,
+                swarm_tol=10.0)  # no search can gain 1000 %: every one is a stall
+    for ep in range(4):
+        _terminal_experience(ag, n=20, seed=ep)
+        stats = ag.end_episode()
+        assert ("fitness_after" in stats) == (ep < 2)
+    assert ag.searches == 2 and ag.stalls == 2

@@ -2,7 +2,8 @@
 
     td        tabular Q/TD learning, the paper's baseline (eq. 1)
     q-oselm   Q-learning with an online-sequential ELM (sec. 2.5)
-    pso-elm   Q-learning with a PSO-optimised batch ELM (sec. 2.6)
+    pso-elm   Q-OSELM's learner with a swarm-chosen hidden layer (sec. 3, sec. 2.6)
+    pso-elm-batch  a PSO-optimised batch ELM refitted after each episode (sec. 2.6)
 """
 
 from .actions import ACTION_SETS, ActionSet
@@ -23,6 +24,10 @@ def make_agent(algo: str, agent_cfg: dict, n_beams: int, beam_angles, cutoff: fl
         from .pso_elm import PSOELMAgent
 
         return PSOELMAgent(agent_cfg, beam_angles, cutoff, seed)
+    if algo == "pso-elm-batch":
+        from .pso_elm import PSOELMBatchAgent
+
+        return PSOELMBatchAgent(agent_cfg, beam_angles, cutoff, seed)
     raise ValueError(f"unknown algorithm {algo!r}")
 
 

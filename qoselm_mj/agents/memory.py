@@ -54,15 +54,14 @@ class TransitionStore:
             getattr(self, k)[...] = state[k]
         self.n, self.head = n, head
 
-    def targets(self, q_of, kappa: float, gamma: float, sarsa: bool) -> np.ndarray:
+    def targets(self, Q, Q2, kappa: float, gamma: float, sarsa: bool) -> np.ndarray:
         """Eq. 1 for every stored transition: Q(s,a) + kappa [R + gamma Q(s', a') - Q(s,a)].
 
-        q_of(X) -> (n, n_actions) Q values of the current network.  a' is the greedy next
-        action, or with sarsa the next action taken (greedy where none was taken).
+        Q, Q2: (n, n_actions) Q values of the current network at s and s' of the n stored
+        transitions (in slot order).  a' is the greedy next action, or with sarsa the next
+        action taken (greedy where none was taken).
         """
         n = self.n
-        Q = q_of(self.X[:n])
-        Q2 = q_of(self.X2[:n])
         rows = np.arange(n)
         q_sa = Q[rows, self.A[:n]]
         if sarsa:

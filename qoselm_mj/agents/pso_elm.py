@@ -1,37 +1,145 @@
-"""PSO-ELM (paper sec. 2.6, Fig. 5): Q-learning whose Q(s, .) is a batch ELM with input
-weights and hidden biases chosen by particle swarm optimisation.
+"""PSO-ELM (paper sec. 2.6, Fig. 5, and sec. 3): an ELM whose input weights and hidden biases
+are chosen by particle swarm optimisation, as the Q-learning network.
 
-During an episode the agent acts epsilon-greedily on the current ELM and stores the
-transitions.  After each training episode it refits (Steps 1-7 of sec. 2.6):
+Two readings of the paper, both here:
 
-* regression targets for the stored transitions follow eq. 1 with the current network,
-  y = Q(s,a) + kappa [R + gamma Q(s', a') - Q(s,a)]  (a' greedy, or the next action taken);
-* a particle codes the input weights and hidden biases (Step 3: d x L + L values in
-  [-weight_bound, weight_bound]); its fitness is the validation RMSE of the ELM whose output
-  weights are solved by ridge least squares (eq. 6) on the training part of the
-  experience, one output per action on that action's samples;
-* the swarm (eq. 2-3, c1 = c2 = 2, inertia 0.9 -> 0.4) runs U_max iterations, warm-started
-  from the current network and the previous swarm's personal bests;
-* the best particle becomes the network, with output weights refit on all samples.
-
-`pso_rounds` swarm searches run per refit; then `fit_rounds` cheap rounds of fitted Q
-iteration (targets from the network just fitted, output weights again, hidden layer kept).
+* ``pso-elm`` (default): sec. 3 says the PSO-ELM controller "replaced the learning framework
+  of Q-OSELM with PSO-ELM".  The learner is Q-OSELM's (online OS-ELM updates of the taken
+  action every control step, the stored transitions, the end-of-episode refit, the target
+  network), and the swarm chooses its hidden layer: after a training episode a particle
+  codes (W, b) (Step 3), its fitness is the RMSE of "the output matrix of the training
+  samples" -- the ridge ELM (eq. 6) fitted to the stored transitions' eq. 1 targets, one
+  output per action on that action's samples -- and the best particle's network (Step 7:
+  W, b and, by the refit, beta) becomes the agent's.  A new hidden layer makes P and beta
+  meaningless, so both are re-initialised from the stored transitions (eq. 7), which the
+  refit does anyway.  The swarm is warm-started from the current network (particle 0) and
+  the previous search's personal bests; `swarm_every` and `swarm_patience` say when it
+  searches.
+* ``pso-elm-batch``: a batch ELM refitted after each episode, no online updates; the fitness
+  is the RMSE on a held-out 30 % of the transitions; `pso_rounds` searches per episode, then
+  `fit_rounds` rounds of fitted Q iteration with the chosen hidden layer.  This was the
+  project's first reading; it learns more slowly (see README, Interpretation).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..elm import (activation_function, hidden_layer, make_pso_elm_objective,
-                   output_weights_per_output, pack_weights, unpack_weights)
+from ..elm import activation_function, hidden_layer, make_pso_elm_objective, \
+    output_weights_per_output, pack_weights, unpack_weights
 from ..pso import ParticleSwarm
-from .base import Agent
+from .base import Agent, check_rows
 from .features import FeatureMap
 from .memory import TransitionStore
+from .q_oselm import QOSELMAgent
 
 
-class PSOELMAgent(Agent):
+def swarm_search(cfg: dict, rng, objective, W, b, previous=None):
+    """Steps 1-6 of sec. 2.6 for the hidden layer (W, b): eq. 2-3 over `pso_iterations`.
+
+    Particle 0 is the current (W, b); the next ones are `previous` positions (the personal
+    bests of the last search), the rest are drawn in [-weight_bound, weight_bound].
+    Returns (W, b, best cost, personal best positions).
+    """
+    d, L = W.shape
+    n = int(cfg["n_particles"])
+    bound = float(cfg["weight_bound"])
+    swarm = ParticleSwarm(n_particles=n, c1=cfg["c1"], c2=cfg["c2"],
+                          inertia=(cfg["inertia_start"], cfg["inertia_end"]),
+                          bounds=(-bound, bound), max_iter=int(cfg["pso_iterations"]),
+                          random_state=rng)
+    init = [pack_weights(W, b)]
+    if previous is not None:
+        init += list(previous[: n - 1])
+    res = swarm.minimize(objective, d * L + L, init_positions=np.array(init))
+    W2, b2 = unpack_weights(res.best_position, d, L)
+    return W2.copy(), b2.copy(), float(res.best_cost), swarm.pbest_positions
+
+
+class PSOELMAgent(QOSELMAgent):
+    """Q-OSELM's learner with a swarm-chosen hidden layer (sec. 3 with sec. 2.6)."""
+
     algo = "pso-elm"
+
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
+        super().__init__(cfg, beam_angles, cutoff, seed)
+        self.d = self.features.n_features
+        self.swarm_positions = None  # personal bests carried to the next search
+        self.searches = 0
+        self.stalls = 0  # consecutive searches that improved the fitness by < swarm_tol
+        self.last_search = {}
+
+    def fitness(self, positions, targets) -> np.ndarray:
+        """Step 3: training-sample RMSE of each particle's ridge ELM on the stored transitions."""
+        mem = self.memory
+        n = mem.n
+        objective = make_pso_elm_objective(mem.X[:n], targets, None, None, self.n_hidden,
+                                           self.activation, self.outputs[0].alpha,
+                                           outputs_train=mem.A[:n], n_outputs=self.n_actions)
+        return objective(positions)
+
+    def _search_due(self) -> bool:
+        c = self.cfg
+        if not len(self.memory) or self._init_buffer is not None:
+            return False
+        if self.episode % int(c["swarm_every"]):
+            return False
+        return not (int(c["swarm_patience"]) and self.stalls >= int(c["swarm_patience"]))
+
+    def search(self) -> dict:
+        """One swarm search for the hidden layer on the stored transitions (Steps 1-7)."""
+        mem = self.memory
+        n = mem.n
+        off = self.q_offset
+        H = self.hidden(mem.X[:n])
+        y = mem.targets(H @ self.B + off, self.hidden(mem.X2[:n]) @ self.B + off, self.kappa,
+                        self.gamma, self.sarsa) - off
+
+        def objective(positions):
+            return self.fitness(positions, y)
+
+        before = float(objective(pack_weights(self.W, self.b)[None])[0])
+        W, b, best, self.swarm_positions = swarm_search(self.cfg, self.rng, objective, self.W,
+                                                        self.b, self.swarm_positions)
+        if best < before:
+            # Step 7: the best particle's network -- W, b and its output weights, eq. 7 on
+            # the same samples and targets (P and beta of the old layer mean nothing now).
+            self.W[...] = W
+            self.b[...] = b
+            H = self.hidden(mem.X[:n])
+            self._fit_outputs(self._output_blocks(H), y, H)
+            self.sync_target()
+        gain = (before - best) / before if before > 0 else 0.0
+        self.stalls = self.stalls + 1 if gain < float(self.cfg["swarm_tol"]) else 0
+        self.searches += 1
+        self.last_search = {"fitness_before": before, "fitness_after": min(best, before)}
+        return self.last_search
+
+    def end_episode(self) -> dict:
+        stats = self.search() if self._search_due() else {}
+        return {**super().end_episode(), **stats}  # the refit, with the chosen hidden layer
+
+    VARIABLE = QOSELMAgent.VARIABLE + ("swarm_positions",)
+
+    def _learned_state(self) -> dict:
+        return {**super()._learned_state(),
+                "swarm_positions": None if self.swarm_positions is None
+                else self.swarm_positions.copy(),
+                "searches": int(self.searches), "stalls": int(self.stalls)}
+
+    def _set_learned_state(self, state: dict) -> None:
+        super()._set_learned_state(state)
+        sp = state["swarm_positions"]
+        check_rows(sp, (self.d * self.n_hidden + self.n_hidden,), "agent.swarm_positions")
+        self.swarm_positions = None if sp is None else sp.astype(np.float64, copy=True)
+        self.searches = int(state["searches"])
+        self.stalls = int(state["stalls"])
+
+
+class PSOELMBatchAgent(Agent):
+    """The batch reading: a PSO-optimised batch ELM refitted after each episode."""
+
+    algo = "pso-elm-batch"
 
     def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
         super().__init__(cfg, seed)
@@ -74,14 +182,10 @@ class PSOELMAgent(Agent):
         self.is_val[i] = self.rng.random() < self.cfg["validation_fraction"]
         self.steps += 1
 
-    @property
-    def n(self) -> int:
-        return len(self.memory)
-
     def end_episode(self) -> dict:
-        if self.n:
+        if len(self.memory):
             self.record_td_error(self._episode_td_errors())
-        stats = self.refit() if self.n else {}
+        stats = self.refit() if len(self.memory) else {}
         return {**stats, **super().end_episode()}
 
     def _episode_td_errors(self) -> np.ndarray:
@@ -100,21 +204,18 @@ class PSOELMAgent(Agent):
 
     # -- refit (sec. 2.6) -------------------------------------------------------------------------
 
-    def targets(self, W, b, beta) -> np.ndarray:
-        """Eq. 1 targets (offset removed) for all stored transitions under network (W, b, beta)."""
+    def targets(self, H, H2) -> np.ndarray:
+        """Eq. 1 targets (offset removed) for all stored transitions, hidden rows H, H2."""
         off = self.q_offset
-
-        def q_of(X):
-            return hidden_layer(X, W, b, self.S) @ beta + off
-
-        return self.memory.targets(q_of, self.kappa, self.gamma, self.sarsa) - off
+        return self.memory.targets(H @ self.beta + off, H2 @ self.beta + off, self.kappa,
+                                   self.gamma, self.sarsa) - off
 
     def refit(self) -> dict:
         """Steps 1-7 of sec. 2.6 on the stored experience, then fitted-Q rounds."""
         cfg = self.cfg
         mem = self.memory
         n = mem.n
-        X = mem.X[:n]
+        X, X2 = mem.X[:n], mem.X2[:n]
         val = self.is_val[:n]
         if val.all() or not val.any():  # too few samples for a split: use them all for both
             tr = va = np.ones(n, bool)
@@ -122,33 +223,24 @@ class PSOELMAgent(Agent):
             tr, va = ~val, val
         A = mem.A[:n]
         history = []
+        H = self._h(X)
         for r in range(int(cfg["pso_rounds"])):
-            y = self.targets(self.W, self.b, self.beta)
+            y = self.targets(H, self._h(X2))
             objective = make_pso_elm_objective(
-                X[tr], y[tr], X[va], y[va], self.L, cfg["activation"],
-                self.alpha, outputs_train=A[tr], outputs_val=A[va], n_outputs=self.n_actions)
-            bound = float(cfg["weight_bound"])
-            swarm = ParticleSwarm(
-                n_particles=int(cfg["n_particles"]), c1=cfg["c1"], c2=cfg["c2"],
-                inertia=(cfg["inertia_start"], cfg["inertia_end"]), bounds=(-bound, bound),
-                max_iter=int(cfg["pso_iterations"]), random_state=self.rng)
-            init = [pack_weights(self.W, self.b)]
-            if self.swarm_positions is not None:
-                init += list(self.swarm_positions[: int(cfg["n_particles"]) - 1])
-            res = swarm.minimize(objective, self.d * self.L + self.L, init_positions=np.array(init))
-            self.swarm_positions = swarm.pbest_positions
-            W, b = unpack_weights(res.best_position, self.d, self.L)
-            self.W, self.b = W.copy(), b.copy()
+                X[tr], y[tr], X[va], y[va], self.L, self.S, self.alpha, outputs_train=A[tr],
+                outputs_val=A[va], n_outputs=self.n_actions)
+            self.W, self.b, best, self.swarm_positions = swarm_search(
+                cfg, self.rng, objective, self.W, self.b, self.swarm_positions)
             # Step 7: the optimal network, output weights from all the experience.
-            self.beta = output_weights_per_output(
-                hidden_layer(X, self.W, self.b, self.S), A, y, self.n_actions, self.alpha)
-            history.append(float(res.best_cost))
+            H = self._h(X)
+            self.beta = output_weights_per_output(H, A, y, self.n_actions, self.alpha)
+            history.append(best)
         # Fitted Q iteration with the chosen hidden layer: targets from the network just
         # fitted, output weights again (cheap: no swarm).
-        H = hidden_layer(X, self.W, self.b, self.S)
+        H2 = self._h(X2)
         for _ in range(int(cfg["fit_rounds"])):
-            y = self.targets(self.W, self.b, self.beta)
-            self.beta = output_weights_per_output(H, A, y, self.n_actions, self.alpha)
+            self.beta = output_weights_per_output(H, A, self.targets(H, H2), self.n_actions,
+                                                  self.alpha)
         self.last_fit = {"fitness": history, "samples": n}
         return self.last_fit
 
@@ -165,8 +257,6 @@ class PSOELMAgent(Agent):
                 "steps_at_refit": int(self._steps_at_refit)}
 
     def _set_learned_state(self, state: dict) -> None:
-        from .base import check_rows
-
         self.W[...] = state["W"]
         self.b[...] = state["b"]
         self.beta[...] = state["beta"]
@@ -178,3 +268,6 @@ class PSOELMAgent(Agent):
         self._steps_at_refit = int(state["steps_at_refit"])
         self.last_fit = ({"fitness": [float(f) for f in state["last_fitness"]],
                           "samples": int(state["last_samples"])} if state["last_fitness"] else {})
+
+
+__all__ = ["PSOELMAgent", "PSOELMBatchAgent", "swarm_search"]

@@ -12,7 +12,8 @@ Each control step (Steps 3-6):
 * one sequential OS-ELM step (Step 3: eq. 16 and 20) moves only that action's output.
 
 Each action has its own output layer (shared random hidden layer, its own P = the paper's
-Y_k and beta), so each output is an exact recursive ridge regression on its own samples.
+Y_k and beta: one elm.OSELMCore per action), so each output is an exact recursive ridge
+regression on its own samples.
 
 The paper also says the robot "carried out the storage" of its returns and "after then,
 approximated the function through ELM" (sec. 4.1).  With `episode_refit` (default) the
@@ -29,52 +30,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..elm import (NumericalBreakdown, hidden_layer, hidden_vector, init_hidden_weights,
-                   one_sample_activation, oselm_initial_state, oselm_prior_state,
-                   oselm_update_one)
+from ..elm import OSELMCore, gram_factor, hidden_layer, hidden_vector, init_hidden_weights, \
+    one_sample_activation
 from .base import Agent, eq1_target
 from .features import FeatureMap
 from .memory import TransitionStore
-
-
-class ActionOutput:
-    """The OS-ELM output layer of one action: P (the paper's Y_k, upper triangle) and beta."""
-
-    def __init__(self, n_hidden: int, alpha: float, forgetting: float = 1.0, beta=None):
-        """beta: optional (L,) contiguous array to hold the output weights (a column of a
-        shared Fortran-ordered matrix, so all actions' Q values are one product)."""
-        self.alpha = float(alpha)
-        self.lam = float(forgetting)
-        self.P, beta0 = oselm_prior_state(n_hidden, 1, self.alpha)
-        if beta is None:
-            beta = np.empty(n_hidden)
-        beta[:] = beta0[:, 0]
-        self.beta = beta
-        self.g = np.empty(n_hidden)
-        self.scale = 1.0  # true P = scale * P (forgetting in O(1))
-        self.trace_cap = n_hidden / self.alpha
-
-    def predict(self, h) -> float:
-        return float(h @ self.beta)
-
-    def update(self, h, target: float) -> None:
-        """Step 3 for one sample: eq. 16 (P) and eq. 20 (beta), in place."""
-        if self.lam < 1.0:
-            tr = self.scale * float(np.trace(self.P))
-            self.scale *= min(1.0 / self.lam, max(1.0, self.trace_cap / max(tr, 1e-300)))
-        try:
-            oselm_update_one(self.P, self.beta, h, target, self.g, self.scale)
-        except NumericalBreakdown:  # P lost definiteness: restart it from the ridge prior
-            self.P[...] = np.eye(len(self.g)) / self.alpha
-            self.scale = 1.0
-            oselm_update_one(self.P, self.beta, h, target, self.g, self.scale)
-
-    def initialize(self, H, T) -> None:
-        """Step 1, eq. 7 (with the ridge term): P0 = (H0'H0 + alpha I)^-1, beta0 = P0 H0'T0."""
-        P0, beta0 = oselm_initial_state(H, T.reshape(-1, 1), self.alpha)
-        self.P[...] = P0
-        self.beta[:] = beta0[:, 0]
-        self.scale = 1.0
 
 
 class QOSELMAgent(Agent):
@@ -93,10 +53,11 @@ class QOSELMAgent(Agent):
         if self.activation == "rbf":
             # RBF nodes (eq. 4 as S(a_i, b_i, x)): centres in the input box, widths ~ rbf_width.
             self.b = cfg["rbf_width"] * self.rng.uniform(0.5, 1.5, L)
-        # Output weights of all actions side by side (Fortran order: each column, one
-        # action's beta, is contiguous and updated in place by its ActionOutput).
+        # Output weights of all actions side by side (Fortran order: column k, action k's
+        # beta, is contiguous and updated in place by its OS-ELM core).
         self.B = np.zeros((L, self.n_actions), order="F")
-        self.outputs = [ActionOutput(L, cfg["alpha"], cfg["forgetting"], self.B[:, k])
+        self.outputs = [OSELMCore(L, 1, cfg["alpha"], cfg["forgetting"],
+                                  beta=self.B[:, k:k + 1]).reset()
                         for k in range(self.n_actions)]
         self.beta_target = np.zeros((L, self.n_actions))
         # Q = h beta + q_offset: a constant prior value (0 in the paper); a positive one is
@@ -108,6 +69,7 @@ class QOSELMAgent(Agent):
         self.refit_rounds = int(cfg["refit_rounds"])
         self._init_buffer = [] if cfg["init"] == "paper" else None
         self.memory = TransitionStore(cfg["max_samples"], d)
+        self.fit_r2 = None  # training precision of the last refit (R^2 on its samples)
         self._cache = {}
 
     # -- Q values ------------------------------------------------------------------------------
@@ -154,7 +116,7 @@ class QOSELMAgent(Agent):
     def _target(self, h, action, reward, h_next, terminal, next_action) -> float:
         """Eq. 1 for the taken action, as a regression target for h beta (offset removed)."""
         off = self.q_offset
-        q_sa = self.outputs[action].predict(h) + off
+        q_sa = float(h @ self.B[:, action]) + off
         if terminal:
             q_next = 0.0
         else:
@@ -171,7 +133,7 @@ class QOSELMAgent(Agent):
             self._collect_initial(h, action, reward, terminal)
         else:
             y = self._target(h, action, reward, h2, terminal, next_action)
-            self.outputs[action].update(h, y)
+            self.outputs[action].update_one(h, y, 0)
         self.steps += 1
         if self.steps % self.target_sync == 0:
             self.sync_target()
@@ -198,20 +160,47 @@ class QOSELMAgent(Agent):
         if self.refit and len(self.memory) and self._init_buffer is None:
             self.refit_from_storage()
         self._cache = {}
-        return super().end_episode()
+        return {**super().end_episode(), "fit_r2": self.fit_r2}
 
     def refit_from_storage(self) -> None:
-        """Re-initialise every action's OS-ELM (Step 1, eq. 7) on the stored transitions."""
+        """Re-initialise every action's OS-ELM (Step 1, eq. 7) on the stored transitions.
+
+        `refit_rounds` times: eq. 1 targets from the current network, then eq. 7 per action.
+        The hidden rows do not change between rounds, so each action's Gram matrix is
+        factored once.  Sets fit_r2, the R^2 of the refitted network on the targets of the
+        last round (the network's training precision).
+        """
         mem = self.memory
-        H = self.hidden(mem.X[:mem.n])
-        a = mem.A[:mem.n]
+        n = mem.n
+        H, H2 = self.hidden(mem.X[:n]), self.hidden(mem.X2[:n])
+        blocks = self._output_blocks(H)
+        off = self.q_offset
         for _ in range(self.refit_rounds):
-            y = mem.targets(self._q_batch, self.kappa, self.gamma, self.sarsa) - self.q_offset
-            for k, o in enumerate(self.outputs):
-                m = a == k
-                if m.any():
-                    o.initialize(H[m], y[m])
+            y = mem.targets(H @ self.B + off, H2 @ self.B + off, self.kappa, self.gamma,
+                            self.sarsa) - off
+            self._fit_outputs(blocks, y, H)
         self.sync_target()
+
+    def _output_blocks(self, H):
+        """Per action with samples: (its OS-ELM, its rows, their hidden rows, Gram factor)."""
+        a = self.memory.A[:len(H)]
+        blocks = []
+        for k, o in enumerate(self.outputs):
+            m = np.flatnonzero(a == k)
+            if len(m):
+                Hk = H[m]
+                blocks.append((o, m, Hk, gram_factor(Hk, o.alpha)))
+        return blocks
+
+    def _fit_outputs(self, blocks, y, H) -> None:
+        """Eq. 7 for every action on its stored rows and targets y; sets fit_r2."""
+        for o, m, Hk, cf in blocks:
+            o.initialize(Hk, y[m], factor=cf)
+        fitted = np.einsum("ij,ji->i", H, self.B[:, self.memory.A[:len(H)]])
+        sst = float(np.sum((y - y.mean()) ** 2))
+        self.fit_r2 = 1.0 - float(np.sum((y - fitted) ** 2)) / sst if sst > 0 else None
+
+    # -- state --------------------------------------------------------------------------------
 
     VARIABLE = ("init_h", "init_a", "init_y")
 
@@ -220,10 +209,10 @@ class QOSELMAgent(Agent):
         L = self.n_hidden
         return {
             "W": self.W.copy(), "b": self.b.copy(), "B": np.array(self.B),
-            "P": np.stack([o.P for o in self.outputs]),
-            "P_scale": np.array([o.scale for o in self.outputs]),
+            "outputs": {str(k): o.get_state(beta=False) for k, o in enumerate(self.outputs)},
             "beta_target": self.beta_target.copy(),
             "memory": self.memory.get_state(),
+            "fit_r2": np.nan if self.fit_r2 is None else float(self.fit_r2),
             "init_h": None if buf is None else np.array([s[0] for s in buf]).reshape(-1, L),
             "init_a": None if buf is None else np.array([s[1] for s in buf], np.int64),
             "init_y": None if buf is None else np.array([s[2] for s in buf], np.float64),
@@ -236,10 +225,11 @@ class QOSELMAgent(Agent):
         self.b[...] = state["b"]
         self.B[...] = state["B"]
         for k, o in enumerate(self.outputs):
-            o.P[...] = state["P"][k]
-            o.scale = float(state["P_scale"][k])
+            o.set_state(state["outputs"][str(k)])
         self.beta_target[...] = state["beta_target"]
         self.memory.set_state(state["memory"])
+        r2 = float(state["fit_r2"])
+        self.fit_r2 = None if np.isnan(r2) else r2
         h, a, y = state["init_h"], state["init_a"], state["init_y"]
         if h is None:
             self._init_buffer = None
@@ -260,7 +250,7 @@ class QOSELMAgent(Agent):
         self.refit_rounds = int(cfg["refit_rounds"])
         for o in self.outputs:
             o.alpha = float(cfg["alpha"])
-            o.lam = float(cfg["forgetting"])
+            o.forgetting = float(cfg["forgetting"])
 
 
-__all__ = ["ActionOutput", "QOSELMAgent"]
+__all__ = ["QOSELMAgent"]
