@@ -39,6 +39,8 @@ DEFAULT_INFLUENCE = 1.0  # metres of clearance within which obstacles shape the 
 DEFAULT_DEAD_BAND = 0.002  # metres per control step (standing still is "another state")
 DEFAULT_GOAL_CONE = 45.0  # degrees
 DEFAULT_OBSTACLE_CONE = 45.0  # degrees
+DEFAULT_PROGRESS_STEP = 0.125  # metres: the forward action's step (0.5 m/s for 0.25 s)
+GOAL_REWARDS = ("cone", "progress")
 
 
 def movement_threshold(step_length: float, cone_deg: float, dead_band: float) -> float:
@@ -71,11 +73,32 @@ def goal_reward(distance_before: float, distance_after: float, step_length: floa
     return {-1: R_CLOSER_TO_GOAL, 0: 0.0, 1: R_FARTHER_FROM_GOAL}[m]
 
 
+def progress_goal_reward(distance_before: float, distance_after: float,
+                         step_ref: float = DEFAULT_PROGRESS_STEP) -> float:
+    """R_goal read as the actual change of distance (option goal_reward = "progress").
+
+    The paper's values, in proportion: +0.5 for closing the distance by `step_ref` (a full
+    forward step straight at the target), -0.5 for opening it by as much, linear between,
+    clipped to [-0.5, +0.5].  Summed over an episode it is (start distance - end distance)
+    x 0.5 / step_ref, the same for every path that arrives, so with discounting it pays
+    progress made early: a detour loses, where the cone reading pays every in-cone step the
+    same +0.5 and so pays long approaches more.
+    """
+    frac = (distance_before - distance_after) / step_ref
+    return R_CLOSER_TO_GOAL * min(max(frac, -1.0), 1.0)
+
+
 def paper_reward(clearance_before, clearance_after, collided, distance_before,
                  distance_after, step_length=0.0, influence=DEFAULT_INFLUENCE,
                  dead_band=DEFAULT_DEAD_BAND, goal_cone=DEFAULT_GOAL_CONE,
-                 obstacle_cone=DEFAULT_OBSTACLE_CONE):
-    """R = R_obs + R_goal (sec. 4.1: "the final return was the sum of the two parts")."""
-    return (obstacle_reward(clearance_before, clearance_after, collided, step_length,
+                 obstacle_cone=DEFAULT_OBSTACLE_CONE, goal_term: str = "cone",
+                 progress_step: float = DEFAULT_PROGRESS_STEP):
+    """R = R_obs + R_goal (sec. 4.1: "the final return was the sum of the two parts").
+
+    goal_term "cone" is the paper's table as read above (default); "progress" reads R_goal
+    as the actual change of distance (progress_goal_reward)."""
+    r_obs = obstacle_reward(clearance_before, clearance_after, collided, step_length,
                             influence, dead_band, obstacle_cone)
-            + goal_reward(distance_before, distance_after, step_length, dead_band, goal_cone))
+    if goal_term == "progress":
+        return r_obs + progress_goal_reward(distance_before, distance_after, progress_step)
+    return r_obs + goal_reward(distance_before, distance_after, step_length, dead_band, goal_cone)

@@ -157,8 +157,15 @@ class Navigation(base.Task):
     def __init__(self, scenario: Scenario, influence: float = rw.DEFAULT_INFLUENCE,
                  dead_band: float = rw.DEFAULT_DEAD_BAND, goal_cone: float = rw.DEFAULT_GOAL_CONE,
                  obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE, start_noise: float = 0.0,
-                 heading_noise: float = 0.0, goal_bonus: float = 0.0, random=None):
+                 heading_noise: float = 0.0, goal_bonus: float = 0.0,
+                 goal_reward: str = "cone", progress_step: float = rw.DEFAULT_PROGRESS_STEP,
+                 random=None):
         super().__init__(random=random)
+        if goal_reward not in rw.GOAL_REWARDS:
+            raise ValueError(f"goal_reward must be one of {', '.join(rw.GOAL_REWARDS)}, "
+                             f"got {goal_reward!r}")
+        self.goal_reward = goal_reward
+        self.progress_step = float(progress_step)
         self.goal_bonus = float(goal_bonus)
         self.scenario = scenario
         self.influence = float(influence)
@@ -205,7 +212,8 @@ class Navigation(base.Task):
         step = math.hypot(x - before[0][0], y - before[0][1])
         self._reward = rw.paper_reward(before[1], now[1], collided, before[2], now[2], step,
                                        self.influence, self.dead_band, self.goal_cone,
-                                       self.obstacle_cone)
+                                       self.obstacle_cone, self.goal_reward,
+                                       self.progress_step)
         if collided:
             self.outcome = "collision"
         elif now[2] <= self.scenario.goal_radius:
@@ -273,6 +281,7 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
          goal_cone: float = rw.DEFAULT_GOAL_CONE,
          obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE,
          start_noise: float = 0.0, heading_noise: float = 0.0, goal_bonus: float = 0.0,
+         goal_reward: str = "cone", progress_step: float = rw.DEFAULT_PROGRESS_STEP,
          legacy_step: bool = True) -> control.Environment:
     """The navigation task as a dm_control `rl.control.Environment` (a `dm_env.Environment`).
 
@@ -281,13 +290,16 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
     the default episode start is deterministic).  n_beams / fov / cutoff: the rangefinder
     fan.  influence / dead_band / goal_cone / obstacle_cone: the reward's definition (see
     qoselm_mj.reward).  goal_bonus: a reward added on reaching the goal (not in the paper,
-    whose reward stops at R_obs + R_goal; 0 by default).
+    whose reward stops at R_obs + R_goal; 0 by default).  goal_reward: "cone" (the paper's
+    table, default) or "progress" (R_goal in proportion to the change of distance, +0.5 per
+    progress_step metres; see qoselm_mj.reward).
     """
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     model = build_model(sc, n_beams, fov, cutoff)
     physics = Physics.from_model(mjcore.MjModel(model))
     task = Navigation(sc, influence=influence, dead_band=dead_band, goal_cone=goal_cone,
                       obstacle_cone=obstacle_cone, start_noise=start_noise,
-                      heading_noise=heading_noise, goal_bonus=goal_bonus, random=seed)
+                      heading_noise=heading_noise, goal_bonus=goal_bonus,
+                      goal_reward=goal_reward, progress_step=progress_step, random=seed)
     return control.Environment(physics, task, time_limit=time_limit,
                                control_timestep=control_timestep, legacy_step=legacy_step)

@@ -125,7 +125,8 @@ def make_env(cfg: dict, scenario=None):
                 cutoff=e["cutoff"], influence=e["influence"], dead_band=e["dead_band"],
                 goal_cone=e["goal_cone"], obstacle_cone=e["obstacle_cone"],
                 start_noise=e["start_noise"], heading_noise=math.radians(e["heading_noise"]),
-                goal_bonus=e["goal_bonus"])
+                goal_bonus=e["goal_bonus"], goal_reward=e["goal_reward"],
+                progress_step=e["progress_step"])
 
 
 def build_agent(cfg: dict):
