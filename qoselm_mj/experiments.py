@@ -102,6 +102,11 @@ def _run_one(spec: dict) -> dict:
     """Worker: train (or reuse / resume) one run directory and return its metrics."""
     from .train import summarize, train
 
+    if spec["algo"] == "dqn":
+        from .sweep import run_dqn_spec
+
+        return run_dqn_spec(spec)
+
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     cfg = resolve(spec["algo"], None, spec["sets"], scenario=spec["scenario"],
                   episodes=spec["episodes"], seed=spec["seed"])
