@@ -256,10 +256,11 @@ def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats
 
 
 def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repeats: int = 2000,
-                pso_samples: int = 1500) -> dict:
+                pso_episodes: int = 10, pso_particles: int = 80) -> dict:
     """(a) OS-ELM one-sample update + predict vs an in-place rank-1 BLAS update;
     (b) full Q-OSELM training throughput vs raw physics for the same substeps;
-    (c) PSO-ELM refit time per episode at the paper's swarm sizes."""
+    (c) a PSO-ELM training episode against a Q-OSELM one on the same steps, and the swarm
+    search time (bench_psoelm_episode)."""
     import mujoco
 
     from .bench_kernels import oselm_kernel_benchmark
@@ -313,25 +314,9 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
             rw.append(run_raw())  # replays the episodes just trained
         train_s, raw_s = statistics.median(tr), statistics.median(rw)
 
-        # (c) PSO-ELM refit on a buffer of real transitions, at 70 and 80 particles.
-        refit = {}
-        for particles in (70, 80):
-            pcfg = resolve("pso-elm", None, [f"agent.n_particles={particles}"],
-                           scenario="paper_pso14", seed=seed)
-            penv = make_env(pcfg)
-            pa = build_agent(pcfg)
-            episodes = 0
-            while pa.n < pso_samples and episodes < 50:
-                run_episode(penv, pa, learn=True, greedy=False)
-                pa.episode += 1  # no refit while collecting
-                episodes += 1
-            t0 = time.perf_counter()
-            pa.refit()
-            refit[str(particles)] = {"samples": int(pa.n), "refit_s": time.perf_counter() - t0,
-                                     "pso_iterations": pcfg["agent"]["pso_iterations"],
-                                     "pso_rounds": pcfg["agent"]["pso_rounds"],
-                                     "fit_rounds": pcfg["agent"]["fit_rounds"],
-                                     "n_hidden": pcfg["agent"]["n_hidden"]}
+        # (c) PSO-ELM against Q-OSELM on the same training steps, and the swarm search.
+        pso = bench_psoelm_episode(episodes=pso_episodes, particles=pso_particles,
+                                   repeats=repeats, seed=seed)
     return {
         "benchmark": "learn",
         "oselm_kernels": kernels,
@@ -342,12 +327,99 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
             "train_steps_per_s": 1 / train_s,
             "raw_steps_per_s": 1 / raw_s,
             "ratio_train_over_raw_throughput": raw_s / train_s,
-            "target_ratio": 0.65,
+            "target_ratio": 0.85,
             "note": "training episodes (environment, agent choice and per-step update, the "
                     "end-of-episode refit) against raw mj_step replaying the same wheel "
                     "commands episode by episode on the same model",
         },
-        "pso_elm_refit": refit,
+        **pso,
+    }
+
+
+def _replay(env, agent, episodes) -> float:
+    """Train `agent` on exactly these episodes (lists of action indices): it acts (its choice
+    is timed, then the logged action is taken), learns every step and ends every episode.
+    Returns the wall time."""
+    t0 = time.perf_counter()
+    for acts in episodes:
+        ts = env.reset()
+        obs = ts.observation
+        for i, a in enumerate(acts):
+            agent.act(obs)
+            ts = env.step(agent.actions.command(a))
+            terminal = ts.last() and ts.discount == 0.0
+            nxt = None if terminal else int(acts[i + 1]) if i + 1 < len(acts) else None
+            agent.learn(obs, int(a), ts.reward, ts.observation, terminal, nxt)
+            obs = ts.observation
+        agent.end_episode()
+    return time.perf_counter() - t0
+
+
+def bench_psoelm_episode(scenario: str = "paper_pso14", episodes: int = 10, particles: int = 80,
+                         repeats: int = 3, seed: int = 0) -> dict:
+    """PSO-ELM training episodes (swarm search included) against Q-OSELM's on the same steps.
+
+    The training episodes of a Q-OSELM run (`episodes` of them on `scenario`) are replayed
+    for a fresh Q-OSELM agent and a fresh PSO-ELM agent (`particles` particles): both see
+    exactly the same transitions, act, learn every step and end every episode (refit; for
+    PSO-ELM also the swarm search).  Repeats are interleaved; medians.  Also the time of one
+    swarm search on the replayed transitions (PSO-ELM default and the batch variant's refit).
+    """
+    from .config import resolve
+    from .train import build_agent, make_env, run_episode
+
+    qcfg = resolve("q-oselm", None, None, scenario=scenario, seed=seed)
+    env = make_env(qcfg)
+    rec = build_agent(qcfg)
+    logged = []
+    for _ in range(episodes):
+        ro = run_episode(env, rec, learn=True, greedy=False)
+        rec.end_episode()
+        logged.append(list(ro.action))
+    steps = sum(len(e) for e in logged)
+    pcfg = resolve("pso-elm", None, [f"agent.n_particles={particles}"], scenario=scenario,
+                   seed=seed)
+    bcfg = resolve("pso-elm-batch", None, [f"agent.n_particles={particles}"], scenario=scenario,
+                   seed=seed)
+    tq, tp = [], []
+    pa = None
+    for _ in range(repeats):
+        tq.append(_replay(env, build_agent(qcfg), logged))
+        pa = build_agent(pcfg)
+        tp.append(_replay(env, pa, logged))
+    q_s, p_s = statistics.median(tq), statistics.median(tp)
+    # One swarm search on the replayed transitions (the agent as it ended), and the batch
+    # variant's refit (two searches on a held-out split) on the same transitions.
+    searches = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        pa.search()
+        searches.append(time.perf_counter() - t0)
+    ba = build_agent(bcfg)
+    ba.memory.set_state(pa.memory.get_state())
+    ba.is_val[:ba.memory.n] = np.random.default_rng(seed).random(ba.memory.n) < 0.3
+    t0 = time.perf_counter()
+    ba.refit()
+    batch_s = time.perf_counter() - t0
+    return {
+        "psoelm_vs_qoselm": {
+            "scenario": scenario, "episodes": episodes, "env_steps": steps,
+            "particles": particles, "pso_iterations": pcfg["agent"]["pso_iterations"],
+            "qoselm_episode_s": q_s / episodes, "psoelm_episode_s": p_s / episodes,
+            "note": "the same training episodes replayed for both agents (environment "
+                    "steps, acting, learning, end-of-episode refit and, for PSO-ELM, the "
+                    "swarm search)",
+        },
+        "ratio_psoelm_over_qoselm_episode": p_s / q_s,
+        "target_ratio_psoelm_over_qoselm_episode": 3.0,
+        "swarm_search": {
+            "particles": particles, "transitions": int(pa.memory.n),
+            "n_hidden": pcfg["agent"]["n_hidden"], "iterations": pcfg["agent"]["pso_iterations"],
+            "seconds": statistics.median(searches), "target_seconds": 0.15,
+            "batch_variant_refit_seconds": batch_s,
+            "batch_variant": {k: bcfg["agent"][k] for k in ("n_hidden", "pso_rounds",
+                                                              "pso_iterations")},
+        },
     }
 
 

@@ -13,10 +13,15 @@ def test_bench_env_smoke():
 
 
 def test_bench_learn_smoke():
-    r = bench_learn(steps=100, repeats=1, kernel_repeats=50, pso_samples=200)
-    assert set(r["oselm_kernels"]) and r["training"]["ratio_train_over_raw_throughput"] > 0
-    assert set(r["pso_elm_refit"]) == {"70", "80"}
-    assert all(v["refit_s"] > 0 for v in r["pso_elm_refit"].values())
+    r = bench_learn(steps=100, repeats=1, kernel_repeats=50, pso_episodes=2, pso_particles=6)
+    t = r["training"]
+    assert t["ratio_train_over_raw_throughput"] == t["raw_physics_us_per_control_step"] / \
+        t["train_us_per_control_step"]
+    p = r["psoelm_vs_qoselm"]
+    assert r["ratio_psoelm_over_qoselm_episode"] == p["psoelm_episode_s"] / p["qoselm_episode_s"]
+    # Both agents trained on the same replayed steps; the search ran on all of them.
+    assert p["episodes"] == 2 and r["swarm_search"]["transitions"] == p["env_steps"]
+    assert r["swarm_search"]["particles"] == 6
 
 
 def test_bench_sweep_smoke():
