@@ -75,6 +75,7 @@ Q_OSELM = {
     "q_offset": 0.0,  # prior Q value (0 = the paper); > 0 is optimistic
     "episode_refit": True,  # re-initialise from the stored transitions after each episode
     "refit_rounds": 5,
+    "trace_lambda": 0.0,  # > 0 (beyond the paper): refit targets are lambda-returns
     "max_samples": 6000,
 }
 
@@ -290,6 +291,7 @@ _RANGES = {
     "agent.forgetting": (0, 1, True, False),
     "agent.target_sync": (1, None, False, False),
     "agent.refit_rounds": (0, None, False, False),
+    "agent.trace_lambda": (0, 1, False, False),
     "agent.max_samples": (1, 10_000_000, False, False),
     "agent.n_particles": (1, None, False, False),
     "agent.pso_iterations": (1, None, False, False),

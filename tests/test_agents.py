@@ -266,3 +266,29 @@ def test_pso_elm_swarm_patience_stops_the_search():
         stats = ag.end_episode()
         assert ("fitness_after" in stats) == (ep < 2)
     assert ag.searches == 2 and ag.stalls == 2
+
+
+def test_lambda_returns_are_pengs_recursion_per_episode():
+    from qoselm_mj.agents.memory import lambda_returns
+
+    rng = np.random.default_rng(3)
+    n = 40
+    R, V = rng.normal(size=n), rng.normal(size=n)
+    T = np.zeros(n, bool)
+    E = np.zeros(n, bool)
+    T[9] = True  # a collision ends the first episode
+    E[24] = True  # a time-limit cut ends the second
+    g, lam = 0.95, 0.7
+    ref = np.empty(n)
+    for t in reversed(range(n)):
+        if T[t]:
+            ref[t] = R[t]
+        elif E[t] or t == n - 1:
+            ref[t] = R[t] + g * V[t]
+        else:
+            ref[t] = R[t] + g * ((1 - lam) * V[t] + lam * ref[t + 1])
+    np.testing.assert_allclose(lambda_returns(R, T, E, V, g, lam), ref, rtol=1e-12)
+    # lambda = 0 is eq. 1's one-step target; lambda = 1 the discounted episode return.
+    np.testing.assert_allclose(lambda_returns(R, T, E, V, g, 0.0), R + g * np.where(T, 0, V))
+    mc = lambda_returns(R, T, E, V, g, 1.0)
+    assert mc[0] == pytest.approx(sum(g ** k * R[k] for k in range(10)))

@@ -23,6 +23,7 @@ class TransitionStore:
         self.A2 = np.full(self.capacity, -1, np.int64)  # -1: no next action (terminal)
         self.R = np.zeros(self.capacity)
         self.T = np.zeros(self.capacity, bool)
+        self.E = np.zeros(self.capacity, bool)  # the last transition of its episode
         self.n = 0  # transitions held (<= capacity)
         self.head = 0  # the slot the next one goes to
 
@@ -34,11 +35,23 @@ class TransitionStore:
         i = self.head
         self.X[i], self.X2[i], self.A[i], self.R[i], self.T[i] = x, x2, a, r, terminal
         self.A2[i] = -1 if a2 is None else a2
+        self.E[i] = False
         self.head = (i + 1) % self.capacity
         self.n = min(self.n + 1, self.capacity)
         return i
 
-    _ARRAYS = ("X", "X2", "A", "A2", "R", "T")
+    def end_episode(self) -> None:
+        """Mark the newest transition as its episode's last (for lambda-returns)."""
+        if self.n:
+            self.E[(self.head - 1) % self.capacity] = True
+
+    def chronological(self) -> np.ndarray:
+        """Slots of the stored transitions, oldest first."""
+        if self.n < self.capacity:
+            return np.arange(self.n)
+        return np.roll(np.arange(self.capacity), -self.head)
+
+    _ARRAYS = ("X", "X2", "A", "A2", "R", "T", "E")
 
     def get_state(self) -> dict:
         return {**{k: getattr(self, k).copy() for k in self._ARRAYS},
@@ -54,12 +67,15 @@ class TransitionStore:
             getattr(self, k)[...] = state[k]
         self.n, self.head = n, head
 
-    def targets(self, Q, Q2, kappa: float, gamma: float, sarsa: bool) -> np.ndarray:
+    def targets(self, Q, Q2, kappa: float, gamma: float, sarsa: bool,
+                trace_lambda: float = 0.0) -> np.ndarray:
         """Eq. 1 for every stored transition: Q(s,a) + kappa [R + gamma Q(s', a') - Q(s,a)].
 
         Q, Q2: (n, n_actions) Q values of the current network at s and s' of the n stored
         transitions (in slot order).  a' is the greedy next action, or with sarsa the next
-        action taken (greedy where none was taken).
+        action taken (greedy where none was taken).  trace_lambda > 0 (an option beyond the
+        paper) replaces R + gamma Q(s', a') by the lambda-return over the stored episode
+        (lambda_returns).
         """
         n = self.n
         rows = np.arange(n)
@@ -69,4 +85,38 @@ class TransitionStore:
             q_next = Q2[rows, a2]
         else:
             q_next = Q2.max(1)
+        if trace_lambda > 0.0:
+            G = np.empty(n)
+            o = self.chronological()
+            G[o] = lambda_returns(self.R[o], self.T[o], self.E[o], q_next[o], gamma, trace_lambda)
+            return q_sa + kappa * (G - q_sa)
         return eq1_target(q_sa, self.R[:n], q_next, kappa, gamma, self.T[:n])
+
+
+def lambda_returns(R, T, E, v_next, gamma: float, lam: float) -> np.ndarray:
+    """Peng's Q(lambda) returns over transitions in chronological order (beyond the paper).
+
+    G_t = R_t + gamma [(1 - lam) V(s_{t+1}) + lam G_{t+1}], with no future after a terminal
+    transition (T) and G = R + gamma V(s') at the last transition of an episode (E) or of
+    the store.  lam = 0 is eq. 1's one-step target R + gamma V(s'); lam = 1 the discounted
+    return of the episode, bootstrapped only where it was cut.  V(s') = max_a' Q(s', a')
+    (or the SARSA choice).  One linear recursion per episode (scipy's lfilter).
+    """
+    from scipy.signal import lfilter
+
+    R = np.asarray(R, float)
+    live = ~np.asarray(T, bool)
+    a = R + gamma * np.where(live, (1.0 - lam) * v_next, 0.0)
+    ends = np.asarray(E, bool) | ~live
+    if len(ends):
+        ends[-1] = True
+    last = np.flatnonzero(ends)
+    a[last] = R[last] + gamma * np.where(live[last], v_next[last], 0.0)
+    G = np.empty_like(a)
+    start = 0
+    c = gamma * lam
+    for e in last:
+        seg = a[start:e + 1]
+        G[start:e + 1] = lfilter([1.0], [1.0, -c], seg[::-1])[::-1]
+        start = e + 1
+    return G

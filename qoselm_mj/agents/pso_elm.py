@@ -90,10 +90,7 @@ class PSOELMAgent(QOSELMAgent):
         """One swarm search for the hidden layer on the stored transitions (Steps 1-7)."""
         mem = self.memory
         n = mem.n
-        off = self.q_offset
-        H = self.hidden(mem.X[:n])
-        y = mem.targets(H @ self.B + off, self.hidden(mem.X2[:n]) @ self.B + off, self.kappa,
-                        self.gamma, self.sarsa) - off
+        y = self.stored_targets(self.hidden(mem.X[:n]), self.hidden(mem.X2[:n]))
 
         def objective(positions):
             return self.fitness(positions, y)
@@ -116,6 +113,7 @@ class PSOELMAgent(QOSELMAgent):
         return self.last_search
 
     def end_episode(self) -> dict:
+        self.memory.end_episode()
         stats = self.search() if self._search_due() else {}
         return {**super().end_episode(), **stats}  # the refit, with the chosen hidden layer
 

@@ -67,6 +67,7 @@ class QOSELMAgent(Agent):
         self.target_sync = int(cfg["target_sync"])
         self.refit = bool(cfg["episode_refit"])
         self.refit_rounds = int(cfg["refit_rounds"])
+        self.trace_lambda = float(cfg["trace_lambda"])
         self._init_buffer = [] if cfg["init"] == "paper" else None
         self.memory = TransitionStore(cfg["max_samples"], d)
         self.fit_r2 = None  # training precision of the last refit (R^2 on its samples)
@@ -157,6 +158,7 @@ class QOSELMAgent(Agent):
         self.sync_target()
 
     def end_episode(self) -> dict:
+        self.memory.end_episode()
         if self.refit and len(self.memory) and self._init_buffer is None:
             self.refit_from_storage()
         self._cache = {}
@@ -176,10 +178,16 @@ class QOSELMAgent(Agent):
         blocks = self._output_blocks(H)
         off = self.q_offset
         for _ in range(self.refit_rounds):
-            y = mem.targets(H @ self.B + off, H2 @ self.B + off, self.kappa, self.gamma,
-                            self.sarsa) - off
+            y = self.stored_targets(H, H2)
             self._fit_outputs(blocks, y, H)
         self.sync_target()
+
+    def stored_targets(self, H, H2) -> np.ndarray:
+        """Eq. 1 targets (offset removed) of the stored transitions under the current network,
+        from their hidden rows at s (H) and s' (H2)."""
+        off = self.q_offset
+        return self.memory.targets(H @ self.B + off, H2 @ self.B + off, self.kappa, self.gamma,
+                                   self.sarsa, self.trace_lambda) - off
 
     def _output_blocks(self, H):
         """Per action with samples: (its OS-ELM, its rows, their hidden rows, Gram factor)."""
@@ -248,6 +256,7 @@ class QOSELMAgent(Agent):
         self.target_sync = int(cfg["target_sync"])
         self.refit = bool(cfg["episode_refit"])
         self.refit_rounds = int(cfg["refit_rounds"])
+        self.trace_lambda = float(cfg["trace_lambda"])
         for o in self.outputs:
             o.alpha = float(cfg["alpha"])
             o.forgetting = float(cfg["forgetting"])
