@@ -32,7 +32,7 @@ METRIC_FIELDS = (
     "episode", "steps", "return", "success", "collision", "timeout", "path_length",
     "shortest_length", "path_error", "greedy_steps", "greedy_return", "greedy_success",
     "greedy_collision", "greedy_path_length", "greedy_path_error", "epsilon", "td_error",
-    "wall_s",
+    "fit_r2", "wall_s",
 )
 CHECKPOINT_VERSION = 1
 

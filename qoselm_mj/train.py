@@ -280,7 +280,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
                 greedy_ro = (run_episode(env, agent, learn=False, greedy=True)
                              if tcfg["greedy_eval"] else None)
                 row = {"episode": episode + 1, "shortest_length": shortest, "epsilon": eps,
-                       "td_error": stats.get("td_error")}
+                       "td_error": stats.get("td_error"), "fit_r2": stats.get("fit_r2")}
                 row.update(episode_metrics(train_ro, shortest))
                 if greedy_ro is not None:
                     row.update(episode_metrics(greedy_ro, shortest, "greedy_"))

@@ -237,9 +237,14 @@ class PSOELMBatchAgent(Agent):
         # fitted, output weights again (cheap: no swarm).
         H2 = self._h(X2)
         for _ in range(int(cfg["fit_rounds"])):
-            self.beta = output_weights_per_output(H, A, self.targets(H, H2), self.n_actions,
-                                                  self.alpha)
-        self.last_fit = {"fitness": history, "samples": n}
+            y = self.targets(H, H2)
+            self.beta = output_weights_per_output(H, A, y, self.n_actions, self.alpha)
+        r2 = None
+        if history or int(cfg["fit_rounds"]):
+            sst = float(np.sum((y - y.mean()) ** 2))
+            fitted = np.einsum("ij,ji->i", H, self.beta[:, A])
+            r2 = 1.0 - float(np.sum((y - fitted) ** 2)) / sst if sst > 0 else None
+        self.last_fit = {"fitness": history, "samples": n, "fit_r2": r2}
         return self.last_fit
 
     VARIABLE = ("swarm_positions",)
@@ -252,6 +257,7 @@ class PSOELMBatchAgent(Agent):
                 else self.swarm_positions.copy(),
                 "last_fitness": [float(f) for f in fit.get("fitness", [])],
                 "last_samples": int(fit.get("samples", 0)),
+                "last_fit_r2": np.nan if fit.get("fit_r2") is None else float(fit["fit_r2"]),
                 "steps_at_refit": int(self._steps_at_refit)}
 
     def _set_learned_state(self, state: dict) -> None:
@@ -266,6 +272,9 @@ class PSOELMBatchAgent(Agent):
         self._steps_at_refit = int(state["steps_at_refit"])
         self.last_fit = ({"fitness": [float(f) for f in state["last_fitness"]],
                           "samples": int(state["last_samples"])} if state["last_fitness"] else {})
+        r2 = float(state["last_fit_r2"])
+        if self.last_fit:
+            self.last_fit["fit_r2"] = None if np.isnan(r2) else r2
 
 
 __all__ = ["PSOELMAgent", "PSOELMBatchAgent", "swarm_search"]
