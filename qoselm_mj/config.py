@@ -39,6 +39,7 @@ ENV_DEFAULTS = {
     "heading_noise": 0.0,
     "goal_bonus": 0.0,  # not in the paper: extra reward on reaching the goal
     "goal_reward": "cone",  # the paper's R_goal table; "progress": in proportion to the change
+    # of distance; "geodesic": the same along the shortest path around obstacles
     "progress_step": 0.125,  # metres of progress that earn +0.5 with goal_reward "progress"
 }
 
@@ -314,7 +315,7 @@ _RANGES = {
     "train.arena_seed": (0, None, False, False),
 }
 _CHOICES = {
-    "env.goal_reward": ("cone", "progress"),
+    "env.goal_reward": ("cone", "progress", "geodesic"),
     "agent.target": ("max", "sarsa"),
     "agent.features": ("sectors", "raw"),
     "agent.init": ("ridge", "paper"),

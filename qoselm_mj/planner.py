@@ -65,70 +65,8 @@ def plan(bounds, boxes, start, goal, goal_radius, radius, arc_step=ARC_STEP):
     if not (point_in_rect(start, bounds, radius - _TOL)[0]
             and point_in_rect(goal, bounds, radius - _TOL)[0]):
         return None
-
-    # Nodes: 0 = start, then polygon vertices that lie in free space; the goal disc is a
-    # sink reached from any node along the radial segment to its nearest disc point.
-    verts, owner, prev, nxt = [], [], [], []
-    for k, p in enumerate(polys):
-        verts.append(p)
-        owner.append(np.full(len(p), k))
-        prev.append(np.roll(p, 1, axis=0))
-        nxt.append(np.roll(p, -1, axis=0))
-    if polys:
-        verts = np.concatenate(verts)
-        owner = np.concatenate(owner)
-        prev = np.concatenate(prev)
-        nxt = np.concatenate(nxt)
-        keep = point_in_rect(verts, bounds, radius - _TOL)
-        keep &= ~_inside_any(verts, polys, skip=owner)
-        verts, owner, prev, nxt = verts[keep], owner[keep], prev[keep], nxt[keep]
-    else:
-        verts = np.zeros((0, 2))
-        owner = np.zeros(0, int)
-        prev = nxt = verts
-    nodes = np.concatenate([start[None], verts])
-    n = len(nodes)
-    # The start has no polygon: every direction is "tangent" there.
-    node_prev = np.concatenate([nodes[:1], prev])
-    node_next = np.concatenate([nodes[:1], nxt])
-    node_owner = np.concatenate([[-1], owner])
-
-    halfplanes = [polygon_halfplanes(p) for p in polys]
-    aabbs = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()]
-                      for p in polys]) if polys else np.zeros((0, 4))
-
-    rows, cols, weights = [], [], []
-    chunk = max(1, 2_000_000 // max(n, 1))
-    for i0 in range(0, n, chunk):
-        i1 = min(n, i0 + chunk)
-        ii, jj = np.meshgrid(np.arange(i0, i1), np.arange(n), indexing="ij")
-        m = jj > ii
-        ii, jj = ii[m], jj[m]
-        if not len(ii):
-            continue
-        a, b = nodes[ii], nodes[jj]
-        d = b - a
-        ok = _tangent(d, a, node_prev[ii], node_next[ii], node_owner[ii] >= 0)
-        ok &= _tangent(-d, b, node_prev[jj], node_next[jj], node_owner[jj] >= 0)
-        ii, jj, a, b = ii[ok], jj[ok], a[ok], b[ok]
-        free = _segments_free(a, b, halfplanes, aabbs)
-        ii, jj, a, b = ii[free], jj[free], a[free], b[free]
-        rows.append(ii)
-        cols.append(jj)
-        weights.append(np.maximum(np.hypot(*(b - a).T), 1e-12))
-    # Sink edges: from each node straight toward the goal centre to the disc's edge (the
-    # shortest way into a disc from a point that sees it); a shortest path into the disc
-    # ends with such a segment from its last bend.
-    entry, to_goal = _disc_entries(nodes, goal, goal_radius)
-    free = _segments_free(nodes, entry, halfplanes, aabbs)
-    sink = n
-    rows.append(np.flatnonzero(free))
-    cols.append(np.full(int(free.sum()), sink))
-    weights.append(np.maximum(to_goal[free], 1e-12))
-    rows = np.concatenate(rows)
-    cols = np.concatenate(cols)
-    weights = np.concatenate(weights)
-    graph = coo_matrix((weights, (rows, cols)), shape=(n + 1, n + 1)).tocsr()
+    g = _VisibilityGraph(bounds, polys, goal, goal_radius, radius, start[None])
+    nodes, graph, entry, sink = g.nodes, g.graph, g.entry, g.sink
     dist, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)
     if not np.isfinite(dist[sink]):
         return None
@@ -138,6 +76,155 @@ def plan(bounds, boxes, start, goal, goal_radius, radius, arc_step=ARC_STEP):
     order = order[::-1]
     pts = np.concatenate([nodes[order], entry[order[-1]][None]])
     return PlannedPath(float(dist[sink]), pts, radius)
+
+
+class _VisibilityGraph:
+    """The reduced visibility graph among the grown boxes: nodes are the `sources` (points
+    with no polygon, e.g. the start), then the polygon vertices in free space; the goal disc
+    is the sink `n` reached along the radial segment to its nearest disc point."""
+
+    def __init__(self, bounds, polys, goal, goal_radius, radius, sources):
+        sources = np.asarray(sources, float).reshape(-1, 2)
+        ns = len(sources)
+        # Nodes: the sources, then polygon vertices that lie in free space; the goal disc is a
+        # sink reached from any node along the radial segment to its nearest disc point.
+        verts, owner, prev, nxt = [], [], [], []
+        for k, p in enumerate(polys):
+            verts.append(p)
+            owner.append(np.full(len(p), k))
+            prev.append(np.roll(p, 1, axis=0))
+            nxt.append(np.roll(p, -1, axis=0))
+        if polys:
+            verts = np.concatenate(verts)
+            owner = np.concatenate(owner)
+            prev = np.concatenate(prev)
+            nxt = np.concatenate(nxt)
+            keep = point_in_rect(verts, bounds, radius - _TOL)
+            keep &= ~_inside_any(verts, polys, skip=owner)
+            verts, owner, prev, nxt = verts[keep], owner[keep], prev[keep], nxt[keep]
+        else:
+            verts = np.zeros((0, 2))
+            owner = np.zeros(0, int)
+            prev = nxt = verts
+        nodes = np.concatenate([sources, verts])
+        n = len(nodes)
+        # A source has no polygon: every direction is "tangent" there.
+        node_prev = np.concatenate([sources, prev])
+        node_next = np.concatenate([sources, nxt])
+        node_owner = np.concatenate([np.full(ns, -1), owner])
+
+        halfplanes = [polygon_halfplanes(p) for p in polys]
+        aabbs = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()]
+                          for p in polys]) if polys else np.zeros((0, 4))
+
+        rows, cols, weights = [], [], []
+        chunk = max(1, 2_000_000 // max(n, 1))
+        for i0 in range(0, n, chunk):
+            i1 = min(n, i0 + chunk)
+            ii, jj = np.meshgrid(np.arange(i0, i1), np.arange(n), indexing="ij")
+            m = jj > ii
+            ii, jj = ii[m], jj[m]
+            if not len(ii):
+                continue
+            a, b = nodes[ii], nodes[jj]
+            d = b - a
+            ok = _tangent(d, a, node_prev[ii], node_next[ii], node_owner[ii] >= 0)
+            ok &= _tangent(-d, b, node_prev[jj], node_next[jj], node_owner[jj] >= 0)
+            ii, jj, a, b = ii[ok], jj[ok], a[ok], b[ok]
+            free = _segments_free(a, b, halfplanes, aabbs)
+            ii, jj, a, b = ii[free], jj[free], a[free], b[free]
+            rows.append(ii)
+            cols.append(jj)
+            weights.append(np.maximum(np.hypot(*(b - a).T), 1e-12))
+        # Sink edges: from each node straight toward the goal centre to the disc's edge (the
+        # shortest way into a disc from a point that sees it); a shortest path into the disc
+        # ends with such a segment from its last bend.
+        entry, to_goal = _disc_entries(nodes, goal, goal_radius)
+        free = _segments_free(nodes, entry, halfplanes, aabbs)
+        sink = n
+        rows.append(np.flatnonzero(free))
+        cols.append(np.full(int(free.sum()), sink))
+        weights.append(np.maximum(to_goal[free], 1e-12))
+        rows = np.concatenate(rows)
+        cols = np.concatenate(cols)
+        weights = np.concatenate(weights)
+        graph = coo_matrix((weights, (rows, cols)), shape=(n + 1, n + 1)).tocsr()
+        self.nodes, self.graph, self.entry, self.sink = nodes, graph, entry, sink
+        self.halfplanes, self.aabbs, self.n_sources = halfplanes, aabbs, ns
+
+
+class DistanceField:
+    """The shortest-path distance from a point to the goal disc (the geodesic distance).
+
+    Exact at any point q: straight into the goal disc if that segment is free, else the
+    minimum over the visibility graph's vertices v that q sees of |q - v| + (v's shortest
+    distance to the goal), the vertices' distances coming from one Dijkstra run from the
+    goal.  Read bilinearly from a grid of `resolution` whose corner values are computed
+    when first needed (an episode touches a few hundred); where a corner lies inside a
+    grown box the point itself is evaluated exactly.
+    """
+
+    def __init__(self, scenario, radius: float | None = None, resolution: float = 0.1,
+                 arc_step: float = ARC_STEP):
+        from .robot import robot_info
+
+        r = robot_info().radius if radius is None else float(radius)
+        boxes = [(b.center, b.half, b.yaw) for b in scenario.boxes]
+        self.polys = [inflated_box_polygon(c, h, y, r, arc_step) for c, h, y in boxes]
+        self.goal = np.asarray(scenario.goal, float)
+        self.goal_radius = float(scenario.goal_radius)
+        self.bounds = scenario.bounds
+        self.radius = r
+        g = _VisibilityGraph(scenario.bounds, self.polys, self.goal, self.goal_radius, r,
+                             np.zeros((0, 2)))
+        d = dijkstra(g.graph, directed=False, indices=g.sink)[:g.sink]
+        seen = np.isfinite(d)
+        self.verts, self.d_verts = g.nodes[seen], d[seen]
+        self.halfplanes, self.aabbs = g.halfplanes, g.aabbs
+        self.step = float(resolution)
+        xmin, ymin, xmax, ymax = scenario.bounds
+        self.x0, self.y0 = float(xmin), float(ymin)
+        self.nx = int(np.ceil((xmax - xmin) / self.step)) + 1
+        self.ny = int(np.ceil((ymax - ymin) / self.step)) + 1
+        self.grid = np.full((self.ny, self.nx), np.nan)  # nan: not computed yet
+
+    def exact(self, points) -> np.ndarray:
+        """Geodesic distance of each point (K, 2); inf inside a grown box or off the floor."""
+        q = np.atleast_2d(np.asarray(points, float))
+        out = np.full(len(q), np.inf)
+        ok = point_in_rect(q, self.bounds, self.radius - _TOL) & \
+            ~_inside_any(q, self.polys, skip=None)
+        idx = np.flatnonzero(ok)
+        if not len(idx):
+            return out
+        entry, to_goal = _disc_entries(q[idx], self.goal, self.goal_radius)
+        direct = _segments_free(q[idx], entry, self.halfplanes, self.aabbs)
+        out[idx[direct]] = to_goal[direct]
+        rest = idx[~direct]
+        nv = len(self.verts)
+        if len(rest) and nv:
+            a = np.repeat(q[rest], nv, axis=0)
+            b = np.tile(self.verts, (len(rest), 1))
+            free = _segments_free(a, b, self.halfplanes, self.aabbs)
+            cost = np.where(free, np.hypot(*(b - a).T) + np.tile(self.d_verts, len(rest)), np.inf)
+            out[rest] = cost.reshape(len(rest), nv).min(axis=1)
+        return out
+
+    def __call__(self, x: float, y: float) -> float:
+        fx = min(max((x - self.x0) / self.step, 0.0), self.nx - 1.000001)
+        fy = min(max((y - self.y0) / self.step, 0.0), self.ny - 1.000001)
+        j, i = int(fx), int(fy)
+        v = self.grid[i:i + 2, j:j + 2]
+        if np.isnan(v).any():
+            corners = np.array([[self.x0 + (j + dj) * self.step, self.y0 + (i + di) * self.step]
+                                for di in (0, 1) for dj in (0, 1)])
+            self.grid[i:i + 2, j:j + 2] = self.exact(corners).reshape(2, 2)
+            v = self.grid[i:i + 2, j:j + 2]
+        if not np.isfinite(v).all():
+            return float(self.exact([(x, y)])[0])
+        tx, ty = fx - j, fy - i
+        return float((1 - ty) * ((1 - tx) * v[0, 0] + tx * v[0, 1])
+                     + ty * ((1 - tx) * v[1, 0] + tx * v[1, 1]))
 
 
 def _disc_entries(points, goal, goal_radius):

@@ -40,7 +40,7 @@ DEFAULT_DEAD_BAND = 0.002  # metres per control step (standing still is "another
 DEFAULT_GOAL_CONE = 45.0  # degrees
 DEFAULT_OBSTACLE_CONE = 45.0  # degrees
 DEFAULT_PROGRESS_STEP = 0.125  # metres: the forward action's step (0.5 m/s for 0.25 s)
-GOAL_REWARDS = ("cone", "progress")
+GOAL_REWARDS = ("cone", "progress", "geodesic")
 
 
 def movement_threshold(step_length: float, cone_deg: float, dead_band: float) -> float:
@@ -96,9 +96,12 @@ def paper_reward(clearance_before, clearance_after, collided, distance_before,
     """R = R_obs + R_goal (sec. 4.1: "the final return was the sum of the two parts").
 
     goal_term "cone" is the paper's table as read above (default); "progress" reads R_goal
-    as the actual change of distance (progress_goal_reward)."""
+    as the actual change of distance (progress_goal_reward); "geodesic" is "progress" with
+    the distances measured along the shortest path around the obstacles (the task passes
+    them), so a step that must move away from the goal to get round a wall or out of a
+    trap is not punished."""
     r_obs = obstacle_reward(clearance_before, clearance_after, collided, step_length,
                             influence, dead_band, obstacle_cone)
-    if goal_term == "progress":
+    if goal_term in ("progress", "geodesic"):
         return r_obs + progress_goal_reward(distance_before, distance_after, progress_step)
     return r_obs + goal_reward(distance_before, distance_after, step_length, dead_band, goal_cone)

@@ -166,6 +166,12 @@ class Navigation(base.Task):
                              f"got {goal_reward!r}")
         self.goal_reward = goal_reward
         self.progress_step = float(progress_step)
+        # goal_reward "geodesic": progress measured along the shortest path to the goal.
+        self._field = None
+        if goal_reward == "geodesic":
+            from .planner import DistanceField
+
+            self._field = DistanceField(scenario, arc_step=math.pi / 4)
         self.goal_bonus = float(goal_bonus)
         self.scenario = scenario
         self.influence = float(influence)
@@ -210,7 +216,7 @@ class Navigation(base.Task):
         now = self._measure(physics, x, y, yaw)
         collided = now[3]
         step = math.hypot(x - before[0][0], y - before[0][1])
-        self._reward = rw.paper_reward(before[1], now[1], collided, before[2], now[2], step,
+        self._reward = rw.paper_reward(before[1], now[1], collided, before[4], now[4], step,
                                        self.influence, self.dead_band, self.goal_cone,
                                        self.obstacle_cone, self.goal_reward,
                                        self.progress_step)
@@ -229,14 +235,16 @@ class Navigation(base.Task):
         # inside its disc, so with 5 cm of clearance no contact can exist (saves the scan).
         collided = off_floor or (clearance < _CONTACT_CHECK_CLEARANCE
                                  and physics.in_collision())
-        return (x, y, yaw), clearance, goal_dist, collided
+        # The distance the goal reward measures: straight, or along the shortest path.
+        reward_dist = goal_dist if self._field is None else self._field(x, y)
+        return (x, y, yaw), clearance, goal_dist, collided, reward_dist
 
     def get_observation(self, physics: Physics):
         ix = physics._ix()
         r = physics.data.ptr.sensordata[ix.ranges]
         ranges = r * (1.0 / ix.cutoff)  # a new array; readings are clamped to the cutoff
         ranges[r < 0] = 1.0  # no hit within the cutoff
-        (x, y, yaw), _, dist, _ = self._state
+        (x, y, yaw), _, dist, _, _ = self._state
         bearing = math.atan2(self._gy - y, self._gx - x) - yaw
         obs = collections.OrderedDict()
         obs["ranges"] = ranges

@@ -115,3 +115,23 @@ def test_goal_disc_entered_from_its_near_side():
     res = plan((0, 0, 20, 12), [((10, 2.4), (3, 0.1), 0.0)], (10, 10), (10, 2), 1.5, 0.2)
     assert res.length == pytest.approx(6.5, abs=1e-9)
     assert np.hypot(*(res.waypoints[-1] - np.array([10, 2]))) == pytest.approx(1.5)
+
+
+def test_goal_distance_field_is_the_shortest_path_length():
+    from qoselm_mj.planner import DistanceField, shortest_path
+
+    sc = load_scenario("hand_u_trap")
+    field = DistanceField(sc)
+    ref = shortest_path(sc, radius=field.radius).length
+    assert field(*sc.start[:2]) == pytest.approx(ref, rel=1e-9)
+    # Inside the cavity the way to the goal runs back out: longer than the straight line.
+    x, y = 5.5, 5.0
+    straight = np.hypot(sc.goal[0] - x, sc.goal[1] - y) - sc.goal_radius
+    assert field(x, y) > straight + 2.0
+    # Bilinear reads of the grid stay within a few cm of the exact value on the path.
+    path = shortest_path(sc, radius=field.radius).waypoints
+    pts = path[0] + np.linspace(0, 1, 20)[:, None] * (path[1] - path[0])
+    exact = field.exact(pts)
+    read = np.array([field(*p) for p in pts])
+    assert np.all(np.abs(read - exact) < 0.05)
+    assert np.all(np.diff(exact) < 0)  # along the path the distance only falls

@@ -1,6 +1,7 @@
 """Every case of the paper's two reward tables (sec. 4.1)."""
 
 import math
+import numpy as np
 
 import pytest
 
@@ -78,3 +79,19 @@ def test_cone_90_is_the_sign_of_the_change():
     assert rw.goal_reward(5.0, 4.99, step_length=0.1, cone=90.0) == 0.5
     assert rw.goal_reward(5.0, 5.01, step_length=0.1, cone=90.0) == -0.5
     assert rw.obstacle_reward(0.5, 0.49, False, step_length=0.1, cone=90.0) == -0.4
+
+
+def test_progress_reading_of_r_goal_keeps_the_papers_values():
+    from qoselm_mj.reward import paper_reward, progress_goal_reward
+
+    assert progress_goal_reward(5.0, 4.875) == pytest.approx(0.5)  # a full step straight at it
+    assert progress_goal_reward(5.0, 5.125) == pytest.approx(-0.5)
+    assert progress_goal_reward(5.0, 4.9) == pytest.approx(0.4)
+    assert progress_goal_reward(5.0, 4.0) == pytest.approx(0.5)  # clipped
+    # Summed over a path it is the distance covered: every arriving path earns the same.
+    assert sum(progress_goal_reward(d, d - 0.0625) for d in np.arange(5, 1, -0.0625)) == \
+        pytest.approx(0.5 * 4 / 0.125)
+    far = 5.0  # beyond the obstacle influence radius R_obs is 0
+    r = paper_reward(far, far, False, 5.0, 4.9, 0.1, goal_term="progress")
+    assert r == pytest.approx(0.4)
+    assert paper_reward(far, far, False, 5.0, 4.9, 0.1) == pytest.approx(0.5)  # the cone
