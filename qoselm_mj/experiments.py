@@ -54,7 +54,14 @@ PAPER = {
     "fig13": {"after": 6, "pso-elm": 1.0, "q-oselm": 0.9},
 }
 
-EXPERIMENTS = ("table1", "pso10", "pso14", "adapt", "fig13", "heldout", "dqn")
+EXPERIMENTS = ("table1", "pso10", "pso14", "adapt", "fig13", "heldout", "hand", "dqn")
+
+# The hand-made held-out arenas (models/scenarios/hand_*.xml): kinds nobody tuned to.
+HAND_ARENAS = ("hand_u_trap", "hand_long_wall", "hand_zigzag", "hand_door", "hand_clutter",
+               "hand_pocket", "hand_hall", "hand_facing_away")
+HAND_TIME_LIMIT = 120.0  # seconds: the zig-zag and the hall are 20+ m of driving
+# Reward options reported beside the paper's on the hand-made arenas (README: traps).
+TRAP_REWARDS = {"paper": [], "geodesic": ['env.goal_reward="geodesic"']}
 
 
 class ExperimentError(ValueError):
@@ -72,20 +79,23 @@ def settings(quick: bool, runs: int | None) -> dict:
             "adapt_runs": 2, "adapt_episodes": 4, "fig13_runs": 2, "fig13_episodes": 6,
             "heldout_seeds": 1, "heldout_episodes": {"q-oselm": 6, "pso-elm": 4, "td": 10},
             "heldout_eval": 4, "heldout_obstacles": 6, "dqn_seeds": 1, "dqn_budget": 3000,
+            "hand_seeds": 1, "hand_episodes": 3, "hand_arenas": ["hand_u_trap", "hand_door"],
         }
     else:
         s = {
             "table1_runs": 20, "td_episodes": 200, "qoselm_episodes": 30,
             "pso10_runs": 10, "pso14_runs": 20, "pso_episodes": 30, "pso_small": False,
-            "adapt_runs": 10, "adapt_episodes": 12, "fig13_runs": 20, "fig13_episodes": 15,
+            "adapt_runs": 20, "adapt_episodes": 15, "fig13_runs": 20, "fig13_episodes": 15,
             "heldout_seeds": 2, "heldout_episodes": {"q-oselm": 100, "pso-elm": 60, "td": 300},
             "heldout_eval": 50, "heldout_obstacles": 10, "dqn_seeds": 3, "dqn_budget": 100_000,
+            "hand_seeds": 3, "hand_episodes": 40, "hand_arenas": list(HAND_ARENAS),
         }
     if runs is not None:
         for k in ("table1_runs", "pso10_runs", "pso14_runs", "adapt_runs", "fig13_runs"):
             s[k] = runs
         s["dqn_seeds"] = min(s["dqn_seeds"], runs)
         s["heldout_seeds"] = min(s["heldout_seeds"], runs)
+        s["hand_seeds"] = min(s["hand_seeds"], runs)
     return s
 
 
@@ -120,7 +130,7 @@ def _run_one(spec: dict) -> dict:
         train(cfg, path, force=True, quiet=True)
     rows = run.read_metrics()
     keep = ("episode", "steps", "success", "greedy_success", "greedy_collision",
-            "greedy_path_length", "greedy_path_error", "shortest_length", "wall_s")
+            "greedy_path_length", "greedy_path_error", "shortest_length", "fit_r2", "wall_s")
     return {"name": spec["name"], "path": str(path), "algo": spec["algo"],
             "scenario": spec["scenario"], "seed": spec["seed"], "config": cfg,
             "rows": [{k: r.get(k) for k in keep} for r in rows],
@@ -207,6 +217,7 @@ def _to_convergence(result):
 def _group_stats(results: list[dict]) -> dict:
     conv = [r["summary"]["converged_at"] for r in results]
     errs = [r["summary"]["path_error_at_convergence"] for r in results]
+    first = [r["summary"]["first_greedy_success"] for r in results]
     steps, walls = zip(*[_to_convergence(r) for r in results]) if results else ((), ())
     classes = [classify(e) if c is not None else "failure" for c, e in zip(conv, errs)]
     return {
@@ -220,8 +231,11 @@ def _group_stats(results: list[dict]) -> dict:
         "sub_optimal": classes.count("sub_optimal"),
         "env_steps_to_convergence": _quartiles(list(steps)),
         "wall_s_to_convergence": _quartiles(list(walls)),
+        "first_greedy_success": _quartiles(first),
+        "never_succeeded": sum(f is None for f in first),
         "per_run": [{"seed": r["seed"], "converged_at": c, "path_error": e, "class": k,
-                     "run": r["path"]} for r, c, e, k in zip(results, conv, errs, classes)],
+                     "first_greedy_success": f, "run": r["path"]}
+                    for r, c, e, k, f in zip(results, conv, errs, classes, first)],
     }
 
 
@@ -277,7 +291,12 @@ def exp_pso14(out, st, jobs, progress):
 
 
 def exp_adapt(out, st, jobs, progress):
-    """Figs. 10-12: agents trained on paper_pso10 continue on paper_pso14."""
+    """Figs. 10-12 (sec. 4.2, "we changed the coordinates of the obstacle and target
+    position"): PSO-ELM agents trained on paper_pso10 continue training on paper_pso14.
+
+    The pso10 agents are the pso10 experiment's runs (seeds beyond its run count are
+    trained the same way); each continues for adapt_episodes episodes with no early stop,
+    so the curve after k episodes and the 5-in-a-row convergence both come from them."""
     from .train import evaluate
 
     n = st["adapt_runs"]
@@ -310,7 +329,7 @@ def exp_adapt(out, st, jobs, progress):
                       "median_path_error": statistics.median(errs) if errs else None,
                       "optimal": classes.count("optimal"),
                       "near_optimal": classes.count("near_optimal")})
-    return {"runs": n, "before_training_in_new_arena": before,
+    return {"runs": n, "episodes": E, "before_training_in_new_arena": before,
             "before_success_rate": sum(b["success"] for b in before) / n,
             "curve": curve, "converged": _group_stats(runs), "paper": PAPER["adapt"]}
 
@@ -328,7 +347,19 @@ def exp_fig13(out, st, jobs, progress):
     pe = [res[f"fig13_psoelm_s{s}"] for s in range(n)]
     return {"runs": n, "episodes": E,
             "q-oselm": _accuracy_curve(qo, E), "pso-elm": _accuracy_curve(pe, E),
+            "training_precision": {"q-oselm": _precision_curve(qo, E),
+                                   "pso-elm": _precision_curve(pe, E)},
             "paper": PAPER["fig13"]}
+
+
+def _precision_curve(results: list[dict], episodes: int) -> list:
+    """Median over runs of the network's R^2 on its own training samples after episode k."""
+    curve = []
+    for k in range(1, episodes + 1):
+        v = [r["fit_r2"] for res in results for r in res["rows"]
+             if r["episode"] == k and r.get("fit_r2") is not None]
+        curve.append(statistics.median(v) if v else None)
+    return curve
 
 
 def exp_heldout(out, st, jobs, progress):
@@ -355,31 +386,80 @@ def exp_heldout(out, st, jobs, progress):
         if not p.is_file():
             write_text(p, generate(nobs, 900_000 + i, name=f"eval_{i:03d}"))
         scenarios.append(load_scenario(p))
+    hand = [load_scenario(name) for name in st["hand_arenas"]]
     table = {}
     for spec in specs:
         r = res[spec["name"]]
         run = RunDir(r["path"])
         state = run.load_checkpoint()
         cfg = run.load_config()
-        outcomes = []
         with one_blas_thread():
             agent = build_agent(cfg)
             agent.set_state(state["agent"])
-            for sc in scenarios:
-                env = make_env(cfg, sc)
-                ro = run_episode(env, agent, learn=False, greedy=True)
-                m = episode_metrics(ro, sc.shortest.length)
-                outcomes.append({"scenario": sc.name, "success": m["success"],
-                                 "collision": m["collision"], "path_error": m["path_error"]})
+
+            def greedy(arenas, time_limit=None):
+                outcomes = []
+                for sc in arenas:
+                    c = cfg if time_limit is None else dict(
+                        cfg, env=dict(cfg["env"], time_limit=time_limit))
+                    ro = run_episode(make_env(c, sc), agent, learn=False, greedy=True)
+                    m = episode_metrics(ro, sc.shortest.length)
+                    outcomes.append({"scenario": sc.name, "success": m["success"],
+                                     "collision": m["collision"], "path_error": m["path_error"]})
+                return outcomes
+
+            outcomes = greedy(scenarios)
+            on_hand = greedy(hand, HAND_TIME_LIMIT)
         table.setdefault(spec["algo"], []).append({
             "seed": spec["seed"], "train_episodes": spec["episodes"],
             "success_rate": sum(o["success"] for o in outcomes) / len(outcomes),
             "collision_rate": sum(o["collision"] for o in outcomes) / len(outcomes),
             "path_error": _quartiles([o["path_error"] for o in outcomes if o["success"]]),
-            "outcomes": outcomes})
+            "outcomes": outcomes,
+            "hand_success_rate": sum(o["success"] for o in on_hand) / max(len(on_hand), 1),
+            "hand_outcomes": on_hand})
     return {"obstacles": nobs, "eval_arenas": len(scenarios),
             "eval_seeds": f"900000..{900_000 + len(scenarios) - 1}",
-            "train_seeds": "100000*(seed+1) + episode", "algos": table}
+            "train_seeds": "100000*(seed+1) + episode", "hand_arenas": list(st["hand_arenas"]),
+            "hand_time_limit": HAND_TIME_LIMIT, "algos": table}
+
+
+def exp_hand(out, st, jobs, progress):
+    """Beyond the paper: Q-OSELM and PSO-ELM learn each hand-made arena from scratch, under
+    the paper's reward and under the trap option (TRAP_REWARDS), hand_episodes at most."""
+    cells = []
+    for arena in st["hand_arenas"]:
+        for rname, rsets in TRAP_REWARDS.items():
+            for algo in ("q-oselm", "pso-elm"):
+                extra = _pso_sets(70, st["pso_small"]) if algo == "pso-elm" else []
+                for seed in range(st["hand_seeds"]):
+                    spec = _spec(out, f"hand_{arena}_{rname}_{algo}_s{seed}", algo, arena,
+                                 st["hand_episodes"], seed,
+                                 extra + rsets + [f"env.time_limit={HAND_TIME_LIMIT}",
+                                                  "train.stop_on_convergence=true"])
+                    cells.append((spec, arena, rname, algo))
+    res = run_many([c[0] for c in cells], jobs, progress, "hand-made arenas")
+    table = {}
+    for spec, arena, rname, algo in cells:
+        table.setdefault(rname, {}).setdefault(algo, {}).setdefault(arena, []).append(
+            res[spec["name"]])
+    out_t = {}
+    for rname, algos in table.items():
+        for algo, arenas in algos.items():
+            per = {a: _group_stats(rs) for a, rs in arenas.items()}
+            runs = [r for rs in arenas.values() for r in rs]
+            out_t.setdefault(rname, {})[algo] = {
+                "per_arena": {a: {k: g[k] for k in ("runs", "converged", "optimal",
+                                                     "near_optimal", "never_succeeded",
+                                                     "converged_at", "path_error",
+                                                     "first_greedy_success")}
+                              for a, g in per.items()},
+                "converged_share": sum(g["converged"] for g in per.values()) / len(runs),
+                "succeeded_share": sum(g["runs"] - g["never_succeeded"]
+                                       for g in per.values()) / len(runs)}
+    return {"arenas": list(st["hand_arenas"]), "seeds": st["hand_seeds"],
+            "episodes": st["hand_episodes"], "time_limit": HAND_TIME_LIMIT,
+            "rewards": {k: v for k, v in TRAP_REWARDS.items()}, "table": out_t}
 
 
 def exp_dqn(out, st, jobs, progress):
@@ -438,7 +518,7 @@ def _json_default(o):
 
 
 RUNNERS = {"table1": exp_table1, "pso10": exp_pso10, "pso14": exp_pso14, "adapt": exp_adapt,
-           "fig13": exp_fig13, "heldout": exp_heldout, "dqn": exp_dqn}
+           "fig13": exp_fig13, "heldout": exp_heldout, "hand": exp_hand, "dqn": exp_dqn}
 
 
 def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True) -> dict:

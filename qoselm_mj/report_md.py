@@ -40,7 +40,7 @@ def _plots(out: Path, doc: dict) -> dict:
     if "fig13" in ex:
         f = ex["fig13"]
         k = list(range(1, f["episodes"] + 1))
-        fig, ax = plt.subplots(figsize=(6, 3.6))
+        fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.6))
         ax.plot(k, [100 * v for v in f["q-oselm"]], "o-", label="Q-OSELM (ours)")
         ax.plot(k, [100 * v for v in f["pso-elm"]], "s-", label="PSO-ELM (ours)")
         p = f["paper"]
@@ -51,6 +51,15 @@ def _plots(out: Path, doc: dict) -> dict:
         ax.set_ylim(-5, 105)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
+        prec = f.get("training_precision", {})
+        for algo, mark in (("q-oselm", "o-"), ("pso-elm", "s-")):
+            v = prec.get(algo) or []
+            bx.plot([kk for kk, x in zip(k, v) if x is not None],
+                    [x for x in v if x is not None], mark, label=algo)
+        bx.set_xlabel("training episodes")
+        bx.set_ylabel("training precision (R^2 on own samples, median)")
+        bx.grid(alpha=0.3)
+        bx.legend(fontsize=8)
         fig.tight_layout()
         _save(fig, pdir / "fig13_accuracy.png")
         plt.close(fig)
@@ -142,14 +151,26 @@ def write_report_md(out: Path, doc: dict) -> None:
             g = ex[key]
             p = g["paper"]
             mean = g["converged_at"]["mean"] if g["converged_at"] else None
+            fg = g.get("first_greedy_success")
             L += [f"## {title}", "",
                   f"{g['runs']} runs on {g['scenario']}, budget {g['budget']} episodes.", "",
                   "| | optimal (<= 5%) | near-optimal (<= 20%) | sub-optimal | failure | mean "
-                  "convergence episode |", "| --- | --- | --- | --- | --- | --- |",
+                  "convergence episode | first greedy success (median) |",
+                  "| --- | --- | --- | --- | --- | --- | --- |",
                   f"| paper ({p['runs']} runs) | {p['optimal']} | {p['near_optimal']} | - | "
-                  f"{p['failure']} | {p.get('mean_iterations', '-')} |",
+                  f"{p['failure']} | {p.get('mean_iterations', '-')} | - |",
                   f"| ours ({g['runs']} runs) | {g['optimal']} | {g['near_optimal']} | "
-                  f"{g['sub_optimal']} | {g['failures']} | {_num(mean)} |", ""]
+                  f"{g['sub_optimal']} | {g['failures']} | {_num(mean)} | "
+                  f"{_num(fg['median'] if fg else None)} |"]
+            if key == "pso14" and "adapt" in ex:
+                c = ex["adapt"]["converged"]
+                cm = c["converged_at"]["mean"] if c["converged_at"] else None
+                cf = c.get("first_greedy_success")
+                L.append(f"| ours, continued from the pso10 agents ({c['runs']} runs, "
+                         f"{ex['adapt']['episodes']} episodes) | {c['optimal']} | "
+                         f"{c['near_optimal']} | {c['sub_optimal']} | {c['failures']} | "
+                         f"{_num(cm)} | {_num(cf['median'] if cf else None)} |")
+            L += [""]
     if "adapt" in ex:
         a = ex["adapt"]
         L += ["## Figs. 10-12: changing the arena (paper_pso10 -> paper_pso14)", "",
@@ -177,6 +198,12 @@ def write_report_md(out: Path, doc: dict) -> None:
               + " |", "| --- " * (f["episodes"] + 1) + "|",
               "| Q-OSELM | " + " | ".join(_pct(v, 0) for v in f["q-oselm"]) + " |",
               "| PSO-ELM | " + " | ".join(_pct(v, 0) for v in f["pso-elm"]) + " |"]
+        prec = f.get("training_precision")
+        if prec:
+            L += ["| Q-OSELM training precision (R^2) | "
+                  + " | ".join(_num(v, 3) for v in prec["q-oselm"]) + " |",
+                  "| PSO-ELM training precision (R^2) | "
+                  + " | ".join(_num(v, 3) for v in prec["pso-elm"]) + " |"]
         if "fig13" in plots:
             L += ["", f"![Fig. 13]({plots['fig13']})"]
         L += [""]
@@ -187,13 +214,32 @@ def write_report_md(out: Path, doc: dict) -> None:
               f"evaluated greedily on {h['eval_arenas']} arenas from seeds {h['eval_seeds']}, "
               "never used in training.", "",
               "| algorithm | seed | training episodes | success | collisions | median path "
-              "error |", "| --- | --- | --- | --- | --- | --- |"]
+              f"error | success on the {len(h.get('hand_arenas', []))} hand-made arenas |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
         for algo, rows in h["algos"].items():
             for r in rows:
                 pe = r["path_error"]["median"] if r["path_error"] else None
                 L.append(f"| {algo} | {r['seed']} | {r['train_episodes']} | "
                          f"{_pct(r['success_rate'], 0)} | {_pct(r['collision_rate'], 0)} | "
-                         f"{_pct(pe)} |")
+                         f"{_pct(pe)} | {_pct(r.get('hand_success_rate'), 0)} |")
+        L += [""]
+    if "hand" in ex:
+        h = ex["hand"]
+        L += ["## Beyond the paper: hand-made arenas learned from scratch", "",
+              f"Each of {', '.join(h['arenas'])} learned from scratch, {h['seeds']} seeds, at "
+              f"most {h['episodes']} episodes, time limit {h['time_limit']:g} s; converged = 5 "
+              "greedy successes in a row.  Reward options: " + "; ".join(
+                  f"{k}: {' '.join(v) or 'the paper reward'}" for k, v in h["rewards"].items())
+              + ".", "",
+              "| reward | algorithm | " + " | ".join(a.replace("hand_", "") for a in h["arenas"])
+              + " | converged | ever reached the goal |",
+              "| --- " * (len(h["arenas"]) + 4) + "|"]
+        for rname, algos in h["table"].items():
+            for algo, t in algos.items():
+                cells = [f"{t['per_arena'][a]['converged']}/{t['per_arena'][a]['runs']}"
+                         for a in h["arenas"]]
+                L.append(f"| {rname} | {algo} | " + " | ".join(cells) + f" | "
+                         f"{_pct(t['converged_share'], 0)} | {_pct(t['succeeded_share'], 0)} |")
         L += [""]
     if "dqn" in ex:
         d = ex["dqn"]
