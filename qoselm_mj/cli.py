@@ -123,7 +123,7 @@ def cmd_scenario_edit(args):
         ed.resize(args.name, hx, hy, height=args.height, radius=args.radius)
     elif op == "remove":
         ed.remove(args.name)
-    sc = ed.save(args.output)
+    sc = ed.save(args.output, force=args.force)
     print(sc.summary())
     print(f"wrote {args.output or args.file}")
     return 0
@@ -138,15 +138,30 @@ def cmd_demo(args):
     from pathlib import Path
 
     from .config import resolve
-    from .render import RunRenderer
-    from .report import write_report
-    from .rundir import RunDir
-    from .train import summarize, train
+    from .rundir import RunDir, RunError
 
     cfg = resolve("q-oselm", None, None, scenario="paper_fig7", episodes=args.episodes,
                   seed=args.seed)
     out = Path(args.out)
     run = RunDir(out)
+    made = not out.exists() and not out.is_symlink()
+    if not made and not out.is_dir():
+        raise RunError(f"{out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with run.lock("demo"):  # trains, renders and reports into the run: one writer
+            return _demo_locked(args, cfg, out, run)
+    finally:
+        if made and [p.name for p in out.iterdir()] in ([], [".lock"]):
+            (out / ".lock").unlink(missing_ok=True)
+            out.rmdir()
+
+
+def _demo_locked(args, cfg, out, run):
+    from .render import RunRenderer
+    from .report import write_report
+    from .train import summarize, train
+
     if run.is_run():
         from .experiments import _toml_roundtrip
 
@@ -249,6 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("name")
     for e in esub.choices.values():
         e.add_argument("-o", "--output", help="write here instead of editing in place")
+        e.add_argument("--force", action="store_true", help="overwrite an existing -o file")
     ed.set_defaults(func=cmd_scenario_edit)
 
     s = sub.add_parser("demo", help="the main job: train Q-OSELM on paper_fig7, video + report")
@@ -263,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
     s.add_argument("which", choices=["env", "learn", "render", "sweep", "all"])
     s.add_argument("--json", action="store_true")
-    s.add_argument("--steps", type=_nonneg_int, default=2000, help="control steps (env)")
+    s.add_argument("--steps", type=_positive_int, default=2000, help="control steps (env)")
     s.set_defaults(func=cmd_bench)
 
     _register_extra(sub)
@@ -313,6 +329,31 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("qoselm-mj: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `qoselm-mj ... | head`: the reader left; not an error of ours
+        _quiet_stdout()
+        return 141
+    except OSError as e:  # the system refused (disk full, read-only, ...): files stay whole
+        if e.errno is None:
+            raise
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"qoselm-mj: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
+    finally:
+        try:
+            sys.stdout.flush()
+        except BrokenPipeError:
+            _quiet_stdout()
+
+
+def _quiet_stdout():
+    """Point stdout at /dev/null so the interpreter's final flush cannot fail again."""
+    import os
+
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":

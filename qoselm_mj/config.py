@@ -285,7 +285,7 @@ _RANGES = {
     "agent.range_near": (0, None, True, False),
     "agent.range_mid": (0, None, True, False),
     "agent.q_init": (0, None, False, False),
-    "train.random_obstacles": (0, 400, False, False),
+    "train.random_obstacles": (0, 200, False, False),  # what fits a 10 x 10 m arena
     "train.arena_seed": (0, None, False, False),
 }
 _CHOICES = {

@@ -25,6 +25,17 @@ class EditError(ValueError):
     """An edit cannot be made (one-line message)."""
 
 
+# Names an edit writes into a file: letters, digits, _ . - (no quotes, no markup).
+NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]{0,99}")
+
+
+def check_name(name: str) -> str:
+    if not isinstance(name, str) or not NAME.fullmatch(name):
+        raise EditError(f"invalid name {str(name)[:60]!r}: a name starts with a letter or _ "
+                        f"and holds only letters, digits, _ . and - (at most 100)")
+    return name
+
+
 @dataclass
 class _Element:
     tag: str
@@ -107,9 +118,19 @@ class ScenarioEditor:
 
     def __init__(self, path):
         self.path = Path(path)
-        if not self.path.is_file():
+        if not self.path.exists():
             raise EditError(f"{self.path}: no such file")
-        self.data = self.path.read_bytes()
+        if not self.path.is_file():
+            raise EditError(f"{self.path}: not a regular file")
+        from .scenario import MAX_FILE_BYTES
+
+        try:
+            if self.path.stat().st_size > MAX_FILE_BYTES:
+                raise EditError(f"{self.path}: larger than {MAX_FILE_BYTES / 1e6:.0f} MB, the "
+                                f"limit of a scenario file")
+            self.data = self.path.read_bytes()
+        except OSError as e:
+            raise EditError(f"{self.path}: cannot read: {e.strerror or e}") from None
         try:
             self.data.decode("utf-8")
         except UnicodeDecodeError:
@@ -227,6 +248,7 @@ class ScenarioEditor:
     def add_box(self, name: str, x: float, y: float, hx: float, hy: float,
                 yaw: float = 0.0, height: float = 0.5):
         """Append a box obstacle at the end of <worldbody>, indented like its siblings."""
+        check_name(name)
         if any(e.attrs.get("name") == name for e in self.els):
             raise EditError(f"{self.path}: an element named '{name}' already exists")
         wb = self._worldbody()
@@ -254,16 +276,22 @@ class ScenarioEditor:
 
     # -- output -----------------------------------------------------------------------------
 
-    def save(self, out=None):
-        """Check the edited scenario, then atomically write it (to `out` or in place)."""
-        target = Path(out) if out else self.path
+    def save(self, out=None, force: bool = False):
+        """Check the edited scenario, then atomically write it (to `out` or in place).
+
+        An existing `out` is replaced only with force.  A symbolic link (the file edited
+        in place, or `out`) stays a link: its target is edited."""
+        if out is not None and Path(out).exists() and not force and not (
+                os.path.samefile(out, self.path)):
+            raise EditError(f"{out}: already exists (use --force to overwrite it)")
+        target = Path(os.path.realpath(out if out else self.path))
         try:
             check_writable(target)
         except OSError as e:
             raise EditError(str(e)) from None
         # The check runs on a temporary file beside the original, so <include>s resolve.
         fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".edit.xml",
-                                   dir=self.path.parent if out is None else target.parent)
+                                   dir=target.parent)
         try:
             with os.fdopen(fd, "wb") as f:
                 f.write(self.data)
@@ -279,4 +307,4 @@ class ScenarioEditor:
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
-        return load_scenario(target)
+        return load_scenario(Path(out) if out else self.path)

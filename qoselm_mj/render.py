@@ -310,6 +310,10 @@ def scenario_overlay(scenario, plan=None) -> Overlay:
 
 def preview_scenario(scenario, path, size=(640, 480)) -> None:
     """Top-down PNG of a scenario with the robot at the start and the shortest path."""
+    from pathlib import Path
+
+    if Path(path).suffix.lower() != ".png":
+        raise RenderError(f"{path}: a preview is a PNG image; name it .png")
     model = _task().build_model(scenario)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
@@ -465,11 +469,28 @@ class RunRenderer:
 
     @property
     def scenario(self):
+        """The run's own copy of its scenario (checked against its sha256); for a run
+        from before runs kept their scenario, the configuration's scenario."""
         if self._scenario is None:
             from .scenario import load_scenario
 
-            self._scenario = load_scenario(self.cfg["scenario"])
+            if self.run is not None:
+                self._scenario = self.run.load_scenario(fallback=self.cfg["scenario"])
+            else:
+                self._scenario = load_scenario(self.cfg["scenario"])
         return self._scenario
+
+    @property
+    def random_arenas(self) -> bool:
+        return self.run is not None and self.cfg.get("train", {}).get("random_obstacles", 0) > 0
+
+    def use_scenario(self, scenario) -> None:
+        """Replay over another arena (a random-arena run's episode): a new model."""
+        if self._scenario is not None and scenario.path == self._scenario.path:
+            return
+        self.close()
+        self._scenario = scenario
+        self._model = None
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -569,6 +590,8 @@ class RunRenderer:
             return self.rollout()
         n, kind = self.resolve(which, kind)
         z = self.run.load_episode(n)
+        if self.random_arenas:  # each episode drove in its own arena
+            self.use_scenario(self.run.load_arena(n))
         if f"{kind}_qpos" not in z:
             raise RunError(f"{self.run.path}: episode {n} has no {kind} rollout stored")
         ep = Episode(label=str(which), number=n, kind=kind, pose=z[f"{kind}_pose"],
@@ -580,17 +603,17 @@ class RunRenderer:
     def rollout(self) -> Episode:
         """A greedy episode of the agent saved in the checkpoint (simulated now)."""
         from .rundir import RunError
-        from .train import build_agent, make_env, one_blas_thread, run_episode
+        from .train import check_checkpoint, make_env, one_blas_thread, restore_agent, run_episode
 
         state = self.run.load_checkpoint()
         if state is None:
             raise RunError(f"{self.run.path}: no checkpoint (the run has not finished an "
                            f"episode)")
         cfg = self.full_config()
+        check_checkpoint(self.run, cfg, state)
         with one_blas_thread():
             env = make_env(cfg, self.scenario)
-            agent = build_agent(cfg)
-            agent.set_state(state["agent"])
+            agent = restore_agent(cfg, state, self.run.checkpoint_path)
             ro = run_episode(env, agent, learn=False, greedy=True)
         a = ro.arrays()
         ep = Episode(label="greedy", number=None, kind="greedy", pose=a["pose"],
@@ -694,12 +717,13 @@ class RunRenderer:
             stored = [stored[i] for i in idx]
         paths = []
         for n in stored:
-            p = self.run.episode_path(n)
-            with np.load(p) as z:
-                if f"{kind}_pose" in z.files:
-                    paths.append((n, z[f"{kind}_pose"][:, :2]))
+            z = self.run.load_episode(n)
+            if f"{kind}_pose" in z:
+                paths.append((n, z[f"{kind}_pose"][:, :2]))
         if not paths:
             raise RunError(f"{self.run.path}: no {kind} rollouts stored")
+        if self.random_arenas:  # paths of many arenas: drawn over the last one's
+            self.use_scenario(self.run.load_arena(paths[-1][0]))
         fr = self.renderer
         m = self.model
         d = mujoco.MjData(m)
@@ -726,7 +750,8 @@ class RunRenderer:
         if text:
             sc = self.scenario
             first, last = paths[0][0], paths[-1][0]
-            ov.text = (f"{self.cfg.get('algo')} {sc.name} seed {self.cfg.get('seed')}: {kind} "
+            name = f"{sc.name} (arena of episode {last})" if self.random_arenas else sc.name
+            ov.text = (f"{self.cfg.get('algo')} {name} seed {self.cfg.get('seed')}: {kind} "
                        f"paths of episodes {first}-{last} (faint = early), blue = shortest "
                        f"{sc.shortest.length:.2f} m")
         return fr.render(d, "top", ov)
@@ -902,16 +927,23 @@ def _cmd_render(args):
             raise RenderError(f"{out}: a video must end in .mp4 (or .gif)")
     samples = args.msaa if args.msaa is not None else (STILL_SAMPLES if args.still
                                                       else VIDEO_SAMPLES)
-    with RunRenderer(args.run, size, samples=samples) as rr:
+    import contextlib
+
+    with RunRenderer(args.run, size, samples=samples) as rr, contextlib.ExitStack() as hold:
         if out is None:
             out = default_output(rr.run.path, which, args.kind, args.still, args.gif)
         check_writable(out)
+        into_run = out.resolve().parent == rr.run.path.resolve()
         if args.still:
             img = rr.still(args.kind)
+            if into_run:  # writing into the run: its one writer
+                hold.enter_context(rr.run.lock("render"))
             write_png(out, img)
             print(f"wrote {out}")
             return 0
         ep = rr.episode(which, args.kind)
+        if into_run:
+            hold.enter_context(rr.run.lock("render"))
         info = rr.video(ep, out, fps=args.fps, camera=args.camera, beams=args.beams,
                         hold_s=args.hold, text=not args.no_text)
     what = ep.title + ("" if ep.number is None or which == ep.number else f" ({which})")

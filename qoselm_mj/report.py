@@ -17,10 +17,13 @@ written beside the page instead and linked relatively.
 from __future__ import annotations
 
 import base64
+import contextlib
 import datetime
 import html
 import io
 import math
+import os
+import re
 import shutil
 from pathlib import Path
 
@@ -156,17 +159,37 @@ def curves_png(runs: list[_Run]) -> bytes:
 
 # ------------------------------------------------------------------------------ video
 
+_VIDEO_NAME = re.compile(r"video_(first|last|best|greedy|\d+)(_(greedy|train))?\.mp4")
+
+
 def find_video(run: RunDir) -> Path | None:
-    """RUN/video_best.mp4, else the newest RUN/video_*.mp4, else None."""
+    """RUN/video_best.mp4, else the newest video `render` wrote into RUN, else None.
+
+    Only regular MP4 files are embedded: a link (which could point anywhere) or a file
+    that is not an MP4 is refused (ReportError)."""
     best = run.path / "video_best.mp4"
-    if best.is_file():
-        return best
-    vids = sorted(run.path.glob("video_*.mp4"), key=lambda p: p.stat().st_mtime)
-    return vids[-1] if vids else None
+    if best.exists() or best.is_symlink():
+        vids = [best]
+    else:
+        vids = sorted((p for p in run.path.glob("video_*.mp4") if _VIDEO_NAME.fullmatch(p.name)),
+                      key=lambda p: p.lstat().st_mtime)[-1:]
+    for v in vids:
+        if v.is_symlink():
+            raise ReportError(f"{v}: is a symbolic link; a report embeds only the run's own "
+                              f"videos (remove it, or use --no-video)")
+        if not v.is_file():
+            raise ReportError(f"{v}: not a regular file")
+        with open(v, "rb") as f:
+            head = f.read(12)
+        if len(head) < 12 or head[4:8] != b"ftyp":
+            raise ReportError(f"{v}: not an MP4 video (render it again, or use --no-video)")
+    return vids[0] if vids else None
 
 
-def _render_assets(r: _Run, size, video: bool, tmpdir: Path) -> tuple[bytes | None, Path | None, str]:
-    """The still (PNG bytes) and the video path (existing or rendered now) of one run."""
+def _render_assets(r: _Run, size, video: bool, tmpdir: Path,
+                   may_write: bool = True) -> tuple[bytes | None, Path | None, str]:
+    """The still (PNG bytes) and the video path (existing or rendered now) of one run.
+    may_write: a video rendered now may go into the run (this process holds its lock)."""
     from .render import STILL_SAMPLES, VIDEO_SAMPLES, RunRenderer
 
     still = None
@@ -187,6 +210,8 @@ def _render_assets(r: _Run, size, video: bool, tmpdir: Path) -> tuple[bytes | No
             ep = rr.episode(which)
             target = r.run.path / "video_best.mp4"
             try:
+                if not may_write:
+                    raise OutputError(f"{target}: the run is locked by another process")
                 check_writable(target)
             except OutputError:
                 target = tmpdir / f"{r.name}_video_best.mp4"
@@ -367,9 +392,19 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
     check_writable(out)
 
     body, hows = [], []
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as hold:
+        for r in loaded:  # a report written into a run holds the run's lock
+            if out.resolve().parent == r.run.path.resolve():
+                hold.enter_context(r.run.lock("report"))
         for i, r in enumerate(loaded):
-            still, vid, note = _render_assets(r, size, video, Path(tmp))
+            may_write = r.run.lock_held()
+            if video and not may_write and os.access(r.run.path, os.W_OK):
+                try:  # a video rendered now goes into the run only under its lock
+                    hold.enter_context(r.run.lock("report"))
+                    may_write = True
+                except RunError:
+                    pass
+            still, vid, note = _render_assets(r, size, video, Path(tmp), may_write)
             section, how = _run_section(r, still, vid, note, out, embed_limit_mb, i + 1)
             body.append(section)
             hows.append(how)

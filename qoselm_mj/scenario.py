@@ -31,9 +31,13 @@ from .geometry import BoxSet, point_in_rect
 from .robot import models_dir, robot_info
 
 # Refuse files whose size would make checking or planning slow rather than hang on them.
-MAX_FILE_BYTES = 20_000_000
+MAX_FILE_BYTES = 20_000_000  # a scenario file and everything it includes
 MAX_GEOMS = 2000
 MAX_BOXES = 400
+MAX_XML_DEPTH = 100
+MAX_INCLUDE_DEPTH = 8
+MAX_ARENA = 1000.0  # metres: longest side of a floor, largest box extent
+MAX_OUTSIDE = 1.0  # metres: how far outside the floor a box may stand (walls touch it)
 MIN_GOAL_RADIUS = 0.05
 # The planner keeps this much air between the robot's disc and any obstacle.
 PLAN_MARGIN = 0.05
@@ -142,6 +146,8 @@ def _read_text(path: Path) -> str:
         _fail(path, "no such file")
     if path.is_dir():
         _fail(path, "is a directory, not a scenario file")
+    if not path.is_file():
+        _fail(path, "not a regular file")
     try:
         size = path.stat().st_size
         if size > MAX_FILE_BYTES:
@@ -188,19 +194,25 @@ def _element_lines(text: str) -> dict[tuple[str, str], int]:
     return lines
 
 
-def _prescan(path: Path, root: ET.Element, depth: int = 0) -> int:
-    """Estimated geom count (after <replicate>) and NaN/inf checks, through <include>s."""
-    if root.tag != "mujoco" and depth == 0:
+def _prescan(path: Path, root: ET.Element) -> int:
+    """Estimated geom count (after <replicate>), nesting depth, NaN/inf attributes and the
+    size of everything <include>d (MuJoCo resolves includes against the main file's
+    folder), without recursion: a file nested 100,000 deep is refused, not a crash."""
+    if root.tag != "mujoco":
         _fail(path, f"root element is <{root.tag}>, expected <mujoco>")
+    main_dir = path.parent
+    total = path.stat().st_size
     count = 0
-
-    def walk(el, mult):
-        nonlocal count
+    stack = [(root, 1, 0, path, 0)]  # element, replicate multiplier, depth, file, include depth
+    while stack:
+        el, mult, depth, src, idepth = stack.pop()
+        if depth > MAX_XML_DEPTH:
+            _fail(src, f"elements nested more than {MAX_XML_DEPTH} levels deep")
         for k, v in el.attrib.items():
             if k in _NUMERIC_ATTRS and _NUMERIC_BAD.search(v):
                 name = el.get("name")
                 what = f"<{el.tag} name='{name}'>" if name else f"<{el.tag}>"
-                _fail(path, f"{what} attribute {k}=\"{v}\" is not finite")
+                _fail(src, f"{what} attribute {k}=\"{v}\" is not finite")
         m = mult
         if el.tag == "replicate":
             try:
@@ -209,22 +221,47 @@ def _prescan(path: Path, root: ET.Element, depth: int = 0) -> int:
                 m = mult
         if el.tag == "geom":
             count += m
-        if el.tag == "include" and el.get("file") and depth < 8:
-            inc = (path.parent / el.get("file"))
-            if inc.is_file():
-                try:
-                    sub = ET.fromstring(inc.read_bytes().decode("utf-8"))
-                    count += m * _prescan(inc, sub, depth + 1)
-                except (ET.ParseError, UnicodeDecodeError, OSError) as e:
-                    _fail(path, f"included file {el.get('file')} is unreadable: {e}")
-        for child in el:
-            walk(child, m)
-        if count > MAX_GEOMS:
-            _fail(path, f"more than {MAX_GEOMS} geoms; scenarios are limited to "
-                        f"{MAX_GEOMS} geoms ({MAX_BOXES} obstacle boxes)")
-
-    walk(root, 1)
+            if count > MAX_GEOMS:
+                _fail(path, f"more than {MAX_GEOMS} geoms; scenarios are limited to "
+                            f"{MAX_GEOMS} geoms ({MAX_BOXES} obstacle boxes)")
+        if el.tag == "include":
+            sub = _read_include(src, main_dir, el.get("file"), idepth)
+            total += sub[1]
+            if total > MAX_FILE_BYTES:
+                _fail(path, f"with its included files more than {MAX_FILE_BYTES / 1e6:.0f} "
+                            f"MB; scenario files are limited to {MAX_FILE_BYTES / 1e6:.0f} MB")
+            stack.extend((child, m, depth + 1, sub[2], idepth + 1) for child in sub[0])
+        stack.extend((child, m, depth + 1, src, idepth) for child in el)
     return count
+
+
+def _read_include(src: Path, main_dir: Path, name, idepth: int):
+    """(root element, size in bytes, path) of an included file, or a ScenarioError."""
+    if not name:
+        _fail(src, "<include> without a file attribute")
+    if idepth >= MAX_INCLUDE_DEPTH:
+        _fail(src, f"<include file=\"{name}\">: includes nested more than "
+                   f"{MAX_INCLUDE_DEPTH} deep")
+    inc = main_dir / name
+    try:
+        if not inc.exists():
+            _fail(src, f"<include file=\"{name}\">: no such file (looked in {main_dir})")
+        if not inc.is_file():
+            _fail(src, f"<include file=\"{name}\">: not a regular file")
+        size = inc.stat().st_size
+        if size > MAX_FILE_BYTES:
+            _fail(src, f"<include file=\"{name}\">: file is {size / 1e6:.0f} MB; scenario "
+                       f"files are limited to {MAX_FILE_BYTES / 1e6:.0f} MB")
+        raw = inc.read_bytes()
+    except OSError as e:
+        _fail(src, f"<include file=\"{name}\">: cannot read: {e.strerror or e}")
+    try:
+        root = ET.fromstring(raw.decode("utf-8"))
+    except (ET.ParseError, UnicodeDecodeError) as e:
+        _fail(src, f"included file {name} is unreadable: {e}")
+    if root.tag != "mujoco":
+        _fail(src, f"included file {name}: root element is <{root.tag}>, expected <mujoco>")
+    return root, size, inc
 
 
 def _mujoco_message(e: Exception) -> tuple[str, int | None]:
@@ -252,10 +289,12 @@ def _geom_label(model, i, lines):
     return f"unnamed geom #{i}"
 
 
-def load_scenario(scenario: str | Path, *, check_reachable: bool = True) -> Scenario:
+def load_scenario(scenario: str | Path, *, check_reachable: bool = True,
+                  name: str | None = None) -> Scenario:
     """Read, check and summarise a scenario file (or a shipped scenario name).
 
-    Raises ScenarioError with a one-line message on any problem.
+    name: the scenario's name (default: the file name without .xml), e.g. for a run's
+    copy of a scenario.  Raises ScenarioError with a one-line message on any problem.
     """
     path = resolve(scenario)
     text = _read_text(path)
@@ -263,10 +302,10 @@ def load_scenario(scenario: str | Path, *, check_reachable: bool = True) -> Scen
     _prescan(path, root)
     lines = _element_lines(text)
     spec, model = _compile(path)
-    return _extract(path, spec, model, lines, check_reachable)
+    return _extract(path, spec, model, lines, check_reachable, name)
 
 
-def _extract(path, spec, model, lines, check_reachable) -> Scenario:
+def _extract(path, spec, model, lines, check_reachable, name=None) -> Scenario:
     robot = robot_info()
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
@@ -286,8 +325,8 @@ def _extract(path, spec, model, lines, check_reachable) -> Scenario:
         _fail(path, f"{len(planes)} planes; a scenario has exactly one floor plane")
     f = planes[0]
     fmat = data.geom_xmat[f].reshape(3, 3)
-    fpos = data.geom_xpos[f]
-    fsize = model.geom_size[f]
+    fpos = [float(v) for v in data.geom_xpos[f]]  # Python floats: overflow gives inf, no warning
+    fsize = [float(v) for v in model.geom_size[f]]
     label = _geom_label(model, f, lines)
     if not np.allclose(fmat, np.eye(3), atol=1e-9):
         _fail(path, f"floor {label} must be horizontal and aligned with the world axes")
@@ -300,6 +339,11 @@ def _extract(path, spec, model, lines, check_reachable) -> Scenario:
               float(fpos[0] + fsize[0]), float(fpos[1] + fsize[1]))
     if not all(math.isfinite(v) for v in bounds):
         _fail(path, f"floor {label} position or size is not finite")
+    if not (2 * fsize[0] <= MAX_ARENA and 2 * fsize[1] <= MAX_ARENA
+            and abs(fpos[0]) <= 10 * MAX_ARENA and abs(fpos[1]) <= 10 * MAX_ARENA):
+        _fail(path, f"floor {label} has half-sizes {fsize[0]:.4g} x {fsize[1]:.4g} m at "
+                    f"({fpos[0]:.4g}, {fpos[1]:.4g}); arenas are limited to {MAX_ARENA:g} m "
+                    f"a side within {10 * MAX_ARENA:g} m of the origin")
 
     boxes = []
     for i in range(model.ngeom):
@@ -316,6 +360,9 @@ def _extract(path, spec, model, lines, check_reachable) -> Scenario:
             _fail(path, f"{label} has a position or orientation that is not finite")
         if not np.all(np.isfinite(size)) or np.any(size <= 0):
             _fail(path, f"{label} has a size that is not positive and finite")
+        if np.any(size > MAX_ARENA):
+            _fail(path, f"{label} has a size of {size.max():.4g} m; box half-extents are "
+                        f"limited to {MAX_ARENA:g} m")
         if abs(abs(mat[2, 2]) - 1.0) > 1e-6:
             _fail(path, f"{label} is tilted; boxes may only be rotated about the vertical axis")
         bottom, top = pos[2] - size[2], pos[2] + size[2]
@@ -328,19 +375,31 @@ def _extract(path, spec, model, lines, check_reachable) -> Scenario:
                         f"least {robot.sensor_height + 0.02:g} m tall)")
         # The box's own x axis, in the floor plane; a flipped box (z down) is still upright.
         yaw = math.atan2(mat[1, 0], mat[0, 0])
-        name = model.geom(i).name or f"geom_{i}"
-        boxes.append(Box(name=name, center=(float(pos[0]), float(pos[1])),
+        ex = abs(math.cos(yaw)) * size[0] + abs(math.sin(yaw)) * size[1]
+        ey = abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
+        gap = math.hypot(max(bounds[0] - (pos[0] + ex), (pos[0] - ex) - bounds[2], 0.0),
+                         max(bounds[1] - (pos[1] + ey), (pos[1] - ey) - bounds[3], 0.0))
+        if gap > MAX_OUTSIDE:
+            _fail(path, f"{label} stands {gap:.4g} m outside the floor; obstacles must stand "
+                        f"on it (or touch its edge, as walls do)")
+        gname = model.geom(i).name or f"geom_{i}"
+        boxes.append(Box(name=gname, center=(float(pos[0]), float(pos[1])),
                          half=(float(size[0]), float(size[1])), yaw=float(yaw),
                          top=float(top), wall=_is_wall(spec, model.geom(i).name)))
     if len(boxes) > MAX_BOXES:
         _fail(path, f"{len(boxes)} boxes; scenarios are limited to {MAX_BOXES}")
 
     start, goal, goal_radius = _sites(path, model, data, lines)
-    sc = Scenario(name=path.stem, path=path, bounds=bounds, boxes=tuple(boxes),
+    sc = Scenario(name=name or path.stem, path=path, bounds=bounds, boxes=tuple(boxes),
                   start=start, goal=goal, goal_radius=goal_radius,
                   robot_radius=robot.radius)
     _check_placement(path, sc, "start", start[:2])
     _check_placement(path, sc, "goal", goal)
+    gap = math.hypot(start[0] - goal[0], start[1] - goal[1])
+    if gap <= goal_radius:
+        _fail(path, f"start ({start[0]:g}, {start[1]:g}) is inside the goal disc (radius "
+                    f"{goal_radius:g} m around ({goal[0]:g}, {goal[1]:g})): every episode would "
+                    f"be over before it starts", lines.get(("site", "start")))
     if check_reachable:
         from .planner import shortest_path
 
@@ -411,6 +470,58 @@ def _check_placement(path, sc: Scenario, what: str, xy):
             _fail(path, f"{what} ({xy[0]:g}, {xy[1]:g}) is {where} box '{sc.boxes[i].name}'; "
                         f"it must be at least {need:g} m away (robot radius "
                         f"{sc.robot_radius:g} + margin {sc.margin:g})")
+
+
+# --------------------------------------------------------------------------- copies
+
+_FILE_ATTRS = ("file", "fileback", "filedown", "filefront", "fileleft", "fileright", "fileup")
+
+
+def self_contained_text(scenario: str | Path) -> bytes:
+    """The bytes of a scenario file that loads the same from any folder (a run keeps it).
+
+    A file that refers to no other file is returned as it is.  Otherwise every <include>
+    is inlined (as MuJoCo does: the included file's <mujoco> children replace the
+    element; paths relative to the main file's folder) and every other file reference
+    (textures, meshes, height fields) is made an absolute path.  The file must have
+    passed load_scenario (its includes and sizes are checked there).
+    """
+    path = resolve(scenario)
+    raw = _read_text(path).encode("utf-8")
+    root = _parse_xml(path, raw.decode("utf-8"))
+    if not any(k in _FILE_ATTRS for el in root.iter() for k in el.attrib):
+        return raw
+    main_dir = path.resolve().parent
+    stack = [root]
+    inlined = 0
+    while stack:  # inline includes (an inlined element is looked at again), no recursion
+        el = stack.pop()
+        i = 0
+        while i < len(el):
+            child = el[i]
+            if child.tag == "include":
+                inlined += 1
+                sub = _read_include(path, main_dir, child.get("file"),
+                                    0 if inlined < 1000 else MAX_INCLUDE_DEPTH)[0]
+                el[i:i + 1] = list(sub)
+                continue
+            stack.append(child)
+            i += 1
+    dirs = {}
+    for c in root.iter("compiler"):
+        for k in ("assetdir", "meshdir", "texturedir"):
+            if c.get(k) is not None:
+                dirs[k] = c.get(k)
+    for el in root.iter():
+        kind = "texturedir" if el.tag == "texture" else "meshdir"
+        base = main_dir / dirs.get(kind, dirs.get("assetdir", ""))
+        for k in _FILE_ATTRS:
+            v = el.get(k)
+            if v is not None and el.tag != "include" and not Path(v).is_absolute():
+                el.set(k, str((base / v).resolve()))
+    text = ET.tostring(root, encoding="unicode")
+    return (f"<!-- self-contained copy of {path.name}: includes inlined, file references "
+            f"absolute -->\n{text}\n").encode("utf-8")
 
 
 # --------------------------------------------------------------------------- writing

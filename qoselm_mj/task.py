@@ -180,8 +180,7 @@ class Navigation(base.Task):
     def initialize_episode(self, physics: Physics):
         x, y, yaw = self.scenario.start
         if self.start_noise > 0:
-            x += self.random.uniform(-self.start_noise, self.start_noise)
-            y += self.random.uniform(-self.start_noise, self.start_noise)
+            x, y = self._noisy_start(x, y)
         if self.heading_noise > 0:
             yaw += self.random.uniform(-self.heading_noise, self.heading_noise)
         physics.set_robot_pose(x, y, yaw)
@@ -190,9 +189,44 @@ class Navigation(base.Task):
         self._state = self._measure(physics, x, y, yaw)
         super().initialize_episode(physics)
 
+    START_TRIES = 1000
+
+    def _noisy_start(self, x0: float, y0: float) -> tuple[float, float]:
+        """A start position within start_noise of the scenario's: drawn again while it
+        would put the robot's disc (plus the planner's margin) into a box or over the
+        floor's edge, or the robot into the goal; after START_TRIES draws the exact start
+        (always valid: load_scenario checks it)."""
+        sc = self.scenario
+        need = sc.plan_radius
+        boxes = sc.box_set() if sc.boxes else None
+        for _ in range(self.START_TRIES):
+            x = x0 + self.random.uniform(-self.start_noise, self.start_noise)
+            y = y0 + self.random.uniform(-self.start_noise, self.start_noise)
+            if not (self._xmin + need <= x <= self._xmax - need
+                    and self._ymin + need <= y <= self._ymax - need):
+                continue
+            if math.hypot(x - self._gx, y - self._gy) <= sc.goal_radius:
+                continue
+            if boxes is not None and float(np.min(boxes.signed_distance((x, y)))) < need:
+                continue
+            return x, y
+        return x0, y0
+
     def before_step(self, action, physics: Physics):
         lim = self._robot.max_wheel_speed
-        left, right = np.asarray(action, dtype=float).tolist()
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be two wheel speeds in rad/s (action_spec(): "
+                             f"shape (2,), [-{lim:g}, {lim:g}]), got {action!r}"[:300]) from None
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,) (left and right wheel speed, "
+                             f"rad/s), got shape {a.shape}")
+        left, right = a.tolist()
+        tol = lim * (1 + 1e-9)
+        if not (-tol <= left <= tol and -tol <= right <= tol):  # also refuses NaN
+            raise ValueError(f"action {[left, right]} is outside action_spec(): wheel speeds "
+                             f"must be finite and within [-{lim:g}, {lim:g}] rad/s")
         ctrl = physics.data.ptr.ctrl
         ctrl[0] = min(max(left, -lim), lim)
         ctrl[1] = min(max(right, -lim), lim)
@@ -283,6 +317,10 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
     qoselm_mj.reward).  goal_bonus: a reward added on reaching the goal (not in the paper,
     whose reward stops at R_obs + R_goal; 0 by default).
     """
+    _check_options(time_limit=time_limit, control_timestep=control_timestep, n_beams=n_beams,
+                   fov=fov, cutoff=cutoff, influence=influence, dead_band=dead_band,
+                   goal_cone=goal_cone, obstacle_cone=obstacle_cone, start_noise=start_noise,
+                   heading_noise=heading_noise, goal_bonus=goal_bonus)
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     model = build_model(sc, n_beams, fov, cutoff)
     physics = Physics.from_model(mjcore.MjModel(model))
@@ -291,3 +329,42 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
                       heading_noise=heading_noise, goal_bonus=goal_bonus, random=seed)
     return control.Environment(physics, task, time_limit=time_limit,
                                control_timestep=control_timestep, legacy_step=legacy_step)
+
+
+# option: (low, high, low open, high open, inf allowed)
+_OPTIONS = {
+    "time_limit": (0, math.inf, True, False, True),  # inf: no time limit (dm_control's)
+    "control_timestep": (0, math.inf, True, False, False),
+    "fov": (0, 360, True, False, False),
+    "cutoff": (0, math.inf, True, False, False),
+    "influence": (0, math.inf, True, False, False),
+    "dead_band": (0, math.inf, False, False, False),
+    "goal_cone": (0, 90, False, False, False),
+    "obstacle_cone": (0, 90, False, False, False),
+    "start_noise": (0, math.inf, False, False, False),
+    "heading_noise": (0, math.pi, False, False, False),
+    "goal_bonus": (-math.inf, math.inf, False, False, False),
+}
+
+
+def _check_options(**opts) -> None:
+    """ValueError naming the first load() option that is out of its range."""
+    n = opts.pop("n_beams")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 360:
+        raise ValueError(f"n_beams must be an integer in 1..360, got {n!r}")
+    for name, v in opts.items():
+        lo, hi, lo_open, hi_open, inf_ok = _OPTIONS[name]
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a number, got {v!r}") from None
+        if isinstance(v, bool) or math.isnan(f) or (math.isinf(f) and not inf_ok) \
+                or (f <= lo if lo_open else f < lo) or (f >= hi if hi_open else f > hi):
+            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+            raise ValueError(f"{name} must be a finite number in {rng}, got {v!r}"
+                             if not inf_ok else f"{name} must be in {rng}, got {v!r}")
+    dt = robot_info().timestep
+    ratio = float(opts["control_timestep"]) / dt
+    if abs(ratio - round(ratio)) > 1e-6:
+        raise ValueError(f"control_timestep must be a multiple of the {dt:g} s physics step, "
+                         f"got {opts['control_timestep']!r}")

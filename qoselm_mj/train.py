@@ -180,6 +180,45 @@ _STRUCTURAL = {
 }
 
 
+def restore_agent(cfg: dict, state: dict, where):
+    """A fresh agent for `cfg` holding a checkpoint's agent state (RunError if it does not
+    fit: another algorithm, other structural settings or array shapes)."""
+    agent = build_agent(cfg)
+    try:
+        agent.set_state(state["agent"])
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError) as e:
+        raise RunError(f"{where}: its agent does not fit this run's configuration: "
+                       f"{' '.join(str(e).split())[:240]}") from None
+    return agent
+
+
+def check_checkpoint(run: RunDir, cfg: dict, state: dict) -> None:
+    """Refuse a checkpoint that was not written by this run (its configuration and
+    scenario must be the run's; the agent's shapes are checked by restore_agent)."""
+    where = run.checkpoint_path if run.checkpoint_path.exists() else run.legacy_checkpoint_path
+    saved = state["config"]
+    if saved.get("algo") != cfg["algo"]:
+        raise RunError(f"{where}: holds a {saved.get('algo')!r} run's state, this run trains "
+                       f"{cfg['algo']}")
+    for key, value in cfg.items():
+        if key == "episodes" or key not in saved:
+            continue
+        if isinstance(value, dict):
+            other = saved[key] if isinstance(saved[key], dict) else {}
+            for k, v in value.items():
+                if k in other and other[k] != v:
+                    raise RunError(f"{where}: written by a run with {key}.{k} = {other[k]!r}, "
+                                   f"this run has {v!r}; it is not this run's checkpoint")
+        elif saved[key] != value:
+            raise RunError(f"{where}: written by a run with {key} = {saved[key]!r}, this run "
+                           f"has {value!r}; it is not this run's checkpoint")
+    info = run.scenario_info()
+    digest = state.get("scenario_sha256")
+    if info is not None and digest is not None and digest != info["sha256"]:
+        raise RunError(f"{where}: written for another scenario file than the run's "
+                       f"{run.scenario_path.name}")
+
+
 def _init_source(cfg: dict) -> dict:
     """The agent state of [train] init_from, after checking it fits this configuration."""
     src = RunDir(cfg["train"]["init_from"])
@@ -187,6 +226,7 @@ def _init_source(cfg: dict) -> dict:
     state = src.load_checkpoint()
     if state is None:
         raise RunError(f"{src.path}: no checkpoint to start from")
+    check_checkpoint(src, src_cfg, state)
     if src_cfg.get("algo") != cfg["algo"]:
         raise RunError(f"{src.path}: its agent is {src_cfg.get('algo')}, this run trains "
                        f"{cfg['algo']}")
@@ -195,6 +235,7 @@ def _init_source(cfg: dict) -> dict:
             if k in cfg[sec] and src_cfg.get(sec, {}).get(k) != cfg[sec][k]:
                 raise RunError(f"{src.path}: its agent has {sec}.{k} = "
                                f"{src_cfg.get(sec, {}).get(k)!r}, this run {cfg[sec][k]!r}")
+    restore_agent(cfg, state, src.checkpoint_path)  # the shapes fit this run's agent
     return state["agent"]
 
 
@@ -202,110 +243,224 @@ class ArenaSequence:
     """Training on a new random arena every episode ([train] random_obstacles > 0).
 
     Episode k (1-based) uses generator.generate(random_obstacles, arena_seed + k); the
-    files are kept in RUN/arenas/ so every episode can be replayed and rendered.
+    files are kept in RUN/arenas/ (their sha256 in RUN/scenario.json) so every episode
+    can be replayed and rendered.  A file that differs from the generated arena (damaged
+    or edited) is written again.
     """
 
     def __init__(self, cfg: dict, run: RunDir):
         self.n = int(cfg["train"]["random_obstacles"])
         self.base = int(cfg["train"]["arena_seed"])
-        self.dir = run.path / "arenas"
+        self.run = run
 
-    def scenario(self, episode: int):
-        from .fileio import write_text
+    def text(self, episode: int) -> str:
         from .generator import generate
 
-        self.dir.mkdir(exist_ok=True)
-        p = self.dir / f"{episode:06d}.xml"
-        if not p.is_file():
-            write_text(p, generate(self.n, self.base + episode, name=f"arena_{episode:06d}"))
-        return load_scenario(p)
+        return generate(self.n, self.base + episode, name=f"arena_{episode:06d}")
+
+    def scenario(self, episode: int):
+        text = self.text(episode)
+        p = self.run.arena_path(episode)
+        current = None
+        if p.is_file() and not p.is_symlink():
+            with contextlib.suppress(OSError, UnicodeDecodeError):
+                current = p.read_text(encoding="utf-8")
+        if current != text or self.run.arena_digest(episode) is None:
+            if p.is_symlink():
+                p.unlink()
+            self.run.record_arena(episode, text)
+        return self.run.load_arena(episode)
+
+
+def _episode(env, agent, cfg: dict, scenario, episode: int):
+    """One training episode and its greedy evaluation: (metrics row, rollouts)."""
+    t0 = time.perf_counter()
+    shortest = scenario.shortest.length
+    eps = agent.epsilon
+    train_ro = run_episode(env, agent, learn=True, greedy=False)
+    stats = agent.end_episode()
+    greedy_ro = (run_episode(env, agent, learn=False, greedy=True)
+                 if cfg["train"]["greedy_eval"] else None)
+    row = {"episode": episode, "shortest_length": shortest, "epsilon": eps,
+           "td_error": stats.get("td_error")}
+    row.update(episode_metrics(train_ro, shortest))
+    if greedy_ro is not None:
+        row.update(episode_metrics(greedy_ro, shortest, "greedy_"))
+    row["wall_s"] = time.perf_counter() - t0
+    return row, {"train": train_ro, "greedy": greedy_ro}
+
+
+def _same_row(a: dict, b: dict) -> bool:
+    from .rundir import _fmt
+
+    return all(_fmt(a.get(k)) == _fmt(b.get(k)) for k in a if k != "wall_s")
+
+
+def _repair_episodes(run: RunDir, cfg: dict, rows: list, scenario, arenas, source) -> None:
+    """Rewrite damaged episode files of a resumed run by replaying it from the start (the
+    same seed and configuration give the same episodes; every replayed row must equal the
+    saved one, or nothing is written)."""
+    if not cfg["train"]["save_trajectories"]:
+        return
+    bad = run.damaged_episodes(len(rows))
+    if not bad:
+        return
+    agent = build_agent(cfg)
+    if source is not None:
+        agent.set_state(source)
+        agent.apply_config(cfg["agent"])
+    env = make_env(cfg, scenario) if arenas is None else None
+    for k in range(1, max(bad) + 1):
+        sc = scenario
+        if arenas is not None:
+            sc = arenas.scenario(k)
+            env = make_env(cfg, sc)
+        row, rollouts = _episode(env, agent, cfg, sc, k)
+        if not _same_row(row, rows[k - 1]):
+            print(f"qoselm-mj: warning: {run.episode_path(bad[0])} is damaged and a replay "
+                  f"does not reproduce episode {k} (another machine or version?); left as "
+                  f"it is", file=sys.stderr)
+            return
+        if k in bad:
+            run.save_episode(k, rollouts)
+    print(f"qoselm-mj: rewrote damaged episode file(s) {', '.join(map(str, bad))} of "
+          f"{run.path} from a replay", file=sys.stderr)
+
+
+def _prepare_dir(run: RunDir, resume: bool, force: bool) -> bool:
+    """Make the run's directory if it is not there; True if this call made it."""
+    p = run.path
+    if p.is_dir():
+        if not resume and not force and any(e.name != ".lock" for e in p.iterdir()):
+            raise RunError(f"{p}: already exists (use --resume to continue it or --force "
+                           f"to start over)")
+        return False
+    if p.exists() or p.is_symlink():
+        raise RunError(f"{p}: exists and is not a directory")
+    try:
+        p.mkdir(parents=True)
+    except FileExistsError:
+        raise RunError(f"{p}: already exists (made by another process just now)") from None
+    except OSError as e:
+        raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
+    return True
+
+
+def _fresh(run: RunDir) -> bool:
+    """A directory that does not exist yet, or holds nothing of a run (not even config)."""
+    return not run.path.is_dir() or not any(e.name != ".lock" for e in run.path.iterdir())
 
 
 def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
           quiet: bool = False, stop_after: int | None = None) -> RunDir:
-    """Train per `cfg` into run directory `out` (or continue it with resume=True).
+    """Train per `cfg` into run directory `out` (or continue it with resume=True; a
+    directory that does not exist yet is started instead).
 
     [train] init_from = RUN starts from another run's trained agent (e.g. to adapt it to a
     changed arena); stop_on_convergence ends the run once it has converged; random_obstacles
     > 0 draws a new arena every episode.  stop_after: return after this many episodes of
-    this call (used by tests).
+    this call (used by tests).  The run directory is locked while training (RunDir.lock).
     """
     run = RunDir(out)
     tcfg = cfg["train"]
     arenas = ArenaSequence(cfg, run) if tcfg["random_obstacles"] > 0 else None
-    scenario = None if arenas else load_scenario(cfg["scenario"])
+    if resume and _fresh(run):
+        resume = False
+    checked = None if resume else load_scenario(cfg["scenario"])
     source = _init_source(cfg) if tcfg["init_from"] else None
-    state = run.load_checkpoint() if resume else None
 
     with one_blas_thread():
         # Everything that can reject the settings happens before the run directory exists.
         try:
-            env = make_env(cfg, scenario if scenario is not None else load_scenario("paper_fig7"))
-            agent = build_agent(cfg)
+            make_env(cfg, checked if checked is not None else load_scenario("paper_fig7"))
+            build_agent(cfg)
+            if arenas is not None and not resume:
+                arenas.text(1)
         except ValueError as e:
             raise ConfigError(f"settings rejected: {' '.join(str(e).split())}") from None
-        if arenas is not None:
-            env = None
-        if not resume:
-            run.create(cfg, force=force)
-        if state is None and source is not None:
-            agent.set_state(source)  # a trained agent from another run...
-            agent.apply_config(cfg["agent"])  # ...with this run's hyper-parameters
-        rows: list[dict] = []
-        start = 0
-        if state is not None:
-            agent.set_state(state["agent"])
-            if state.get("task_random") is not None and env is not None:
-                env.task.random.set_state(state["task_random"])
-            rows = state["rows"]
-            start = len(rows)
-        run.write_metrics(rows)
-        total = cfg["episodes"]
-        name = f"random arenas ({arenas.n} boxes)" if arenas else scenario.name
-        bar = _progress(total, start, quiet, f"{cfg['algo']} {name}")
-        done_now = 0
+        made = _prepare_dir(run, resume, force)
+        created = []
         try:
-            for episode in range(start, total):
-                if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
-                    break
-                t0 = time.perf_counter()
-                if arenas is not None:
-                    scenario = arenas.scenario(episode + 1)
-                    env = make_env(cfg, scenario)
-                shortest = scenario.shortest.length
-                eps = agent.epsilon
-                train_ro = run_episode(env, agent, learn=True, greedy=False)
-                stats = agent.end_episode()
-                greedy_ro = (run_episode(env, agent, learn=False, greedy=True)
-                             if tcfg["greedy_eval"] else None)
-                row = {"episode": episode + 1, "shortest_length": shortest, "epsilon": eps,
-                       "td_error": stats.get("td_error")}
-                row.update(episode_metrics(train_ro, shortest))
-                if greedy_ro is not None:
-                    row.update(episode_metrics(greedy_ro, shortest, "greedy_"))
-                row["wall_s"] = time.perf_counter() - t0
-                rows.append(row)
-                if tcfg["save_trajectories"]:
-                    run.save_episode(episode + 1, {"train": train_ro, "greedy": greedy_ro})
-                run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
-                                     "task_random": env.task.random.get_state(),
-                                     "config": cfg})
-                run.write_metrics(rows)
-                run.write_status(len(rows), total)
-                if bar is not None:
-                    recent = rows[-10:]
-                    ok = sum(bool(r.get("greedy_success")) for r in recent)
-                    bar.set_postfix(greedy_ok=f"{ok}/{len(recent)}", ret=f"{row['return']:+.1f}",
-                                    out=train_ro.outcome[:4])
-                    bar.update(1)
-                done_now += 1
-                if stop_after is not None and done_now >= stop_after:
-                    break
+            with run.lock("train --resume" if resume else "train"):
+                return _train_locked(run, cfg, resume, force, quiet, stop_after, arenas,
+                                     source, created)
+        except BaseException:
+            if made and not created:  # no half-written run directory
+                for p in sorted(run.path.rglob("*"), reverse=True):
+                    with contextlib.suppress(OSError):
+                        p.rmdir() if p.is_dir() and not p.is_symlink() else p.unlink()
+                with contextlib.suppress(OSError):
+                    run.path.rmdir()
+            raise
+
+
+def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
+                  created: list) -> RunDir:
+    tcfg = cfg["train"]
+    state = None
+    if not resume:
+        run.create(cfg, force=force)
+        scenario = run.keep_scenario(cfg["scenario"])
+        created.append(True)  # from here on the directory is a (resumable) run
+    else:
+        if run.scenario_info() is None:  # a run from before runs kept their scenario
+            run.keep_scenario(cfg["scenario"])
+        scenario = run.load_scenario()
+        state = run.load_checkpoint()
+        if state is not None:
+            check_checkpoint(run, cfg, state)
+    env = make_env(cfg, scenario) if arenas is None else None
+    agent = build_agent(cfg)
+    if state is None and source is not None:
+        agent.set_state(source)  # a trained agent from another run...
+        agent.apply_config(cfg["agent"])  # ...with this run's hyper-parameters
+    rows: list[dict] = []
+    start = 0
+    if state is not None:
+        agent = restore_agent(cfg, state, run.checkpoint_path)
+        rows = state["rows"]
+        _repair_episodes(run, cfg, rows, scenario, arenas, source)
+        if state.get("task_random") is not None and env is not None:
+            env.task.random.set_state(state["task_random"])
+        start = len(rows)
+    total = cfg["episodes"]
+    run.write_metrics(rows)
+    run.write_status(len(rows), total)
+    name = f"random arenas ({arenas.n} boxes)" if arenas else scenario.name
+    bar = _progress(total, start, quiet, f"{cfg['algo']} {name}")
+    digest = run.scenario_info()["sha256"]
+    done_now = 0
+    try:
+        for episode in range(start, total):
             if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
-                run.write_status(len(rows), len(rows))
-        finally:
+                break
+            sc = scenario
+            if arenas is not None:
+                sc = arenas.scenario(episode + 1)
+                env = make_env(cfg, sc)
+            row, rollouts = _episode(env, agent, cfg, sc, episode + 1)
+            rows.append(row)
+            if tcfg["save_trajectories"]:
+                run.save_episode(episode + 1, rollouts)
+            run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
+                                 "task_random": env.task.random.get_state(legacy=False),
+                                 "config": cfg, "scenario_sha256": digest})
+            run.write_metrics(rows)
+            run.write_status(len(rows), total)
             if bar is not None:
-                bar.close()
+                recent = rows[-10:]
+                ok = sum(bool(r.get("greedy_success")) for r in recent)
+                bar.set_postfix(greedy_ok=f"{ok}/{len(recent)}", ret=f"{row['return']:+.1f}",
+                                out=rollouts["train"].outcome[:4])
+                bar.update(1)
+            done_now += 1
+            if stop_after is not None and done_now >= stop_after:
+                break
+        if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
+            run.write_status(len(rows), len(rows))
+    finally:
+        if bar is not None:
+            bar.close()
     return run
 
 
@@ -336,12 +491,15 @@ def evaluate(run_path: str, scenario: str | None = None, episodes: int = 1,
     state = run.load_checkpoint()
     if state is None:
         raise RunError(f"{run.path}: no checkpoint (the run has not finished an episode)")
-    sc = load_scenario(scenario or cfg["scenario"])
+    check_checkpoint(run, cfg, state)
+    sc = load_scenario(scenario) if scenario else run.load_scenario(fallback=cfg["scenario"])
     cfg = dict(cfg, env=dict(cfg["env"], start_noise=start_noise, heading_noise=heading_noise))
     with one_blas_thread():
-        env = make_env(cfg, sc)
-        agent = build_agent(cfg)
-        agent.set_state(state["agent"])
+        try:
+            env = make_env(cfg, sc)
+        except ValueError as e:
+            raise TrainError(f"evaluate: {' '.join(str(e).split())}") from None
+        agent = restore_agent(cfg, state, run.checkpoint_path)
         results = []
         for _ in range(episodes):
             ro = run_episode(env, agent, learn=False, greedy=True)
@@ -366,9 +524,12 @@ def evaluate(run_path: str, scenario: str | None = None, episodes: int = 1,
 
 def _cmd_train(args):
     run = RunDir(args.out) if args.out else None
+    if args.resume and run is None:
+        raise TrainError("--resume needs --out RUN (the run directory to continue)")
+    if args.resume and _fresh(run):  # "train --resume until complete" loops start here
+        print(f"qoselm-mj: {run.path} holds no run yet: starting it", file=sys.stderr)
+        args.resume = False
     if args.resume:
-        if run is None:
-            raise TrainError("--resume needs --out RUN (the run directory to continue)")
         saved = run.load_config()
         cfg = resolve(saved.get("algo"), None, args.set, episodes=args.episodes)
         cfg = _merge_saved(saved, cfg, args)

@@ -148,7 +148,7 @@ def test_existing_run_is_not_overwritten(tmp_path, capsys):
     (["train", "--algo", "pso-elm", "--set", 'agent.activation="rbf"'], "must be one of"),
     (["train", "--config", "missing.toml"], "no such config file"),
     (["evaluate", "no/such/run"], "no such run directory"),
-    (["train", "--resume", "--out", "no/such/run"], "no such run directory"),
+    (["train", "--resume"], "--resume needs --out"),
 ])
 def test_cli_errors_are_one_line_and_write_nothing(tmp_path, monkeypatch, capsys, argv, needle):
     monkeypatch.chdir(tmp_path)
