@@ -126,8 +126,8 @@ class ScenarioEditor:
 
         try:
             if self.path.stat().st_size > MAX_FILE_BYTES:
-                raise EditError(f"{self.path}: larger than {MAX_FILE_BYTES / 1e6:.0f} MB, the "
-                                f"limit of a scenario file")
+                raise EditError(f"{self.path}: scenario files are limited to "
+                                f"{MAX_FILE_BYTES / 1e6:.0f} MB")
             self.data = self.path.read_bytes()
         except OSError as e:
             raise EditError(f"{self.path}: cannot read: {e.strerror or e}") from None
@@ -142,6 +142,9 @@ class ScenarioEditor:
             self.els = _elements(self.data)
         except EditError as e:
             raise EditError(f"{self.path}: {e}") from None
+        if not self.els or self.els[0].tag != "mujoco":
+            root = self.els[0].tag if self.els else "nothing"
+            raise EditError(f"{self.path}: root element is <{root}>, expected <mujoco>")
         comp = [e for e in self.els if e.tag == "compiler" and "angle" in e.attrs]
         self.radians = bool(comp) and comp[-1].attrs["angle"].lower().startswith("rad")
 
@@ -281,6 +284,8 @@ class ScenarioEditor:
 
         An existing `out` is replaced only with force.  A symbolic link (the file edited
         in place, or `out`) stays a link: its target is edited."""
+        if out is not None and Path(out).is_dir():
+            raise EditError(f"{out}: is a directory")
         if out is not None and Path(out).exists() and not force and not (
                 os.path.samefile(out, self.path)):
             raise EditError(f"{out}: already exists (use --force to overwrite it)")

@@ -575,7 +575,7 @@ class RunDir:
         if tr is not None:
             try:
                 np.random.RandomState().set_state(tr)
-            except (TypeError, ValueError, KeyError) as e:
+            except (TypeError, ValueError, KeyError, IndexError) as e:
                 raise RunError(f"{p}: damaged checkpoint: task_random: {_one_line(e)}") \
                     from None
         return state

@@ -403,12 +403,13 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         scenario = run.keep_scenario(cfg["scenario"])
         created.append(True)  # from here on the directory is a (resumable) run
     else:
+        state = run.load_checkpoint()
+        if state is not None:  # checked whole before anything is written
+            check_checkpoint(run, cfg, state)
+            restored = restore_agent(cfg, state, run.checkpoint_path)
         if run.scenario_info() is None:  # a run from before runs kept their scenario
             run.keep_scenario(cfg["scenario"])
         scenario = run.load_scenario()
-        state = run.load_checkpoint()
-        if state is not None:
-            check_checkpoint(run, cfg, state)
     env = make_env(cfg, scenario) if arenas is None else None
     agent = build_agent(cfg)
     if state is None and source is not None:
@@ -417,7 +418,7 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
     rows: list[dict] = []
     start = 0
     if state is not None:
-        agent = restore_agent(cfg, state, run.checkpoint_path)
+        agent = restored
         rows = state["rows"]
         _repair_episodes(run, cfg, rows, scenario, arenas, source)
         if state.get("task_random") is not None and env is not None:

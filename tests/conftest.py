@@ -9,3 +9,13 @@ def make_run(path, episodes=3, seed=0, time_limit=8.0):
     cfg = resolve("td", None, [f"env.time_limit={time_limit}"], scenario="paper_fig7",
                   episodes=episodes, seed=seed)
     return train(cfg, path, quiet=True)
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """The hostile-input suite's counts (tests/test_hostile.py), printed in every log."""
+    c = getattr(config, "_hostile_counts", None)
+    if c:
+        terminalreporter.write_line(
+            f"hostile inputs: {c['tried']} tried, {c['handled']} handled, "
+            f"{c['traceback']} tracebacks, {c['silent wrong result']} silent wrong results, "
+            f"{c['data loss']} data loss, {c['code execution']} code execution")

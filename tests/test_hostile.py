@@ -1,0 +1,1151 @@
+"""Hostile inputs (issue 9): crafted scenario files, run directories, checkpoints, flags and
+API calls, through the real command line (qoselm_mj.cli.main) and the Python API.
+
+Every input is classified as one of
+
+* handled -- refused with one line naming the problem (exit 2; 1 for a system error) and
+  nothing written or lost, or (an input that is fine) done right;
+* traceback -- an exception escaped, or more than one line of output for an error;
+* silent wrong result -- accepted when it must be refused, or the wrong outcome;
+* data loss -- a file that existed before is gone or changed;
+* code execution -- a marker file appeared (crafted pickles touch it).
+
+Each input is one test that must be "handled"; the counts are printed at the end of the
+session (tests/conftest.py) so CI's log shows them.
+"""
+
+from __future__ import annotations
+
+import collections
+import hashlib
+import json
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pytest
+
+import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl)
+from qoselm_mj.cli import main
+from qoselm_mj.config import resolve
+from conftest import make_run
+
+CLASSES = ("handled", "traceback", "silent wrong result", "data loss", "code execution")
+PAPER = Path(qoselm_mj.__file__).parent.parent / "models" / "scenarios" / "paper_fig7.xml"
+T5 = ["--set", "env.time_limit=5.0"]
+
+
+class Wrong(Exception):
+    """Raised by an API check that found a wrong result."""
+
+
+@dataclass
+class Case:
+    id: str
+    act: Callable  # ctx -> argv (a CLI call) or a zero-argument callable (an API call)
+    refuse: bool = True  # the input must be refused (else: it must work)
+    words: str = ""  # the error must say this
+    rc: int = 2
+    check: Callable | None = None  # ctx -> None, or (class, why) when the result is wrong
+    env: dict = field(default_factory=dict)
+
+
+class Ctx:
+    def __init__(self, tmp: Path, base: Path):
+        self.tmp = tmp
+        self.base = base
+        self.marker = tmp / "PWNED"
+        self.protected: list[Path] = []
+
+    def run(self, name="run") -> Path:
+        p = self.tmp / name
+        if not p.exists():
+            shutil.copytree(self.base, p)
+        return p
+
+    def noeps(self) -> Path:
+        p = self.run("noeps")
+        shutil.rmtree(p / "episodes")
+        return p
+
+    def file(self, rel, data) -> Path:
+        p = self.tmp / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data if isinstance(data, bytes) else data.encode())
+        return p
+
+
+def _snapshot(root: Path) -> dict:
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.name == ".lock":
+            continue
+        if p.is_symlink():
+            out[str(p)] = "link:" + os.readlink(p)
+        elif p.is_file():
+            st = p.stat()
+            out[str(p)] = (f"size {st.st_size} mtime {st.st_mtime_ns}" if st.st_size > 2**22
+                           else hashlib.sha256(p.read_bytes()).hexdigest())
+        elif p.is_dir():
+            out[str(p)] = "dir"
+        else:
+            out[str(p)] = "special"
+    return out
+
+
+def classify(case: Case, ctx: Ctx, capfd, monkeypatch) -> tuple[str, str]:
+    for k, v in case.env.items():
+        monkeypatch.setenv(k, v)
+    target = case.act(ctx)
+    capfd.readouterr()
+    before = _snapshot(ctx.tmp)
+    raised = None
+    rc = None
+    try:
+        if callable(target):
+            try:
+                target()
+            except ValueError as e:  # the API's documented error class (and subclasses)
+                raised = e
+        else:
+            rc = main([str(a) for a in target])
+    except Wrong as e:
+        return "silent wrong result", str(e)
+    except BaseException as e:  # noqa: BLE001 - anything that escapes is a traceback
+        if isinstance(e, KeyboardInterrupt):
+            raise
+        return "traceback", f"{type(e).__name__}: {e}"
+    out, err = capfd.readouterr()
+    if ctx.marker.exists():
+        return "code execution", str(ctx.marker)
+    after = _snapshot(ctx.tmp)
+    watch = before if case.refuse else {str(p): before.get(str(p)) for p in ctx.protected}
+    lost = [k for k, v in watch.items() if after.get(k) != v]
+    if lost:
+        return "data loss", ", ".join(lost[:3])
+    if "Traceback" in err:
+        return "traceback", err[-300:]
+    if case.refuse:
+        if callable(target):
+            if raised is None:
+                return "silent wrong result", "no error raised"
+            msg = str(raised)
+            if "\n" in msg.strip() or err.strip():
+                return "traceback", f"not one line: {msg!r} {err!r}"[:300]
+            if case.words not in msg:
+                return "silent wrong result", f"error does not say {case.words!r}: {msg}"
+            return "handled", msg
+        lines = err.strip().splitlines()
+        if rc == 0:
+            return "silent wrong result", f"accepted (exit 0): {out[-200:]}"
+        if len(lines) != 1 or not lines[0].startswith("qoselm-mj"):
+            return "traceback", f"not one line: {err[-300:]!r}"
+        if rc != case.rc or case.words not in lines[0]:
+            return "silent wrong result", f"exit {rc}, {lines[0]} (wanted {case.words!r})"
+        new = [k for k in after if k not in before]
+        if new:
+            return "silent wrong result", f"refused but wrote {', '.join(new[:3])}"
+        return "handled", lines[0]
+    if callable(target) and raised is not None:
+        return "silent wrong result", f"refused a good input: {raised}"
+    if rc not in (None, 0):
+        return "silent wrong result", f"exit {rc}: {err.strip()[-300:]}"
+    if case.check is not None:
+        bad = case.check(ctx)
+        if bad:
+            return bad
+    return "handled", "ok"
+
+
+# ------------------------------------------------------------------------------ crafting
+
+class _Evil:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def _npz(members: dict) -> bytes:
+    """An .npz of raw members (name -> ndarray), written with numpy (pickles if asked)."""
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, **members)
+    return buf.getvalue()
+
+
+def _tree_bytes(doc) -> np.ndarray:
+    return np.frombuffer(json.dumps(doc).encode(), np.uint8)
+
+
+def _statefile(tree) -> bytes:
+    from qoselm_mj import statefile
+
+    return statefile.encode(tree)
+
+
+def _base_state(ctx) -> dict:
+    from qoselm_mj.rundir import RunDir
+
+    return RunDir(ctx.base).load_checkpoint()
+
+
+def _agent_state(algo, sets=()):
+    from qoselm_mj.train import build_agent
+
+    return build_agent(resolve(algo, None, list(sets))).get_state()
+
+
+def _header_only_npz(shape) -> bytes:
+    """An .npz whose one array claims `shape` (float64) but holds no data."""
+    import io
+    import zipfile
+
+    hdr = io.BytesIO()
+    np.lib.format.write_array_header_1_0(hdr, {"descr": "<f8", "fortran_order": False,
+                                               "shape": shape})
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("tree.npy", _npy(_tree_bytes({"format": "qoselm-mj-state", "version": 1,
+                                                  "tree": {"$array": "a0"}})))
+        zf.writestr("a0.npy", b"\x93NUMPY" + hdr.getvalue()[6:])
+    return buf.getvalue()
+
+
+def _npy(arr) -> bytes:
+    import io
+
+    b = io.BytesIO()
+    np.save(b, arr)
+    return b.getvalue()
+
+
+def _deep_json_npz(depth) -> bytes:
+    import io
+    import zipfile
+
+    text = ('{"format": "qoselm-mj-state", "version": 1, "tree": ' + "[" * depth + "]" * depth
+            + "}").encode()
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("tree.npy", _npy(np.frombuffer(text, np.uint8)))
+    return buf.getvalue()
+
+
+def _ckpt(ctx, run: Path, kind: str):
+    """Put a crafted checkpoint of `kind` into run."""
+    npz, pkl = run / "checkpoint.npz", run / "checkpoint.pkl"
+    evil = pickle.dumps({"version": 1, "agent": _Evil(ctx.marker), "rows": [],
+                         "task_random": None, "config": {}})
+    st = _base_state(ctx)
+    if kind.startswith("evil_pickle"):
+        npz.unlink(missing_ok=True)
+        pkl.write_bytes(evil)
+    elif kind == "evil_object_array":
+        npz.write_bytes(_npz({"tree": _tree_bytes({"format": "qoselm-mj-state", "version": 1,
+                                                   "tree": {"$array": "a0"}}),
+                              "a0": np.array([_Evil(ctx.marker)], dtype=object)}))
+    elif kind == "evil_object_tree":
+        npz.write_bytes(_npz({"tree": np.array([_Evil(ctx.marker)], dtype=object)}))
+    elif kind == "list":
+        npz.write_bytes(_statefile([1, 2]))
+    elif kind == "version_only":
+        npz.write_bytes(_statefile({"version": 1}))
+    elif kind == "version_2_empty":
+        npz.write_bytes(_statefile({"version": 2}))
+    elif kind == "q_oselm_agent":
+        npz.write_bytes(_statefile(dict(st, agent=_agent_state("q-oselm"))))
+    elif kind == "q_oselm_config":
+        npz.write_bytes(_statefile(dict(st, config=resolve("q-oselm"))))
+    elif kind == "other_shapes":
+        npz.write_bytes(_statefile(dict(st, agent=_agent_state("td", ["agent.bearing_bins=4"]))))
+    elif kind == "other_seed":
+        npz.write_bytes(_statefile(dict(st, config=dict(st["config"], seed=7))))
+    elif kind == "truncated":
+        npz.write_bytes(npz.read_bytes()[:3000])
+    elif kind == "empty":
+        npz.write_bytes(b"")
+    elif kind == "random_bytes":
+        npz.write_bytes(np.random.default_rng(0).bytes(5000))
+    elif kind == "link_to_passwd":
+        npz.unlink()
+        npz.symlink_to("/etc/passwd")
+    elif kind == "directory":
+        npz.unlink()
+        npz.mkdir()
+    elif kind == "fifo":
+        npz.unlink()
+        os.mkfifo(npz)
+    elif kind == "deep_json":
+        npz.write_bytes(_deep_json_npz(100_000))
+    elif kind == "huge_array":
+        npz.write_bytes(_header_only_npz((10**12,)))
+    elif kind == "bad_rows":
+        npz.write_bytes(_statefile(dict(st, rows=[{"episode": 5, "steps": "x"}])))
+    elif kind == "bad_task_random":
+        tr = dict(st["task_random"], state={"key": np.zeros(3, np.uint32), "pos": 0})
+        npz.write_bytes(_statefile(dict(st, task_random=tr)))
+    elif kind == "string_array":
+        npz.write_bytes(_npz({"tree": _tree_bytes({"format": "qoselm-mj-state", "version": 1,
+                                                   "tree": {"$array": "a0"}}),
+                              "a0": np.array(["abc"])}))
+    elif kind == "wrong_types":
+        npz.write_bytes(_statefile(dict(st, agent=dict(st["agent"], episode="x", q=[1, 2]))))
+    else:
+        raise AssertionError(kind)
+
+
+CKPT_KINDS = ["evil_pickle", "evil_pickle_optin", "evil_object_array", "evil_object_tree",
+              "list", "version_only", "version_2_empty", "q_oselm_agent", "q_oselm_config",
+              "other_shapes", "other_seed", "truncated", "empty", "random_bytes",
+              "link_to_passwd", "directory", "fifo", "deep_json", "huge_array", "bad_rows",
+              "bad_task_random", "string_array", "wrong_types"]
+
+
+def _ckpt_case(kind, command) -> Case:
+    def act(ctx):
+        run = {"report": ctx.noeps, "demo": lambda: _demo_run(ctx)}.get(command, ctx.run)()
+        _ckpt(ctx, run, kind)
+        return {
+            "evaluate": ["evaluate", run],
+            "render_greedy": ["render", run, "--episode", "greedy", "-o", ctx.tmp / "g.mp4"],
+            "resume": ["train", "--out", run, "--resume", "--quiet"],
+            "init_from": ["train", "--algo", "td", "--episodes", "1", "--out", ctx.tmp / "new",
+                          "--quiet", "--set", f'train.init_from="{run}"'] + T5,
+            "report": ["report", run, "-o", ctx.tmp / "r.html"],
+            "demo": ["demo", "--out", run, "--episodes", "2", "--quiet"],
+        }[command]
+
+    env = {"QOSELM_MJ_ALLOW_PICKLE": "1"} if kind.endswith("optin") else {}
+    return Case(f"checkpoint-{kind}-{command}", act, words="checkpoint", env=env)
+
+
+def _demo_run(ctx) -> Path:
+    """A run with the demo's configuration (demo --episodes 2 resumes it)."""
+    from qoselm_mj.config import to_toml
+
+    p = ctx.tmp / "demo"
+    p.mkdir()
+    cfg = resolve("q-oselm", None, None, scenario="paper_fig7", episodes=2, seed=0)
+    (p / "config.toml").write_text(to_toml(cfg))
+    shutil.copy(ctx.base / "checkpoint.npz", p / "checkpoint.npz")
+    return p
+
+
+def checkpoint_cases():
+    out = []
+    for kind in CKPT_KINDS:
+        commands = ["evaluate", "render_greedy", "resume", "init_from"]
+        if kind.startswith("evil"):
+            commands += ["report", "demo"]
+        out += [_ckpt_case(kind, c) for c in commands]
+    return out
+
+
+# ------------------------------------------------------------------------------ run files
+
+def _fifo(p: Path):
+    p.unlink()
+    os.mkfifo(p)
+
+
+def _link(p: Path, to):
+    p.unlink()
+    p.symlink_to(to)
+
+
+def _dir(p: Path):
+    p.unlink()
+    p.mkdir()
+
+
+DAMAGE = {  # file in the run: {name: (change(path), words)}
+    "metrics.csv": {
+        "truncated": (lambda p: p.write_bytes(p.read_bytes()[:-40]), "metrics.csv"),
+        "binary": (lambda p: p.write_bytes(bytes(range(256)) * 8), "not UTF-8"),
+        "empty": (lambda p: p.write_bytes(b""), "metrics.csv"),
+        "header_only": (lambda p: p.write_text(p.read_text().splitlines()[0] + "\n"),
+                        "metrics.csv"),
+        "other_header": (lambda p: p.write_text("a,b,c\n1,2,3\n"), "header"),
+        "nul": (lambda p: p.write_bytes(p.read_bytes().replace(b",", b"\x00", 3)), "metrics.csv"),
+        "text_number": (lambda p: p.write_text(p.read_text().replace(",", ",abc,", 1)),
+                        "metrics.csv"),
+        "episodes_shuffled": (lambda p: p.write_text(
+            "\n".join([p.read_text().splitlines()[0]] + p.read_text().splitlines()[:0:-1])
+            + "\n"), "episode"),
+        "link_dev_zero": (lambda p: _link(p, "/dev/zero"), "symbolic link"),
+        "directory": (lambda p: _dir(p), "not a regular file"),
+        "fifo": (lambda p: _fifo(p), "not a regular file"),
+    },
+    "episodes/000001.npz": {
+        "truncated": (lambda p: p.write_bytes(p.read_bytes()[:-100]), "000001.npz"),
+        "empty": (lambda p: p.write_bytes(b""), "000001.npz"),
+        "random": (lambda p: p.write_bytes(np.random.default_rng(1).bytes(4000)), "000001.npz"),
+        "object_array": (lambda p: p.write_bytes(_npz({"train_pose": np.array([None, 1],
+                                                                               dtype=object)})),
+                         "000001.npz"),
+        "missing_keys": (lambda p: p.write_bytes(_npz({"train_pose": np.zeros((3, 3))})),
+                         "lacks"),
+        "wrong_shapes": (lambda p: p.write_bytes(_npz({
+            "train_pose": np.zeros((3, 3)), "train_qpos": np.zeros((9, 2)),
+            "train_qvel": np.zeros((3, 2)), "train_action": np.zeros(2, np.int16),
+            "train_reward": np.zeros(2), "train_outcome": np.array("timeout")})), "shape"),
+        "nan_qpos": (lambda p: p.write_bytes(_npz(dict(
+            _load(p), greedy_qpos=np.full_like(_load(p)["greedy_qpos"], np.nan)))),
+            "not finite"),
+        "bad_outcome": (lambda p: p.write_bytes(_npz(dict(_load(p),
+                                                          greedy_outcome=np.array("hacked")))),
+                        "outcome"),
+        "link": (lambda p: _link(p, PAPER), "symbolic link"),
+        "fifo": (lambda p: _fifo(p), "not a regular file"),
+        "directory": (lambda p: _dir(p), "not a regular file"),
+    },
+    "status.json": {
+        "invalid_json": (lambda p: p.write_text("{'episodes_done': 1"), "status.json"),
+        "list": (lambda p: p.write_text("[1, 2, 3]"), "status.json"),
+        "binary": (lambda p: p.write_bytes(b"\xff\xfe\x00\x01"), "status.json"),
+        "strings": (lambda p: p.write_text('{"episodes_done": "2", "episodes_planned": 2, '
+                                           '"complete": true}'), "status.json"),
+        "negative": (lambda p: p.write_text('{"episodes_done": -1, "episodes_planned": 2, '
+                                            '"complete": false}'), "status.json"),
+        "deep": (lambda p: p.write_text("[" * 100_000 + "]" * 100_000), "status.json"),
+        "link": (lambda p: _link(p, "/etc/hostname"), "symbolic link"),
+        "fifo": (lambda p: _fifo(p), "not a regular file"),
+    },
+    "config.toml": {
+        "invalid_toml": (lambda p: p.write_text(p.read_text() + "\n[agent\n"), "not valid TOML"),
+        "binary": (lambda p: p.write_bytes(b"\x00\xff" * 100), "config.toml"),
+        "not_a_run": (lambda p: p.write_text('title = "my site"\n'), "not a run"),
+        "algo_dqn": (lambda p: p.write_text(p.read_text().replace('algo = "td"', 'algo = "dqn"')),
+                     "not a run"),
+        "n_beams_negative": (lambda p: p.write_text(p.read_text().replace("n_beams = 16",
+                                                                          "n_beams = -3")),
+                             "n_beams"),
+        "scenario_number": (lambda p: p.write_text(p.read_text().replace(
+            'scenario = "paper_fig7"', "scenario = 5")), "scenario"),
+        "unknown_key": (lambda p: p.write_text(p.read_text().replace("[agent]",
+                                                                     "[agent]\nbogus = 1")),
+                        "bogus"),
+        "empty": (lambda p: p.write_text(""), "not a run"),
+        "link": (lambda p: _link(p, "/etc/passwd"), "symbolic link"),
+        "fifo": (lambda p: _fifo(p), "not a regular file"),
+    },
+    "scenario.xml": {
+        "tampered": (lambda p: p.write_text(p.read_text().replace("0.8 0.8 0.25", "0.5 0.8 0.25",
+                                                                  1)), "changed since"),
+        "deleted": (lambda p: p.unlink(), "scenario.xml"),
+        "link": (lambda p: _link(p, PAPER), "symbolic link"),
+    },
+    "scenario.json": {
+        "invalid_json": (lambda p: p.write_text("{"), "scenario.json"),
+        "wrong_types": (lambda p: p.write_text('{"name": 5, "sha256": [], "arenas": 3}'),
+                        "scenario.json"),
+        "other_digest": (lambda p: p.write_text(json.dumps(dict(json.loads(p.read_text()),
+                                                                sha256="0" * 64))),
+                         "scenario"),
+    },
+}
+READERS = {
+    "metrics.csv": ("render_best", "report"),
+    "episodes/000001.npz": ("render_1", "still", "report"),
+    "status.json": ("report",),
+    "config.toml": ("evaluate", "render_1", "report", "resume"),
+    "scenario.xml": ("evaluate", "render_1", "resume"),
+    "scenario.json": ("evaluate", "render_1", "resume"),
+}
+# Files --resume writes again from the checkpoint (or a replay): there it must just work.
+RESUME_REPAIRS = ("metrics.csv", "status.json", "episodes/000001.npz")
+
+
+def _load(p):
+    with np.load(p) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _readable_after_resume(ctx):
+    from qoselm_mj.rundir import RunDir
+
+    r = RunDir(ctx.tmp / "run")
+    try:
+        rows = r.read_metrics()
+        r.status()
+        r.load_episode(1)
+    except Exception as e:  # noqa: BLE001
+        return "silent wrong result", f"not repaired: {e}"
+    if len(rows) != 3:
+        return "silent wrong result", f"{len(rows)} rows after resuming to 3"
+    return None
+
+
+def _damage_case(name, kind, reader) -> Case:
+    change, words = DAMAGE[name][kind]
+
+    def act(ctx):
+        run = ctx.run()
+        change(run / name)
+        return {
+            "evaluate": ["evaluate", run],
+            "render_best": ["render", run, "-o", ctx.tmp / "v.mp4"],
+            "render_1": ["render", run, "--episode", "1", "-o", ctx.tmp / "v.mp4"],
+            "still": ["render", run, "--still", "-o", ctx.tmp / "p.png"],
+            "report": ["report", run, "--no-video", "-o", ctx.tmp / "r.html"],
+            "resume": ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"],
+        }[reader]
+
+    if reader == "resume" and name in RESUME_REPAIRS:
+        return Case(f"damaged-{name}-{kind}-{reader}", act, refuse=False,
+                    check=_readable_after_resume)
+    return Case(f"damaged-{name}-{kind}-{reader}", act, words=words)
+
+
+def damage_cases():
+    out = []
+    for name, kinds in DAMAGE.items():
+        readers = READERS[name] + (("resume",) if name in RESUME_REPAIRS else ())
+        for kind in kinds:
+            if kind in ("link_dev_zero", "fifo", "directory", "link") and name in RESUME_REPAIRS:
+                rs = [r for r in readers if r != "resume"]  # resume replaces these: fine
+            else:
+                rs = readers
+            out += [_damage_case(name, kind, r) for r in rs]
+    return out
+
+
+# ------------------------------------------------------------------------------ --force
+
+FORCE = ["train", "--algo", "td", "--episodes", "1", "--force", "--quiet"] + T5
+
+USER_FILES = ["episodes/my_notes.txt", "arenas/handmade.xml", ".thesis.part1.tex",
+              "video_holiday.mp4", "notes.txt", "sub/x.txt", "paths_holiday.png",
+              "report_other.mp4", "episodes/sub/000001.npz", "config.toml.bak",
+              "checkpoint.npz.orig", "episodes/1.npz", ".config.toml.part",
+              "episodes/000001.npz.keep"]
+
+
+def _user_file_case(rel) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        ctx.file(f"run/{rel}", "mine")
+        return FORCE + ["--out", run]
+
+    return Case(f"force-user-file-{rel}", act, words="refusing to delete")
+
+
+def _force_link_inside(ctx):
+    run = ctx.run()
+    ctx.file("home/thesis.tex", "years of work")
+    (run / "home").symlink_to(ctx.tmp / "home")
+    return FORCE + ["--out", run]
+
+
+def _force_episode_link(ctx):
+    run = ctx.run()
+    ctx.file("home/data.npz", "mine")
+    _link(run / "episodes" / "000001.npz", ctx.tmp / "home" / "data.npz")
+    return FORCE + ["--out", run]
+
+
+def _force_extras(ctx):
+    run = ctx.run()
+    for n in ("video_best.mp4", "video_3_train.gif", "paths_greedy.png", "report.html",
+              f"report_{run.name}.mp4", ".status.json.ab12cd34.part.json"):
+        (run / n).write_bytes(b"x")
+    return FORCE + ["--out", run]
+
+
+def _only_new_run(ctx):
+    from qoselm_mj.rundir import RunDir
+
+    r = RunDir(ctx.tmp / "run")
+    names = sorted(p.name for p in r.path.iterdir())
+    if names != sorted([".lock", "checkpoint.npz", "config.toml", "episodes", "metrics.csv",
+                        "scenario.json", "scenario.xml", "status.json"]):
+        return "silent wrong result", f"left {names}"
+    if len(r.read_metrics()) != 1:
+        return "silent wrong result", "not retrained"
+    return None
+
+
+def _force_symlinked_run(ctx):
+    run = ctx.run()
+    (ctx.tmp / "link").symlink_to(run)
+    return FORCE + ["--out", ctx.tmp / "link"]
+
+
+def _force_not_a_run(ctx):
+    ctx.file("mine/a.txt", "mine")
+    return FORCE + ["--out", ctx.tmp / "mine"]
+
+
+def _force_foreign_config(ctx):
+    ctx.file("site/config.toml", 'title = "my site"\n')
+    ctx.file("site/src/main.c", "int main(){}")
+    return FORCE + ["--out", ctx.tmp / "site"]
+
+
+def _force_damaged_config(ctx):
+    run = ctx.run()
+    (run / "config.toml").write_text("[agent\n")
+    return FORCE + ["--out", run]
+
+
+def _out_is_file(ctx):
+    ctx.file("file.txt", "mine")
+    return FORCE + ["--out", ctx.tmp / "file.txt"]
+
+
+def _out_dangling(ctx):
+    (ctx.tmp / "dangling").symlink_to(ctx.tmp / "nowhere")
+    return FORCE + ["--out", ctx.tmp / "dangling"]
+
+
+def _protect_home(ctx):
+    ctx.protected.append(ctx.tmp / "home" / "thesis.tex")
+
+
+def force_cases():
+    out = [_user_file_case(r) for r in USER_FILES]
+    out += [
+        Case("force-link-inside-run", _force_link_inside, words="refusing to delete"),
+        Case("force-episode-is-a-link", _force_episode_link, words="refusing to delete"),
+        Case("force-project-extras", _force_extras, refuse=False, check=_only_new_run),
+        Case("force-through-link-to-run", _force_symlinked_run, refuse=False,
+             check=_only_new_run),
+        Case("force-not-a-run", _force_not_a_run, words="not a run directory"),
+        Case("force-foreign-config", _force_foreign_config, words="not a run directory"),
+        Case("force-damaged-config", _force_damaged_config, words="not a run directory"),
+        Case("out-is-a-file", _out_is_file, words="not a directory"),
+        Case("out-dangling-link", _out_dangling, words="not a directory"),
+    ]
+    return out
+
+
+# ------------------------------------------------------------------------------ locks
+
+_HOLDER = """
+import fcntl, os, sys, time
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT)
+fcntl.flock(fd, fcntl.LOCK_EX)
+os.ftruncate(fd, 0)
+os.write(fd, f"{os.getpid()} train".encode())
+print("locked", flush=True)
+time.sleep(120)
+"""
+
+
+def _hold_lock(ctx, run: Path):
+    proc = subprocess.Popen([sys.executable, "-c", _HOLDER, str(run / ".lock")],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    ctx.holder = proc
+    return proc
+
+
+def _lock_case(name, argv_of) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        proc = _hold_lock(ctx, run)
+        ctx.words = f"pid {proc.pid}"
+        return argv_of(ctx, run)
+
+    return Case(f"locked-{name}", act, words="being written by another process")
+
+
+def lock_cases():
+    return [
+        _lock_case("resume", lambda c, r: ["train", "--out", r, "--resume", "--quiet"]),
+        _lock_case("force", lambda c, r: FORCE + ["--out", r]),
+        _lock_case("render-into-run", lambda c, r: ["render", r, "--episode", "1", "--size",
+                                                    "160x128", "-o", r / "video_1.mp4"]),
+        _lock_case("report-into-run", lambda c, r: ["report", r, "--no-video"]),
+        _lock_case("demo", lambda c, r: ["demo", "--out", r, "--quiet"]),
+        _lock_case("init_from-into-locked-out", lambda c, r: FORCE + [
+            "--out", r, "--set", f'train.init_from="{c.base}"']),
+        Case("stale-lock-of-a-dead-process", _stale_lock, refuse=False),
+        Case("lock-file-link", _lock_link, words="symbolic link"),
+        Case("lock-file-directory", _lock_dir, words="lock"),
+        Case("demo-in-a-foreign-run", _demo_foreign, words="other settings"),
+    ]
+
+
+def _stale_lock(ctx):
+    run = ctx.run()
+    (run / ".lock").write_text("999999 train --resume\n")
+    return ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"]
+
+
+def _lock_link(ctx):
+    run = ctx.run()
+    ctx.file("elsewhere.txt", "mine")
+    (run / ".lock").unlink(missing_ok=True)
+    (run / ".lock").symlink_to(ctx.tmp / "elsewhere.txt")
+    return ["train", "--out", run, "--resume", "--quiet"]
+
+
+def _lock_dir(ctx):
+    run = ctx.run()
+    (run / ".lock").unlink(missing_ok=True)
+    (run / ".lock").mkdir()
+    return ["train", "--out", run, "--resume", "--quiet"]
+
+
+def _demo_foreign(ctx):
+    return ["demo", "--out", ctx.run(), "--quiet"]
+
+
+# ------------------------------------------------------------------------------ scenarios
+
+def _edit(text, old, new):
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+def _paper():
+    return PAPER.read_text()
+
+
+NESTED = ("<body>" * 1000 + '<geom type="box" pos="2 8 0.25" size="0.1 0.1 0.25"/>'
+          + "</body>" * 1000)
+START = '<site name="start"'
+FLOOR = 'pos="5 5 0" size="5 5 0.05"'
+SMALL = 'pos="5 5 0.25" size="0.3 0.3 0.25"'
+GOAL = 'name="goal" pos="9 9 0" size="0.3 0.005"'
+
+
+def _inc(name):
+    return lambda: _edit(_paper(), START, f'<include file="{name}"/>' + START)
+
+
+SCEN = {  # name: (text or bytes, or callable(ctx) -> path; words); * = issue 9's defect 7
+    "*nested_1000": (lambda: _edit(_paper(), START, NESTED + START), "nested more than"),
+    "nested_20000": (lambda: _edit(_paper(), START, "<body>" * 20_000 + "</body>" * 20_000
+                                   + START), "nested more than"),
+    "*floor_1e308": (lambda: _edit(_paper(), FLOOR, 'pos="5 5 0" size="1e308 1e308 0.05"'),
+                     "arenas are limited"),
+    "floor_1e6": (lambda: _edit(_paper(), FLOOR, 'pos="5 5 0" size="1e6 1e6 0.05"'),
+                  "arenas are limited"),
+    "*box_far_outside": (lambda: _edit(_paper(), SMALL, 'pos="1000005 5 0.25" size="0.3 0.3 0.25"'),
+                         "outside the floor"),
+    "*box_1e308": (lambda: _edit(_paper(), SMALL, 'pos="5 5 0.25" size="1e308 0.3 0.25"'),
+                   "limited to 1000 m"),
+    "box_tilted": (lambda: _edit(_paper(), SMALL, SMALL + ' euler="30 0 0"'), "tilted"),
+    "box_floating": (lambda: _edit(_paper(), SMALL, 'pos="5 5 1.25" size="0.3 0.3 0.25"'),
+                     "floats"),
+    "box_too_low": (lambda: _edit(_paper(), SMALL, 'pos="5 5 0.05" size="0.3 0.3 0.05"'),
+                    "rangefinder plane"),
+    "sphere": (lambda: _edit(_paper(), 'class="obstacle" pos="5 5 0.25"',
+                             'class="obstacle" type="sphere" pos="5 5 0.25"'), "boxes"),
+    "*start_in_goal": (lambda: _edit(_paper(), GOAL, 'name="goal" pos="1.1 1.1 0" size="0.3 0.005"'),
+                       "inside the goal disc"),
+    "goal_radius_1e308": (lambda: _edit(_paper(), GOAL, 'name="goal" pos="9 9 0" size="1e308 0.005"'),
+                          "goal"),
+    "goal_radius_0": (lambda: _edit(_paper(), GOAL, 'name="goal" pos="9 9 0" size="0.001 0.005"'),
+                      "goal radius"),
+    "start_in_box": (lambda: _edit(_paper(), 'name="start" pos="1 1 0"',
+                                   'name="start" pos="5 5 0"'), "inside box"),
+    "start_off_floor": (lambda: _edit(_paper(), 'name="start" pos="1 1 0"',
+                                      'name="start" pos="-3 1 0"'), "outside the arena"),
+    "no_start": (lambda: _edit(_paper(), 'name="start"', 'name="begin"'), "start"),
+    "*include_60mb": (_inc("big.xml"), "limited to 20 MB"),
+    "*include_dir": (_inc("sub"), "not a regular file"),
+    "include_missing": (_inc("nope.xml"), "no such file"),
+    "include_self": (_inc("include_self.xml"), "nested more than"),
+    "include_not_mujoco": (_inc("html.xml"), "expected <mujoco>"),
+    "include_binary": (_inc("binary.bin"), "unreadable"),
+    "include_fifo": (_inc("fifo"), "not a regular file"),
+    "replicate_100000": (lambda: _edit(_paper(), START, '<replicate count="100000" '
+                                       'offset="0.01 0 0"><geom type="box" pos="2 8 0.25" '
+                                       'size="0.1 0.1 0.25"/></replicate>' + START), "geoms"),
+    "nan_pos": (lambda: _edit(_paper(), SMALL, 'pos="nan 5 0.25" size="0.3 0.3 0.25"'),
+                "not finite"),
+    "inf_size": (lambda: _edit(_paper(), SMALL, 'pos="5 5 0.25" size="inf 0.3 0.25"'),
+                 "not finite"),
+    "empty": (lambda: "", "empty"),
+    "binary": (lambda: bytes(range(256)) * 10, "UTF-8"),
+    "truncated": (lambda: _paper()[:700], "truncated"),
+    "xxe": (lambda: '<?xml version="1.0"?><!DOCTYPE m [<!ENTITY x SYSTEM "file:///etc/passwd">]>'
+                    '<mujoco model="&x;"><worldbody/></mujoco>', "XML"),
+    "billion_laughs": (lambda: '<?xml version="1.0"?><!DOCTYPE l [<!ENTITY a "aaaaaaaaaa">'
+                       + "".join(f'<!ENTITY {c} "{("&" + p + ";") * 10}">'
+                                 for p, c in zip("abcdefgh", "bcdefghi"))
+                       + ']><mujoco model="&i;"><worldbody/></mujoco>', "XML"),
+    "root_not_mujoco": (lambda: "<html><body/></html>", "expected <mujoco>"),
+    "no_floor": (lambda: _edit(_paper(), 'type="plane"', 'type="box"'), "floor"),
+    "two_floors": (lambda: _edit(_paper(), START, '<geom type="plane" size="1 1 1"/>' + START),
+                   "planes"),
+    "joint": (lambda: _edit(_paper(), START, '<body pos="2 8 0.25"><joint type="slide"/>'
+                            '<geom type="box" size="0.1 0.1 0.25"/></body>' + START), "move"),
+    "unreachable": (lambda: _edit(_paper(), START, '<geom type="box" pos="9 8.2 0.25" '
+                                  'size="1.2 0.05 0.25"/><geom type="box" pos="8.2 9 0.25" '
+                                  'size="0.05 1.2 0.25"/>' + START), "unreachable"),
+    "file_50mb": (lambda: None, "limited to 20 MB"),
+    "fifo": (lambda: None, "not a regular file"),
+    "directory": (lambda: None, "is a directory"),
+}
+
+
+def _scenario_file(ctx, name) -> Path:
+    make, _ = SCEN[name]
+    (ctx.tmp / "sub").mkdir(exist_ok=True)
+    if name == "*include_60mb":
+        with open(ctx.tmp / "big.xml", "wb") as f:
+            f.truncate(60_000_000)  # sparse: nothing written
+    ctx.file("html.xml", "<html/>")
+    ctx.file("binary.bin", bytes(range(256)))
+    if not (ctx.tmp / "fifo").exists():
+        os.mkfifo(ctx.tmp / "fifo")
+    p = ctx.tmp / f"{name.strip('*')}.xml"
+    if name == "file_50mb":
+        with open(p, "wb") as f:
+            f.truncate(50_000_000)
+    elif name == "fifo":
+        os.mkfifo(p)
+    elif name == "directory":
+        p.mkdir()
+    else:
+        text = make()
+        if name == "include_self":
+            text = _edit(_paper(), START, f'<include file="{p.name}"/>' + START)
+        ctx.file(p.name, text)
+    return p
+
+
+def _scenario_case(name, how) -> Case:
+    words = SCEN[name][1]
+
+    def act(ctx):
+        p = _scenario_file(ctx, name)
+        if how == "load":
+            return lambda: qoselm_mj.load(str(p))
+        return {
+            "check": ["scenario", "check", p],
+            "edit": ["scenario", "edit", p, "rotate", "start", "--yaw", "10"],
+            "train": ["train", "--scenario", p, "--episodes", "1", "--quiet",
+                      "--out", ctx.tmp / "r"],
+            "evaluate": ["evaluate", ctx.base, "--scenario", p],
+            "preview": ["scenario", "preview", p, "-o", ctx.tmp / "p.png"],
+        }[how]
+
+    if name in ("fifo", "directory") and how == "edit":
+        words = "not a regular file"
+    return Case(f"scenario-{name.strip('*')}-{how}", act, words=words)
+
+
+def scenario_cases():
+    out = []
+    for name in SCEN:
+        hows = ["check", "edit", "load"]
+        if name.startswith("*"):
+            hows += ["train", "evaluate", "preview"]
+        out += [_scenario_case(name, h) for h in hows]
+    return out
+
+
+# ------------------------------------------------------------------------------ scenario edit
+
+def _copy_paper(ctx, name="a.xml") -> Path:
+    p = ctx.tmp / name
+    shutil.copy(PAPER, p)
+    return p
+
+
+def _add(name):
+    return lambda ctx: ["scenario", "edit", _copy_paper(ctx), "add", name, "--pos", "2", "8",
+                        "--size", "0.2", "0.2"]
+
+
+def _edit_via_link(ctx):
+    p = _copy_paper(ctx, "real.xml")
+    (ctx.tmp / "link.xml").symlink_to(p)
+    return ["scenario", "edit", ctx.tmp / "link.xml", "move", "goal", "--pos", "8.5", "9"]
+
+
+def _link_kept(ctx):
+    link = ctx.tmp / "link.xml"
+    if not link.is_symlink():
+        return "data loss", "the link became a regular file"
+    if 'pos="8.5 9 0"' not in (ctx.tmp / "real.xml").read_text():
+        return "silent wrong result", "the target was not edited"
+    return None
+
+
+def _edit_o_existing(force):
+    def act(ctx):
+        p = _copy_paper(ctx)
+        ctx.file("other.xml", "mine")
+        return ["scenario", "edit", p, "remove", "small_1", "-o", ctx.tmp / "other.xml"] + (
+            ["--force"] if force else [])
+    return act
+
+
+def _o_replaced(ctx):
+    from qoselm_mj.scenario import load_scenario
+
+    if len(load_scenario(ctx.tmp / "other.xml").obstacles) != 3:
+        return "silent wrong result", "not written"
+    return None
+
+
+def edit_cases():
+    bad_names = {"quote_injection": 'ghost" contype="0" conaffinity="0', "markup": "a<b&c",
+                 "empty": "", "space": "two words", "long": "x" * 200, "unicode": "名前",
+                 "path": "../etc", "leading_digit": "1box", "newline": "a\nb"}
+    out = [Case(f"edit-name-{k}", _add(v), words="invalid name") for k, v in bad_names.items()]
+    out += [
+        Case("edit-name-exists", _add("small_1"), words="already exists"),
+        Case("edit-name-start", _add("start"), words="already exists"),
+        Case("edit-through-symlink", _edit_via_link, refuse=False, check=_link_kept),
+        Case("edit-o-existing", _edit_o_existing(False), words="already exists"),
+        Case("edit-o-existing-force", _edit_o_existing(True), refuse=False, check=_o_replaced),
+        Case("edit-o-directory", lambda c: ["scenario", "edit", _copy_paper(c), "remove",
+                                            "small_1", "-o", c.tmp], words="is a directory"),
+        Case("edit-o-missing-dir", lambda c: ["scenario", "edit", _copy_paper(c), "remove",
+                                              "small_1", "-o", c.tmp / "no" / "x.xml"],
+             words="does not exist"),
+        Case("edit-move-unknown", lambda c: ["scenario", "edit", _copy_paper(c), "move", "nope",
+                                             "--pos", "1", "1"], words="no geom or site"),
+        Case("edit-remove-start", lambda c: ["scenario", "edit", _copy_paper(c), "remove",
+                                             "start"], words="cannot be removed"),
+        Case("edit-resize-goal-size", lambda c: ["scenario", "edit", _copy_paper(c), "resize",
+                                                 "goal", "--size", "1", "1"], words="--radius"),
+        Case("edit-box-on-start", lambda c: ["scenario", "edit", _copy_paper(c), "add", "b",
+                                             "--pos", "1", "1", "--size", "0.5", "0.5"],
+             words="edit rejected"),
+        Case("edit-pos-nan", lambda c: ["scenario", "edit", _copy_paper(c), "move", "goal",
+                                        "--pos", "nan", "1"], words="not a finite number"),
+        Case("edit-size-negative", lambda c: ["scenario", "edit", _copy_paper(c), "resize",
+                                              "small_1", "--size", "-1", "1"], words="must be >"),
+        Case("edit-yaw-inf", lambda c: ["scenario", "edit", _copy_paper(c), "rotate", "small_1",
+                                        "--yaw", "inf"], words="not a finite number"),
+        Case("edit-non-utf8", lambda c: ["scenario", "edit", c.file("bad.xml", b"\xff\xfe<"),
+                                         "remove", "x"], words="UTF-8"),
+    ]
+    return out
+
+
+# ------------------------------------------------------------------------------ API
+
+def _env():
+    env = qoselm_mj.load("paper_fig7", time_limit=5.0)
+    env.reset()
+    return env
+
+
+def _step(action):
+    return lambda ctx: (lambda: _env().step(action))
+
+
+def _loadenv(**kw):
+    return lambda ctx: (lambda: qoselm_mj.load("paper_fig7", **kw))
+
+
+def api_cases():
+    nan, inf = float("nan"), float("inf")
+    steps = {"nan": [nan, 1.0], "inf": [1.0, inf], "shape3": [1.0, 2.0, 3.0],
+             "shape12": [[1.0, 2.0]], "scalar": 1.0, "none": None, "string": "ab",
+             "dict": {"l": 1}, "ragged": [[1.0], [2.0, 3.0]], "over_limit": [20.0, 0.0],
+             "under_limit": [0.0, -16.0], "object": object(), "complex": [1j, 1.0]}
+    out = [Case(f"api-step-{k}", _step(v), words="action") for k, v in steps.items()]
+    loads = {"time_limit_nan": dict(time_limit=nan), "time_limit_neg": dict(time_limit=-1),
+             "time_limit_0": dict(time_limit=0), "time_limit_str": dict(time_limit="x"),
+             "time_limit_bool": dict(time_limit=True), "n_beams_0": dict(n_beams=0),
+             "n_beams_float": dict(n_beams=1.5), "n_beams_bool": dict(n_beams=True),
+             "n_beams_1000": dict(n_beams=1000), "fov_nan": dict(fov=nan), "fov_0": dict(fov=0),
+             "cutoff_0": dict(cutoff=0), "cutoff_inf": dict(cutoff=inf),
+             "dt_0": dict(control_timestep=0), "dt_odd": dict(control_timestep=0.123),
+             "dt_neg": dict(control_timestep=-0.25), "noise_neg": dict(start_noise=-1),
+             "noise_nan": dict(start_noise=nan), "heading_inf": dict(heading_noise=inf),
+             "cone_100": dict(goal_cone=100), "influence_0": dict(influence=0),
+             "dead_band_neg": dict(dead_band=-1), "bonus_nan": dict(goal_bonus=nan)}
+    out += [Case(f"api-load-{k}", _loadenv(**v), words=list(v)[0]) for k, v in loads.items()]
+    out += [
+        Case("api-load-scenario-number", lambda c: (lambda: qoselm_mj.load(123)),
+             words="no such scenario"),
+        Case("api-load-scenario-dir", lambda c: (lambda: qoselm_mj.load(str(c.tmp))),
+             words="is a directory"),
+        Case("api-load-time-limit-inf", _loadenv(time_limit=inf), refuse=False),
+        Case("api-set-state-list", lambda c: (lambda: _td_agent().set_state([1])),
+             words="expected a table"),
+        Case("api-set-state-other-algo", lambda c: (
+            lambda: _td_agent().set_state(_agent_state("q-oselm"))), words="agent"),
+        Case("api-statefile-object", lambda c: (lambda: _statefile({"a": object()})),
+             words="cannot store"),
+        Case("api-statefile-tuple", lambda c: (lambda: _statefile({"a": (1, 2)})),
+             words="cannot store"),
+    ]
+    return out
+
+
+def _td_agent():
+    from qoselm_mj.train import build_agent
+
+    return build_agent(resolve("td"))
+
+
+# ------------------------------------------------------------------------------ flags
+
+def _resume_new(ctx):
+    return ["train", "--out", ctx.tmp / "fresh", "--resume", "--algo", "td", "--episodes", "1",
+            "--quiet"] + T5
+
+
+def _one_row(ctx):
+    from qoselm_mj.rundir import RunDir
+
+    return None if len(RunDir(ctx.tmp / "fresh").read_metrics()) == 1 else (
+        "silent wrong result", "not started")
+
+
+def _noise_case(ctx):
+    return lambda: _check_noise(ctx)
+
+
+def _check_noise(ctx):
+    from qoselm_mj.train import evaluate
+
+    res = evaluate(str(ctx.base), episodes=8, start_noise=3.0)
+    bad = [r for r in res["results"] if r["collision"] and r["steps"] <= 2]
+    if bad:
+        raise Wrong(f"spawned in a box: {bad}")
+
+
+def _report_link(ctx):
+    run = ctx.run()
+    ctx.file("secret.txt", "swordfish")
+    (run / "video_best.mp4").symlink_to(ctx.tmp / "secret.txt")
+    return ["report", run, "-o", ctx.tmp / "r.html"]
+
+
+def _report_fake(ctx):
+    run = ctx.run()
+    (run / "video_best.mp4").write_text("not a video")
+    return ["report", run, "-o", ctx.tmp / "r.html"]
+
+
+class _Stdout:
+    """A stdout whose writes fail as a closed pipe or a full disk does."""
+
+    def __init__(self, exc):
+        self.exc = exc
+
+    def write(self, text):
+        raise self.exc
+
+    def flush(self):
+        pass
+
+    def fileno(self):
+        import io
+
+        raise io.UnsupportedOperation("no file descriptor")
+
+
+def _stdout_case(exc, want_rc):
+    def act(ctx):
+        def go():
+            real = sys.stdout
+            sys.stdout = _Stdout(exc)
+            try:
+                rc = main(["evaluate", str(ctx.base), "--json"])
+            finally:
+                sys.stdout = real
+            if rc != want_rc:
+                raise Wrong(f"exit {rc}, wanted {want_rc}")
+        return go
+    return act
+
+
+def flag_cases():
+    return [
+        Case("bench-steps-0", lambda c: ["bench", "env", "--steps", "0"], words="must be >= 1"),
+        Case("random-obstacles-400", lambda c: ["train", "--set", "train.random_obstacles=400",
+                                                "--out", c.tmp / "r", "--quiet"],
+             words="random_obstacles"),
+        Case("random-obstacles-201", lambda c: ["train", "--set", "train.random_obstacles=201",
+                                                "--out", c.tmp / "r", "--quiet"],
+             words="random_obstacles"),
+        Case("preview-jpg", lambda c: ["scenario", "preview", PAPER, "-o", c.tmp / "x.jpg"],
+             words="PNG"),
+        Case("preview-no-suffix", lambda c: ["scenario", "preview", PAPER, "-o", c.tmp / "x"],
+             words="PNG"),
+        Case("render-avi", lambda c: ["render", c.base, "-o", c.tmp / "x.avi"], words=".mp4"),
+        Case("report-txt", lambda c: ["report", c.base, "-o", c.tmp / "x.txt"], words=".html"),
+        Case("episodes-negative", lambda c: ["train", "--episodes", "-1"], words="must be >= 1"),
+        Case("seed-negative", lambda c: ["train", "--seed", "-1"], words="must be >= 0"),
+        Case("time-limit-nan", lambda c: ["train", "--set", "env.time_limit=nan", "--out",
+                                          c.tmp / "r"], words="finite"),
+        Case("time-limit-inf", lambda c: ["train", "--set", "env.time_limit=inf", "--out",
+                                          c.tmp / "r"], words="finite"),
+        Case("n-hidden-huge", lambda c: ["train", "--set", "agent.n_hidden=1000000000",
+                                         "--out", c.tmp / "r"], words="n_hidden"),
+        Case("config-dev-zero", lambda c: ["train", "--config", "/dev/zero", "--out",
+                                           c.tmp / "r"], words="config"),
+        Case("config-dir", lambda c: ["train", "--config", c.tmp, "--out", c.tmp / "r"],
+             words="config"),
+        Case("evaluate-episodes-0", lambda c: ["evaluate", c.base, "--episodes", "0"],
+             words="must be >= 1"),
+        Case("evaluate-noise-nan", lambda c: ["evaluate", c.base, "--start-noise", "nan"],
+             words="finite"),
+        Case("evaluate-not-a-run", lambda c: ["evaluate", c.tmp], words="not a run"),
+        Case("render-episode-0", lambda c: ["render", c.base, "--episode", "0"],
+             words="start at 1"),
+        Case("render-episode-99", lambda c: ["render", c.base, "--episode", "99", "-o",
+                                             c.tmp / "v.mp4"], words="out of range"),
+        Case("resume-without-out", lambda c: ["train", "--resume"], words="--out"),
+        Case("resume-starts-a-new-run", _resume_new, refuse=False, check=_one_row),
+        Case("evaluate-start-noise-3", _noise_case, refuse=False),
+        Case("report-linked-video", _report_link, words="symbolic link"),
+        Case("report-fake-video", _report_fake, words="not an MP4"),
+        Case("stdout-disk-full", _stdout_case(OSError(28, "No space left on device"), 1),
+             refuse=False),
+        Case("stdout-closed-pipe", _stdout_case(BrokenPipeError(32, "Broken pipe"), 141),
+             refuse=False),
+    ]
+
+
+ALL = (checkpoint_cases() + damage_cases() + force_cases() + lock_cases() + scenario_cases()
+       + edit_cases() + api_cases() + flag_cases())
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    return make_run(tmp_path_factory.mktemp("hostile") / "base", episodes=2, time_limit=5.0).path
+
+
+@pytest.fixture
+def counts(request):
+    c = getattr(request.config, "_hostile_counts", None)
+    if c is None:
+        c = request.config._hostile_counts = collections.Counter()
+    return c
+
+
+@pytest.mark.parametrize("case", ALL, ids=[c.id for c in ALL])
+def test_hostile_input(case, base, tmp_path, capfd, monkeypatch, counts):
+    ctx = Ctx(tmp_path, base)
+    ctx.holder = None
+    try:
+        cls, detail = classify(case, ctx, capfd, monkeypatch)
+        if cls == "handled" and case.refuse and getattr(ctx, "words", None) \
+                and ctx.words not in detail:
+            cls, detail = "silent wrong result", f"does not name {ctx.words}: {detail}"
+    finally:
+        if ctx.holder is not None:
+            ctx.holder.kill()
+            ctx.holder.wait()
+    counts["tried"] += 1
+    counts[cls] += 1
+    assert cls == "handled", f"{case.id}: {cls}: {detail}"
+
+
+def test_every_input_id_is_unique():
+    ids = [c.id for c in ALL]
+    assert len(ids) == len(set(ids)) and len(ids) > 300
