@@ -980,7 +980,7 @@ def register_cli(sub, parser_class):
                         "stored episodes whose rollout of --kind reached the goal, the one "
                         "with the shortest path; if none did, the one with the highest "
                         "return (earliest on ties).  greedy: roll out the agent saved in "
-                        "checkpoint.pkl greedily now and render that")
+                        "the checkpoint greedily now and render that")
     p.add_argument("--kind", choices=KINDS, default=None,
                    help="which stored rollout of the episode: greedy (the evaluation "
                         "after training episode N; default when stored) or train (the "
