@@ -272,10 +272,10 @@ class RunDir:
 
     # -- the writer's lock ---------------------------------------------------------------------
 
-    _held: dict = {}  # realpath of a run -> [fd, depth]: this process's locks (re-entrant)
+    _held: dict = {}  # (realpath of a run, pid) -> [fd, depth]: this process's locks
 
-    def _lock_key(self) -> str:
-        return os.path.realpath(self.path)
+    def _lock_key(self) -> tuple:
+        return os.path.realpath(self.path), os.getpid()  # a forked child holds nothing
 
     def lock_held(self) -> bool:
         return self._lock_key() in RunDir._held

@@ -269,6 +269,24 @@ def test_defect5_a_run_keeps_its_scenario(tmp_path, capsys):
         capsys, main(["evaluate", str(run.path)]))
 
 
+def test_defect5_random_arena_runs_keep_and_replay_their_arenas(tmp_path, capsys):
+    from qoselm_mj.render import RunRenderer
+
+    cfg = resolve("td", None, ["env.time_limit=5.0", "train.random_obstacles=6"], episodes=2)
+    run = train(cfg, tmp_path / "arenas", quiet=True)
+    info = run.scenario_info()
+    assert sorted(info["arenas"]) == ["000001.xml", "000002.xml"]
+    with RunRenderer(run.path, (160, 128)) as rr:
+        rr.episode(2)
+        assert rr.scenario.name == "000002" and len(rr.scenario.obstacles) == 6
+        rr.still()
+    arena = run.path / "arenas" / "000001.xml"
+    arena.write_text(arena.read_text().replace('size="', 'size="1', 1))
+    line = _one_line_error(capsys, main(["render", str(run.path), "--episode", "1", "-o",
+                                         str(tmp_path / "v.mp4")]))
+    assert "000001.xml: changed since the run wrote it" in line
+
+
 # ------------------------------------------------------------------------------ defect 6
 
 RENDER, REPORT, EVALUATE = "render", "report", "evaluate"
