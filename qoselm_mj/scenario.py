@@ -141,21 +141,28 @@ def _fail(path, msg, line=None):
     raise ScenarioError(f"{where}: {msg}")
 
 
-def _read_text(path: Path) -> str:
-    if not path.exists():
-        _fail(path, "no such file")
-    if path.is_dir():
-        _fail(path, "is a directory, not a scenario file")
-    if not path.is_file():
-        _fail(path, "not a regular file")
+def _file_bytes(p: Path, where: Path, label: str = "") -> bytes:
+    """The bytes of a scenario file (label "": the main file) or of a file it includes
+    (label names the <include>), after checking it is a regular file within the size
+    limit; a ScenarioError at `where` otherwise."""
+    if not p.exists():
+        _fail(where, f"{label}no such file" + (f" (looked in {p.parent})" if label else ""))
+    if p.is_dir() and not label:
+        _fail(where, "is a directory, not a scenario file")
+    if not p.is_file():
+        _fail(where, f"{label}not a regular file")
     try:
-        size = path.stat().st_size
+        size = p.stat().st_size
         if size > MAX_FILE_BYTES:
-            _fail(path, f"file is {size / 1e6:.0f} MB; scenario files are limited to "
-                        f"{MAX_FILE_BYTES / 1e6:.0f} MB")
-        raw = path.read_bytes()
+            _fail(where, f"{label}file is {size / 1e6:.0f} MB; scenario files are limited to "
+                         f"{MAX_FILE_BYTES / 1e6:.0f} MB")
+        return p.read_bytes()
     except OSError as e:
-        _fail(path, f"cannot read: {e.strerror or e}")
+        _fail(where, f"{label}cannot read: {e.strerror or e}")
+
+
+def _read_text(path: Path) -> str:
+    raw = _file_bytes(path, path)
     if not raw.strip():
         _fail(path, "empty file")
     try:
@@ -243,18 +250,8 @@ def _read_include(src: Path, main_dir: Path, name, idepth: int):
         _fail(src, f"<include file=\"{name}\">: includes nested more than "
                    f"{MAX_INCLUDE_DEPTH} deep")
     inc = main_dir / name
-    try:
-        if not inc.exists():
-            _fail(src, f"<include file=\"{name}\">: no such file (looked in {main_dir})")
-        if not inc.is_file():
-            _fail(src, f"<include file=\"{name}\">: not a regular file")
-        size = inc.stat().st_size
-        if size > MAX_FILE_BYTES:
-            _fail(src, f"<include file=\"{name}\">: file is {size / 1e6:.0f} MB; scenario "
-                       f"files are limited to {MAX_FILE_BYTES / 1e6:.0f} MB")
-        raw = inc.read_bytes()
-    except OSError as e:
-        _fail(src, f"<include file=\"{name}\">: cannot read: {e.strerror or e}")
+    raw = _file_bytes(inc, src, f"<include file=\"{name}\">: ")
+    size = len(raw)
     try:
         root = ET.fromstring(raw.decode("utf-8"))
     except (ET.ParseError, UnicodeDecodeError) as e:
