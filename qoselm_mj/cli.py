@@ -301,6 +301,10 @@ def _register_extra(sub):
 
 
 def main(argv=None) -> int:
+    return _flushed(_main(argv))
+
+
+def _main(argv=None) -> int:
     import os
     import warnings
 
@@ -335,14 +339,30 @@ def main(argv=None) -> int:
     except OSError as e:  # the system refused (disk full, read-only, ...): files stay whole
         if e.errno is None:
             raise
-        where = f"{e.filename}: " if e.filename else ""
-        print(f"qoselm-mj: error: {where}{e.strerror or e}", file=sys.stderr)
+        _system_error(e)
         return 1
-    finally:
-        try:
-            sys.stdout.flush()
-        except BrokenPipeError:
-            _quiet_stdout()
+
+
+def _system_error(e: OSError) -> None:
+    where = f"{e.filename}: " if e.filename else ""
+    print(f"qoselm-mj: error: {where}{e.strerror or e}", file=sys.stderr)
+
+
+def _flushed(rc: int) -> int:
+    """Flush stdout now, so a closed pipe or a full disk is one line here, not a
+    traceback at exit."""
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _quiet_stdout()
+        return 141
+    except OSError as e:
+        _quiet_stdout()
+        if rc == 1:  # already said
+            return rc
+        _system_error(e)
+        return 1
+    return rc
 
 
 def _quiet_stdout():
@@ -352,7 +372,7 @@ def _quiet_stdout():
     try:
         fd = os.open(os.devnull, os.O_WRONLY)
         os.dup2(fd, sys.stdout.fileno())
-    except (OSError, ValueError):
+    except (OSError, ValueError, AttributeError):
         pass
 
 

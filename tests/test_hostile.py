@@ -24,6 +24,7 @@ import pickle
 import shutil
 import subprocess
 import sys
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -108,13 +109,18 @@ def classify(case: Case, ctx: Ctx, capfd, monkeypatch) -> tuple[str, str]:
     raised = None
     rc = None
     try:
-        if callable(target):
-            try:
-                target()
-            except ValueError as e:  # the API's documented error class (and subclasses)
-                raised = e
-        else:
-            rc = main([str(a) for a in target])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", RuntimeWarning)
+            if callable(target):
+                try:
+                    target()
+                except ValueError as e:  # the API's documented error class (and subclasses)
+                    raised = e
+            else:
+                rc = main([str(a) for a in target])
+        noise = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+        if noise:  # a user would see these lines printed before the error
+            return "traceback", f"RuntimeWarning: {noise[0]}"
     except Wrong as e:
         return "silent wrong result", str(e)
     except BaseException as e:  # noqa: BLE001 - anything that escapes is a traceback

@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -371,8 +372,11 @@ def test_defect7_hostile_scenario_files_are_refused_with_one_line(base, tmp_path
                  ["scenario", "edit", str(p), "rotate", "start", "--yaw", "10"],
                  ["train", "--scenario", str(p), "--episodes", "1", "--quiet", "--out", "r"],
                  ["evaluate", str(base.path), "--scenario", str(p)]):
-        line = _one_line_error(capsys, main(argv))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            line = _one_line_error(capsys, main(argv))
         assert words in line, (argv, line)
+        assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], argv
     with pytest.raises(ScenarioError, match=words):
         qoselm_mj.load(str(p))
     assert p.read_bytes() == data and not (tmp_path / "r").exists()
