@@ -40,9 +40,12 @@ def atomic_path(path, suffix: str | None = None):
         yield tmp
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp, p)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.errno is not None and not e.filename:
+            # e.g. ENOSPC from a write or fsync: name the file that could not be written
+            raise type(e)(e.errno, f"{e.strerror or e} (not written)", str(p)) from None
         raise
 
 
