@@ -2,7 +2,6 @@
 and a second call reuses the finished runs and gives the same numbers."""
 
 import json
-import time
 
 import pytest
 
@@ -13,14 +12,13 @@ from qoselm_mj.experiments import classify, reproduce
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
-    t0 = time.perf_counter()
     res = reproduce("all", out, runs=1, jobs=2, quick=True, progress=False)
-    return out, res, time.perf_counter() - t0
+    return out, res, None
 
 
 def test_all_experiments_write_results_and_report(quick):
     out, res, _ = quick
-    assert set(res) == {"table1", "pso10", "pso14", "adapt", "fig13", "heldout", "dqn"}
+    assert set(res) == {"table1", "pso10", "pso14", "adapt", "fig13", "heldout", "hand", "dqn"}
     doc = json.loads((out / "results.json").read_text())
     assert "converged_at" in doc["definitions"] and doc["paper"]["table1"]["td"]["iterations"] == 100
     t1 = doc["experiments"]["table1"]
@@ -36,19 +34,30 @@ def test_all_experiments_write_results_and_report(quick):
     ho = doc["experiments"]["heldout"]
     assert set(ho["algos"]) == {"q-oselm", "pso-elm", "td"}
     assert all(len(r["outcomes"]) == ho["eval_arenas"] for rows in ho["algos"].values() for r in rows)
+    assert all(len(r["hand_outcomes"]) == len(ho["hand_arenas"])
+               for rows in ho["algos"].values() for r in rows)
+    hand = doc["experiments"]["hand"]
+    assert set(hand["table"]) == {"paper", "geodesic"}
+    for algos in hand["table"].values():
+        assert set(algos) == {"q-oselm", "pso-elm"}
+        for t in algos.values():
+            assert set(t["per_arena"]) == set(hand["arenas"])
+    assert len(f13["training_precision"]["q-oselm"]) == f13["episodes"]
     md = (out / "REPORT.md").read_text()
     for heading in ("Table 1", "phase 1", "phase 2", "changing the arena", "Fig. 13",
-                    "unseen arenas", "DQN"):
+                    "unseen arenas", "hand-made arenas learned from scratch", "DQN"):
         assert heading in md
     assert "| TD | 100 |" in md and "| Q-OSELM | 25 |" in md
     assert (out / "plots" / "fig13_accuracy.png").is_file()
 
 
 def test_second_call_reuses_runs_and_matches(quick):
-    out, res, first_s = quick
-    t0 = time.perf_counter()
+    out, res, _ = quick
+    written = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("table1_*/metrics.csv")}
+    assert written
     again = reproduce("table1", out, runs=1, jobs=1, quick=True, progress=False)
-    assert time.perf_counter() - t0 < max(5.0, first_s / 3)
+    # Reused, not retrained: no run of the first call was written again.
+    assert {p: p.stat().st_mtime_ns for p in written} == written
     for algo in ("td", "q-oselm"):
         a, b = res["table1"][algo], again["table1"][algo]
         assert a["per_run"] == b["per_run"]
