@@ -115,6 +115,7 @@ TRAIN_DEFAULTS = {
     "init_from": "",  # a run directory whose trained agent to start from
     "random_obstacles": 0,  # > 0: a new random arena with this many boxes every episode
     "arena_seed": 0,  # episode k uses arena seed arena_seed + k
+    "tensorboard": "",  # a folder: TensorBoard event files in FOLDER/<run name> (tblog)
 }
 
 RUN_DEFAULTS = {"algo": "q-oselm", "scenario": "paper_fig7", "episodes": 60, "seed": 0}

@@ -25,6 +25,7 @@ from .config import ConfigError, resolve
 from .robot import beam_angles
 from .rundir import RunDir, RunError
 from .scenario import load_scenario
+from .tblog import episode_logger
 
 
 class TrainError(RuntimeError):
@@ -236,6 +237,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
     scenario = None if arenas else load_scenario(cfg["scenario"])
     source = _init_source(cfg) if tcfg["init_from"] else None
     state = run.load_checkpoint() if resume else None
+    log = episode_logger(cfg, out, state["rows"] if state else [])  # None unless configured
 
     with one_blas_thread():
         # Everything that can reject the settings happens before the run directory exists.
@@ -292,6 +294,8 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
                                      "config": cfg})
                 run.write_metrics(rows)
                 run.write_status(len(rows), total)
+                if log is not None:
+                    log(row)
                 if bar is not None:
                     recent = rows[-10:]
                     ok = sum(bool(r.get("greedy_success")) for r in recent)
@@ -306,6 +310,8 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
         finally:
             if bar is not None:
                 bar.close()
+            if log is not None:
+                log.close()
     return run
 
 
@@ -379,6 +385,10 @@ def _cmd_train(args):
         cfg = resolve(args.algo, args.config, args.set, scenario=scenario,
                       episodes=args.episodes, seed=args.seed)
         load_scenario(cfg["scenario"])  # a bad scenario fails before anything is written
+    if args.tensorboard is not None:
+        cfg["train"]["tensorboard"] = args.tensorboard
+    if cfg["train"]["tensorboard"]:  # the run must not depend on the cwd
+        cfg["train"]["tensorboard"] = str(Path(cfg["train"]["tensorboard"]).resolve())
     out = args.out or default_out(cfg)
     run = train(cfg, out, resume=args.resume, force=args.force, quiet=args.quiet)
     rows = run.read_metrics()
@@ -444,6 +454,9 @@ def register_cli(sub, parser_class):
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--tensorboard", metavar="DIR",
+                   help="write TensorBoard event files to DIR/<run name> ([train] "
+                        "tensorboard; default: none); needs the 'tensorboard' extra")
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("evaluate", help="greedy episodes with a trained run's agent")
