@@ -66,6 +66,9 @@ def run_summary(run: RunDir, rows: list[dict]) -> dict:
         "greedy_collisions": int(sum(bool(r.get("greedy_collision")) for r in rows)),
         "best_greedy_path_error": min(errs) if errs else None,
         "shortest_length": rows[0].get("shortest_length") if rows else None,
+        "env_steps": int(sum(int(r.get("steps") or 0) for r in rows)),
+        "env_steps_to_convergence": None if s["converged_at"] is None else int(sum(
+            int(r.get("steps") or 0) for r in rows if r["episode"] <= s["converged_at"])),
     })
     return s
 
@@ -88,6 +91,12 @@ class _Run:
     def episodes(self) -> np.ndarray:
         return np.array([r["episode"] for r in self.rows])
 
+    @property
+    def env_steps(self) -> np.ndarray:
+        """Training environment steps taken by the end of each episode (greedy evaluation
+        episodes not counted, as in SB3's num_timesteps and the TensorBoard logs)."""
+        return np.cumsum([int(r.get("steps") or 0) for r in self.rows])
+
 
 # ------------------------------------------------------------------------------ figures
 
@@ -107,47 +116,146 @@ def _rolling(x: np.ndarray, w: int) -> np.ndarray:
     return out
 
 
-def curves_png(runs: list[_Run]) -> bytes:
-    """Return, greedy success and greedy path error per episode (one line per run)."""
-    from matplotlib.figure import Figure
+# Settings that do not make two runs a different configuration (the seeds and budgets
+# of one experiment).
+GROUP_IGNORE = ("seed", "episodes", "train.tensorboard", "train.init_from",
+                "train.arena_seed")
+PANELS = (("return", "return"), ("greedy_success", "greedy success"),
+          ("greedy_path_error", "greedy path error (%)"), ("epsilon", "epsilon"))
+GRID_POINTS = 200
 
-    fig = Figure(figsize=(8.0, 7.5))
-    ax_r, ax_s, ax_e = fig.subplots(3, 1, sharex=True)
-    many = len(runs) > 1
-    for k, r in enumerate(runs):
-        ep = r.episodes
-        color = f"C{k % 10}"
-        label = r.name if many else None
-        if many:
-            ax_r.plot(ep, r.series("greedy_return"), color=color, label=label)
-        else:
-            ax_r.plot(ep, r.series("return"), color="0.6", label="training episode")
-            ax_r.plot(ep, r.series("greedy_return"), color="C3", label="greedy evaluation")
-        succ = r.series("greedy_success")
-        succ = np.where(np.isnan(succ), 0.0, succ)
-        ax_s.plot(ep, _rolling(succ, SUCCESS_WINDOW), color=color if many else "C2",
-                  label=label or f"mean of last {SUCCESS_WINDOW}")
-        if not many:
-            ax_s.plot(ep, succ, "o", ms=3, color="C2", alpha=0.5, label="per episode")
-        err = 100 * r.series("greedy_path_error")
-        ax_e.plot(ep, err, "o-", ms=3, color=color if many else "C0", label=label)
-        conv = r.summary["converged_at"]
-        if conv is not None:
-            for ax in (ax_r, ax_s, ax_e):
-                ax.axvline(conv, color=color if many else "k", ls=":", lw=1)
-    if not any(np.isfinite(r.series("greedy_path_error")).any() for r in runs):
-        ax_e.text(0.5, 0.5, "no greedy episode has reached the goal yet", ha="center",
-                  va="center", transform=ax_e.transAxes, color="0.4")
+
+def config_groups(runs: list[_Run]) -> list[tuple[str, list[_Run]]]:
+    """Runs grouped by configuration (all settings but GROUP_IGNORE), in first-seen order,
+    each with a short label naming what tells the groups apart."""
+    keyed: dict = {}
+    for r in runs:
+        key = tuple((k, repr(v)) for k, v in _flatten(r.cfg) if k not in GROUP_IGNORE)
+        keyed.setdefault(key, []).append(r)
+    def base(key):
+        c = keyed[key][0].cfg
+        return f"{c.get('algo')} {Path(str(c.get('scenario'))).stem}"
+
+    out = []
+    for key in keyed:
+        # Settings named only where algorithm and scenario do not tell groups apart.
+        alike = [dict(k) for k in keyed if base(k) == base(key)]
+        d = dict(key)
+        differ = sorted(n for n in d if len({a.get(n) for a in alike}) > 1)
+        extra = [f"{k.split('.')[-1]}={d[k]}" for k in differ[:3]]
+        out.append((base(key) + (" " + ", ".join(extra) if extra else ""), keyed[key]))
+    return out
+
+
+def _panel_values(r: _Run, key: str) -> np.ndarray:
+    v = r.series(key)
+    if key == "greedy_success":
+        return _rolling(np.where(np.isnan(v), 0.0, v), SUCCESS_WINDOW)
+    if key == "greedy_path_error":
+        return 100 * v
+    return v
+
+
+def _on_grid(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """y of the last episode finished by each grid point (NaN before the first and after
+    the run's end): learning curves against environment steps, step-wise."""
+    idx = np.searchsorted(x, grid, side="right") - 1
+    out = np.where(idx >= 0, y[np.clip(idx, 0, None)], np.nan)
+    out[grid > x[-1]] = np.nan
+    return out
+
+
+def _band(ax, x, ys, color, label):
+    """Median and inter-quartile band over runs (rows of ys; NaN = run not there)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
+        q1, med, q3 = np.nanpercentile(ys, [25, 50, 75], axis=0)
+    few = np.isfinite(ys).sum(axis=0) < (len(ys) + 1) // 2  # where most runs have ended
+    q1[few] = med[few] = q3[few] = np.nan
+    ax.fill_between(x, q1, q3, color=color, alpha=0.2, lw=0)
+    ax.plot(x, med, color=color, lw=1.8, label=label)
+
+
+def curves_png(runs: list[_Run]) -> bytes:
+    """Learning curves against training episodes (left) and training environment steps
+    (right): return, greedy success (mean of the last 5), greedy path error, epsilon.
+    One run: its training and greedy returns.  Several runs: one line per run, and for
+    several runs of one configuration their median with the inter-quartile band."""
+    from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
 
-    ax_e.xaxis.set_major_locator(MaxNLocator(integer=True))
-    ax_r.set_ylabel("greedy return" if many else "return")
-    ax_s.set_ylabel("greedy success")
-    ax_s.set_ylim(-0.05, 1.05)
-    ax_e.set_ylabel("greedy path error (%)")
-    ax_e.set_xlabel("episode" + ("" if many else "  (dotted: first stable success)"))
-    for ax in (ax_r, ax_s, ax_e):
+    fig = Figure(figsize=(12.0, 9.5))
+    axes = fig.subplots(len(PANELS), 2, sharex="col")
+    many = len(runs) > 1
+    groups = config_groups(runs) if many else [("", runs)]
+    for k, (label, members) in enumerate(groups):
+        color = f"C{k % 10}"
+        for col in (0, 1):
+            for row, (key, _) in enumerate(PANELS):
+                ax = axes[row, col]
+                if not many:
+                    r = members[0]
+                    x = r.episodes if col == 0 else r.env_steps
+                    if key == "return":
+                        ax.plot(x, r.series("return"), color="0.6", label="training episode")
+                        ax.plot(x, r.series("greedy_return"), color="C3",
+                                label="greedy evaluation")
+                    elif key == "greedy_success":
+                        ax.plot(x, _panel_values(r, key), color="C2",
+                                label=f"mean of last {SUCCESS_WINDOW}")
+                        ax.plot(x, r.series(key), "o", ms=3, color="C2", alpha=0.5,
+                                label="per episode")
+                    else:
+                        ax.plot(x, _panel_values(r, key), "o-" if key != "epsilon" else "-",
+                                ms=3, color="C0" if key != "epsilon" else "C4")
+                    continue
+                pkey = "greedy_return" if key == "return" else key
+                single = len(members) == 1
+                for r in members:
+                    x = r.episodes if col == 0 else r.env_steps
+                    ax.plot(x, _panel_values(r, pkey), color=color, lw=1.0 if single else 0.6,
+                            alpha=1.0 if single else 0.3, label=label if single else None,
+                            marker="o" if key == "greedy_path_error" and single else None,
+                            ms=3)
+                if single:
+                    continue
+                if col == 0:
+                    n = max(len(r.rows) for r in members)
+                    grid = np.arange(1, n + 1)
+                    ys = [_on_grid(r.episodes.astype(float), _panel_values(r, pkey),
+                                   grid.astype(float)) for r in members]
+                else:
+                    top = max(int(r.env_steps[-1]) for r in members)
+                    grid = np.linspace(0, top, GRID_POINTS)
+                    ys = [_on_grid(r.env_steps.astype(float), _panel_values(r, pkey), grid)
+                          for r in members]
+                _band(ax, grid, np.array(ys), color,
+                      f"{label}: median, quartiles of {len(members)} runs")
+        if not many:
+            conv = members[0].summary["converged_at"]
+            if conv is not None:
+                steps = members[0].summary["env_steps_to_convergence"]
+                for row in range(len(PANELS)):
+                    axes[row, 0].axvline(conv, color="k", ls=":", lw=1)
+                    axes[row, 1].axvline(steps, color="k", ls=":", lw=1)
+    if not any(np.isfinite(r.series("greedy_path_error")).any() for r in runs):
+        for ax in axes[2]:
+            ax.text(0.5, 0.5, "no greedy episode has reached the goal yet", ha="center",
+                    va="center", transform=ax.transAxes, color="0.4")
+    for row, (key, ylabel) in enumerate(PANELS):
+        axes[row, 0].set_ylabel("greedy return" if key == "return" and many else ylabel)
+        if key == "greedy_success":
+            for ax in axes[row]:
+                ax.set_ylim(-0.05, 1.05)
+    axes[-1, 0].xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[-1, 0].set_xlabel("training episode" + ("" if many else
+                                                 "  (dotted: first stable success)"))
+    axes[-1, 1].set_xlabel("training environment steps")
+    for ax in axes.ravel():
         ax.grid(alpha=0.3)
+    for ax in axes[:, 0]:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
@@ -211,9 +319,19 @@ img{max-width:100%;border:1px solid #ddd}video{max-width:100%;background:#000}
 .grid{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}
 .grid figure{margin:0;flex:1 1 480px}figcaption{font-size:.85em;color:#555}
 details{margin:.5em 0}small{color:#666}
+table.comparison{font-size:.85em;width:100%}table.comparison td.num{white-space:nowrap}table.comparison td,table.comparison th{
+padding:.2em .4em}table.comparison th{vertical-align:bottom}
+table.comparison td:first-child{overflow-wrap:anywhere}
 """
 
 JS = """
+window.addEventListener('load', function () {  // layout facts, for checks in a browser
+  var root = document.documentElement;
+  root.setAttribute('data-scroll-width', root.scrollWidth);
+  document.querySelectorAll('table').forEach(function (t) {
+    t.setAttribute('data-right', Math.ceil(t.getBoundingClientRect().right));
+  });
+});
 document.querySelectorAll('video').forEach(function (v) {
   var info = v.parentElement.querySelector('.vinfo');
   v.addEventListener('loadeddata', function () {
@@ -264,14 +382,36 @@ SUMMARY_ROWS = (
     ("final greedy path error", "final_greedy_path_error", "pct"),
     ("best greedy path error", "best_greedy_path_error", "pct"),
     ("shortest path", "shortest_length", "m"),
+    ("training environment steps", "env_steps", ""),
+    ("env steps to first stable success", "env_steps_to_convergence", ""),
     ("wall time", "wall_s", "s"),
 )
 
+# The comparison table: (header, tooltip, summary key, format); narrow enough for a
+# 1280 px page with twenty runs (every number is also in each run's own section).
+COMPARISON_COLUMNS = (
+    ("episodes", "training episodes", "episodes", ""),
+    ("stable from", "first stable success (episode): greedy success there and in the "
+                    "next 4", "converged_at", ""),
+    ("env steps to stable", "training environment steps through that episode",
+     "env_steps_to_convergence", ""),
+    ("greedy ok", "greedy success rate over all episodes", "greedy_success_rate", "pct"),
+    ("greedy ok last 10", "greedy success rate, last 10 episodes",
+     "greedy_success_rate_last10", "pct"),
+    ("path error at stable", "greedy path error at the first stable success",
+     "path_error_at_convergence", "pct"),
+    ("best path error", "best greedy path error", "best_greedy_path_error", "pct"),
+    ("wall", "wall time of training and greedy episodes", "wall_s", "s"),
+)
 
-def _table(rows, header=None, cls="") -> str:
+
+def _table(rows, header=None, cls="", titles=None) -> str:
     out = [f'<table class="{cls}">']
     if header:
-        out.append("<tr>" + "".join(f"<th>{_e(h)}</th>" for h in header) + "</tr>")
+        tips = titles or [None] * len(header)
+        out.append("<tr>" + "".join(
+            f'<th title="{_e(t)}">{_e(h)}</th>' if t else f"<th>{_e(h)}</th>"
+            for h, t in zip(header, tips)) + "</tr>")
     for row in rows:
         cells = []
         for i, c in enumerate(row):
@@ -343,6 +483,45 @@ def _run_section(r: _Run, still, vid, note, out, limit_mb, index: int) -> tuple[
     return "\n".join(parts), how
 
 
+def _quartile_text(values, kind="") -> str:
+    xs = [v for v in values if v is not None]
+    if not xs:
+        return "-"
+    q1, med, q3 = np.percentile(xs, [25, 50, 75])
+    return f"{_fmt(float(med), kind)} [{_fmt(float(q1), kind)}, {_fmt(float(q3), kind)}]"
+
+
+def _comparison(loaded: list[_Run]) -> list[str]:
+    """The comparison section: one row per run, one per configuration with several runs
+    (medians and quartiles over its runs), and the overlaid curves."""
+    out = ["<h2>Comparison</h2>"]
+    hdr = ["run", "algo", "scenario", "seed"] + [h for h, _, _, _ in COMPARISON_COLUMNS]
+    tips = [None, None, None, None] + [t for _, t, _, _ in COMPARISON_COLUMNS]
+    rows = [[r.name, r.cfg.get("algo"), Path(str(r.cfg.get("scenario"))).stem,
+             r.cfg.get("seed")] + [_fmt(r.summary.get(k), kind)
+                                   for _, _, k, kind in COMPARISON_COLUMNS] for r in loaded]
+    out.append(_table(rows, header=hdr, cls="comparison", titles=tips))
+    groups = [(label, rs) for label, rs in config_groups(loaded) if len(rs) > 1]
+    if groups:
+        out.append("<h3>Configurations with several runs</h3>")
+        g_rows = []
+        for label, rs in groups:
+            s = [r.summary for r in rs]
+            conv = [x["converged_at"] for x in s]
+            g_rows.append([label, len(rs), sum(c is not None for c in conv),
+                           _quartile_text(conv),
+                           _quartile_text([x["env_steps_to_convergence"] for x in s]),
+                           _quartile_text([x["path_error_at_convergence"] for x in s], "pct"),
+                           _quartile_text([x["greedy_success_rate_last10"] for x in s], "pct")])
+        out.append(_table(g_rows, cls="comparison groups", header=(
+            "configuration", "runs", "stable", "stable from", "env steps to stable",
+            "path error at stable", "greedy ok last 10"), titles=(
+            None, None, "runs that reached a first stable success", *(
+                "median [first quartile, third quartile] over the runs that have it",) * 4)))
+    out.append(_img(curves_png(loaded), "learning curves of all runs", "curves-overlay"))
+    return out
+
+
 def write_report(runs, out=None, video: bool = True, size=(640, 480),
                  embed_limit_mb: float = EMBED_LIMIT_MB) -> dict:
     """Write one HTML page about `runs` (paths of run directories) to `out` (default
@@ -380,13 +559,7 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
             f"reaches the goal and so do the next 4; path error: greedy path length / "
             f"shortest path - 1.</small></p>"]
     if len(loaded) > 1:
-        head.append("<h2>Comparison</h2>")
-        hdr = ["run", "algo", "scenario", "seed"] + [label for label, _, _ in SUMMARY_ROWS]
-        rows = [[r.name, r.cfg.get("algo"), r.cfg.get("scenario"), r.cfg.get("seed")]
-                + [_fmt(r.summary.get(k), kind) for _, k, kind in SUMMARY_ROWS]
-                for r in loaded]
-        head.append(_table(rows, header=hdr, cls="comparison"))
-        head.append(_img(curves_png(loaded), "learning curves of all runs", "curves-overlay"))
+        head += _comparison(loaded)
     title = "Training report: " + ", ".join(r.name for r in loaded)
     page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<title>{_e(title)}</title><style>{CSS}</style></head><body>\n"

@@ -159,3 +159,63 @@ def test_browser_opens_the_report_and_plays_the_video(report, tmp_path):
     assert ((flat[:, 0] > 150) & (flat[:, 1] < 110) & (flat[:, 2] < 110)).sum() > 30
     assert ((flat[:, 2] > 150) & (flat[:, 0] < 110)).sum() > 30
     shutil.rmtree(tmp_path / "profile", ignore_errors=True)
+
+
+# ------------------------------------------------------------------------------ comparisons
+
+def test_runs_of_one_configuration_are_grouped_with_medians(runs, tmp_path, monkeypatch):
+    from qoselm_mj import report as R
+    from qoselm_mj.config import resolve
+    from qoselm_mj.train import train
+
+    other = train(resolve("td", None, ["env.time_limit=8.0", "agent.gamma=0.9"],
+                          scenario="paper_fig7", episodes=3, seed=0), tmp_path / "g09",
+                  quiet=True)
+    loaded = [R._Run(p) for p in (runs[0].path, runs[1].path, other.path)]
+    groups = R.config_groups(loaded)
+    assert [(label, [r.name for r in rs]) for label, rs in groups] == [
+        ("td paper_fig7 gamma=0.95", ["a", "b"]), ("td paper_fig7 gamma=0.9", ["g09"])]
+    bands = []
+    monkeypatch.setattr(R, "_band", lambda ax, x, ys, color, label: bands.append((x, ys)))
+    R.curves_png(loaded)
+    assert len(bands) == 2 * len(R.PANELS)  # one group of two: every panel, both axes
+    x, ys = bands[len(R.PANELS)]  # greedy return against env steps: one row per run
+    assert ys.shape == (2, len(x)) and x[-1] == max(loaded[0].env_steps[-1],
+                                                    loaded[1].env_steps[-1])
+    monkeypatch.undo()
+    res = write_report([r.run.path for r in loaded], tmp_path / "c.html", video=False)
+    html = Path(res["path"]).read_text()
+    g = re.search(r'<table class="comparison groups">(.*?)</table>', html, re.S).group(1)
+    assert g.count("<tr>") == 2 and "td paper_fig7 gamma=0.95" in g
+    steps = sum(r["steps"] for r in loaded[0].rows)
+    assert loaded[0].summary["env_steps"] == steps == loaded[0].env_steps[-1]
+
+
+def test_grid_is_the_last_finished_episode():
+    from qoselm_mj.report import _on_grid
+
+    x = np.array([10.0, 25.0, 40.0])
+    y = np.array([1.0, 2.0, 3.0])
+    got = _on_grid(x, y, np.array([0.0, 10.0, 24.0, 25.0, 40.0, 41.0]))
+    assert np.array_equal(got[1:5], [1.0, 1.0, 2.0, 3.0])
+    assert np.isnan(got[0]) and np.isnan(got[5])
+
+
+@pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs /usr/bin/chromium "
+                    "(apt-get install -y chromium)")
+def test_comparison_table_fits_a_1280_px_page(runs, tmp_path):
+    paths = []
+    for i in range(8):  # long run names, as reproduce writes them
+        p = tmp_path / f"table1_qoselm_paper_fig7_seed_{i:02d}_with_a_long_name"
+        shutil.copytree(runs[i % 2].path, p)
+        paths.append(p)
+    out = tmp_path / "wide.html"
+    write_report(paths, out, video=False, size=SIZE)
+    p = _chromium(["--virtual-time-budget=10000", "--window-size=1280,900", "--dump-dom",
+                   out.resolve().as_uri()], tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    width = int(re.search(r'<html[^>]*data-scroll-width="(\d+)"', p.stdout).group(1))
+    rights = [int(v) for v in re.findall(r'<table class="comparison[^"]*"[^>]*data-right="(\d+)"',
+                                         p.stdout)]
+    assert width <= 1280 and len(rights) == 2 and max(rights) <= 1280, (width, rights)
+    shutil.rmtree(tmp_path / "profile", ignore_errors=True)
