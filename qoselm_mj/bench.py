@@ -19,13 +19,20 @@ def _one_blas_thread():
 
 
 def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5,
-              seed: int = 0, control_timestep: float | None = None) -> dict:
+              seed: int = 0, control_timestep: float | None = None,
+              progress: bool = False) -> dict:
     """Raw mj_step throughput vs dm_control env.step for the same physics substeps.
 
     The environment runs a random wheel-command policy (new command every 5 control
     steps); the raw loop replays exactly the same commands and resets at exactly the
     same steps, on the same model, so both integrate the same trajectories.  Repeats are
     interleaved (raw, env, raw, env, ...) and medians are reported.
+
+    Where env.step's time goes is measured in a third, instrumented run of each repeat:
+    the time inside physics.step, inside the task's hooks, and the rest of env.step
+    (dm_control's own code and the timers), each a part of that run's measured total, so
+    none can be negative.  (The difference of the two separate medians env - raw is not
+    reported: on a noisy machine it can come out below zero.)  progress: a bar on stderr.
     """
     import mujoco
 
@@ -79,34 +86,51 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
                     env.reset()
             return time.perf_counter() - t0
 
-        task_time = [0.0]
+        spent = {"task": 0.0, "physics": 0.0}
         names = ("before_step", "after_step", "get_reward", "get_observation", "get_termination")
         originals = {n: getattr(task, n) for n in names}
 
-        def timed(fn):
+        def timed(fn, part):
             def wrapper(*args):
                 t0 = time.perf_counter()
                 out = fn(*args)
-                task_time[0] += time.perf_counter() - t0
+                spent[part] += time.perf_counter() - t0
                 return out
             return wrapper
 
-        raw_t, env_t, task_t = [], [], []
-        run_raw()
-        run_env()  # warm-up
-        for _ in range(repeats):
-            raw_t.append(run_raw())
-            env_t.append(run_env())
-            for n in names:
-                setattr(task, n, timed(originals[n]))
-            task_time[0] = 0.0
-            run_env()
-            task_t.append(task_time[0])
-            for n in names:
-                setattr(task, n, originals[n])
+        from tqdm import tqdm
+
+        bar = tqdm(total=2 + 3 * repeats, desc=f"bench env, {nsub} substeps", unit="run",
+                   leave=False, dynamic_ncols=True, disable=not progress)
+        raw_t, env_t, inst_t, task_t, phys_t = [], [], [], [], []
+        try:
+            for fn in (run_raw, run_env):  # warm-up
+                fn()
+                bar.update(1)
+            for _ in range(repeats):
+                raw_t.append(run_raw())
+                bar.update(1)
+                env_t.append(run_env())
+                bar.update(1)
+                for n in names:
+                    setattr(task, n, timed(originals[n], "task"))
+                physics.step = timed(physics.step, "physics")  # an instance attribute
+                spent.update(task=0.0, physics=0.0)
+                inst_t.append(run_env())
+                task_t.append(spent["task"])
+                phys_t.append(spent["physics"])
+                for n in names:
+                    setattr(task, n, originals[n])
+                del physics.step  # the class's method again
+                bar.update(1)
+        finally:
+            bar.close()
         raw = statistics.median(raw_t) / steps
         envs = statistics.median(env_t) / steps
+        inst = statistics.median(inst_t) / steps
         tsk = statistics.median(task_t) / steps
+        phys = statistics.median(phys_t) / steps
+        rest = statistics.median(t - a - b for t, a, b in zip(inst_t, task_t, phys_t)) / steps
         return {
             "benchmark": "env",
             "scenario": scenario,
@@ -121,9 +145,17 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
             "ratio_env_over_raw": envs / raw,
             "target_ratio_env_over_raw": 1.25,
             "task_code_us_per_step": tsk * 1e6,
-            "task_code_share_of_env_step": tsk / envs,
+            "task_code_share_of_env_step": tsk / inst,
             "task_code_over_raw_physics": tsk / raw,
-            "dm_control_overhead_us_per_step": (envs - raw - tsk) * 1e6,
+            "instrumented": {  # one run with timers around physics.step and the task hooks
+                "env_step_us_per_step": inst * 1e6,
+                "physics_step_us": phys * 1e6,
+                "task_code_us": tsk * 1e6,
+                "dm_control_and_timers_us": rest * 1e6,
+                "physics_share": phys / inst,
+                "task_code_share": tsk / inst,
+                "dm_control_and_timers_share": rest / inst,
+            },
         }
 
 
@@ -245,13 +277,15 @@ def _steer_episode(sc, steps: int):
                    outcome="timeout")
 
 
-def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5) -> dict:
+def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5,
+                       progress: bool = False) -> dict:
     """bench_env at the default control step and at 10 substeps (the NOTES' setting)."""
     from .task import DEFAULT_CONTROL_TIMESTEP
 
-    out = {"default": bench_env(scenario, steps, repeats)}
+    out = {"default": bench_env(scenario, steps, repeats, progress=progress)}
     if abs(DEFAULT_CONTROL_TIMESTEP - 0.05) > 1e-12:
-        out["10_substeps"] = bench_env(scenario, steps, repeats, control_timestep=0.05)
+        out["10_substeps"] = bench_env(scenario, steps, repeats, control_timestep=0.05,
+                                       progress=progress)
     return out
 
 

@@ -17,9 +17,54 @@ class UsageError(ValueError):
     """A bad command-line request (one-line message)."""
 
 
+class _Formatter(argparse.HelpFormatter):
+    """Help that shows every option's default (unless its text already says it)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        flag = action.option_strings and action.nargs != 0  # takes a value
+        if (flag and not action.required and action.default is not argparse.SUPPRESS
+                and "default" not in text.lower()):
+            default = action.default
+            if isinstance(default, (list, tuple)):
+                default = " ".join(f"{v:g}" if isinstance(v, float) else str(v)
+                                   for v in default)
+            text += f" (default: {'none' if default is None else default})"
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Formatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message):  # one line, exit 2 (argparse's default prints the usage too)
         raise UsageError(f"{self.prog}: {message}")
+
+
+def _show_help(parser, status: int):
+    """A command that prints `parser`'s usage and commands (a bare group was given)."""
+
+    def show(args):
+        print(parser.format_help(), end="", file=sys.stdout if status == 0 else sys.stderr)
+        return status
+
+    return show
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    from . import __version__
+
+    def v(dist):
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "?"
+
+    return (f"qoselm-mj {__version__} (mujoco {v('mujoco')}, dm_control {v('dm-control')}, "
+            f"python {sys.version.split()[0]})")
 
 
 def _user_errors():
@@ -153,7 +198,11 @@ def cmd_demo(args):
         if run.load_config() != _toml_roundtrip(cfg):
             raise UsageError(f"{out}: holds a run with other settings; use --out elsewhere")
         if not run.status().get("complete"):
+            print(f"resuming the interrupted run in {out}")
             train(cfg, out, resume=True, quiet=args.quiet)
+        else:
+            print(f"reusing the finished run in {out} (same settings; use --out elsewhere "
+                  f"to train again)")
     else:
         train(cfg, out, quiet=args.quiet)
     s = summarize(run.read_metrics())
@@ -177,7 +226,7 @@ def cmd_bench(args):
 
     which = args.which
     if which == "env":
-        res = bench.bench_env_substeps(steps=args.steps)
+        res = bench.bench_env_substeps(steps=args.steps, progress=True)
     else:
         fn = getattr(bench, f"bench_{which}", None)
         if fn is None:
@@ -193,76 +242,92 @@ def cmd_bench(args):
 # ------------------------------------------------------------------------------ parser
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="qoselm-mj", description="Q-OSELM / PSO-ELM robot navigation in MuJoCo")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = _Parser(prog="qoselm-mj", description="Q-OSELM / PSO-ELM robot navigation in MuJoCo",
+                epilog="qoselm-mj COMMAND --help describes a command.")
+    p.add_argument("--version", action="version", version=_version())
+    p.set_defaults(func=_show_help(p, 0))
+    sub = p.add_subparsers(dest="command", title="commands", metavar="COMMAND",
+                           parser_class=_Parser)
 
     s = sub.add_parser("list", help="the shipped scenarios")
     s.set_defaults(func=cmd_list)
 
     sc = sub.add_parser("scenario", help="check, generate, preview and edit scenario files")
-    ssub = sc.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
+    sc.set_defaults(func=_show_help(sc, 2))
+    ssub = sc.add_subparsers(dest="scenario_command", title="commands", metavar="COMMAND",
+                             parser_class=_Parser)
 
     s = ssub.add_parser("check", help="check a scenario file")
-    s.add_argument("file")
+    s.add_argument("file", help="scenario: a shipped name or an MJCF file")
     s.set_defaults(func=cmd_scenario_check)
 
     s = ssub.add_parser("new", help="write a random, reachable scenario")
-    s.add_argument("--obstacles", type=_nonneg_int, required=True)
-    s.add_argument("--seed", type=_nonneg_int, required=True)
-    s.add_argument("--arena", type=_positive, nargs=2, default=[10.0, 10.0], metavar=("W", "H"))
+    s.add_argument("--obstacles", type=_nonneg_int, required=True,
+                   help="number of box obstacles (required)")
+    s.add_argument("--seed", type=_nonneg_int, required=True,
+                   help="random seed of the layout (required)")
+    s.add_argument("--arena", type=_positive, nargs=2, default=[10.0, 10.0], metavar=("W", "H"),
+                   help="floor size in m")
     s.add_argument("--clearance", type=_float, default=0.3,
                    help="free width kept around a corridor from start to goal (m)")
     s.add_argument("--name", help="model name (default: the file name)")
-    s.add_argument("-o", "--output", required=True)
+    s.add_argument("-o", "--output", required=True, help="the MJCF file to write (required)")
     s.add_argument("--force", action="store_true", help="overwrite an existing file")
     s.set_defaults(func=cmd_scenario_new)
 
     s = ssub.add_parser("preview", help="top-down PNG with start, goal and the shortest path")
-    s.add_argument("file")
-    s.add_argument("-o", "--output", required=True)
-    s.add_argument("--size", default="640x480")
+    s.add_argument("file", help="scenario: a shipped name or an MJCF file")
+    s.add_argument("-o", "--output", required=True, help="the PNG file to write (required)")
+    s.add_argument("--size", default="640x480", help="WxH, multiples of 16")
     s.set_defaults(func=cmd_scenario_preview)
 
     ed = ssub.add_parser("edit", help="add, move, rotate, resize or remove a box; move start/goal")
-    ed.add_argument("file")
-    esub = ed.add_subparsers(dest="op", required=True, parser_class=_Parser)
+    ed.add_argument("file", help="the scenario's MJCF file")
+    ed.set_defaults(func=_show_help(ed, 2))
+    esub = ed.add_subparsers(dest="op", title="edits", metavar="EDIT", parser_class=_Parser)
     e = esub.add_parser("add", help="add a box obstacle")
-    e.add_argument("name")
-    e.add_argument("--pos", type=_float, nargs=2, required=True, metavar=("X", "Y"))
+    e.add_argument("name", help="the new geom's name")
+    e.add_argument("--pos", type=_float, nargs=2, required=True, metavar=("X", "Y"),
+                   help="centre in m (required)")
     e.add_argument("--size", type=_positive, nargs=2, required=True, metavar=("HX", "HY"),
-                   help="half-extents (m)")
-    e.add_argument("--yaw", type=_float, help="degrees")
-    e.add_argument("--height", type=_positive, default=0.5)
+                   help="half-extents in m (required)")
+    e.add_argument("--yaw", type=_float, help="degrees (default 0)")
+    e.add_argument("--height", type=_positive, default=0.5, help="m")
     e = esub.add_parser("move", help="move a box, the start or the goal")
-    e.add_argument("name")
-    e.add_argument("--pos", type=_float, nargs=2, required=True, metavar=("X", "Y"))
-    e.add_argument("--yaw", type=_float, help="degrees (box yaw or start heading)")
+    e.add_argument("name", help="a box's geom name, start or goal")
+    e.add_argument("--pos", type=_float, nargs=2, required=True, metavar=("X", "Y"),
+                   help="new centre in m (required)")
+    e.add_argument("--yaw", type=_float,
+                   help="degrees (box yaw or start heading; default: unchanged)")
     e = esub.add_parser("rotate", help="set a box's yaw or the start heading")
-    e.add_argument("name")
-    e.add_argument("--yaw", type=_float, required=True, help="degrees")
+    e.add_argument("name", help="a box's geom name or start")
+    e.add_argument("--yaw", type=_float, required=True, help="degrees (required)")
     e = esub.add_parser("resize", help="resize a box (half-extents, height) or the goal radius")
-    e.add_argument("name")
-    e.add_argument("--size", type=_positive, nargs=2, metavar=("HX", "HY"))
-    e.add_argument("--height", type=_positive)
-    e.add_argument("--radius", type=_positive)
+    e.add_argument("name", help="a box's geom name or goal")
+    e.add_argument("--size", type=_positive, nargs=2, metavar=("HX", "HY"),
+                   help="new half-extents in m (default: unchanged)")
+    e.add_argument("--height", type=_positive, help="new height in m (default: unchanged)")
+    e.add_argument("--radius", type=_positive, help="new goal radius in m (default: unchanged)")
     e = esub.add_parser("remove", help="remove a box")
-    e.add_argument("name")
+    e.add_argument("name", help="a box's geom name")
     for e in esub.choices.values():
-        e.add_argument("-o", "--output", help="write here instead of editing in place")
-    ed.set_defaults(func=cmd_scenario_edit)
+        e.add_argument("-o", "--output",
+                       help="write here instead of editing in place (default: in place)")
+        e.set_defaults(func=cmd_scenario_edit)
 
     s = sub.add_parser("demo", help="the main job: train Q-OSELM on paper_fig7, video + report")
-    s.add_argument("--out", default="runs/demo")
-    s.add_argument("--episodes", type=_positive_int, default=40)
-    s.add_argument("--seed", type=_nonneg_int, default=0)
+    s.add_argument("--out", default="runs/demo", help="run directory")
+    s.add_argument("--episodes", type=_positive_int, default=40, help="training episodes")
+    s.add_argument("--seed", type=_nonneg_int, default=0, help="random seed")
     s.add_argument("--fps", type=_positive, default=12.0,
                    help="video frame rate (12 = 3x real time at 0.25 s per decision)")
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
-    s.add_argument("which", choices=["env", "learn", "render", "sweep", "all"])
-    s.add_argument("--json", action="store_true")
+    s.add_argument("which", choices=["env", "learn", "render", "sweep", "all"],
+                   help="which benchmark: env, learn, render, sweep or all")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--steps", type=_nonneg_int, default=2000, help="control steps (env)")
     s.set_defaults(func=cmd_bench)
 
@@ -299,8 +364,12 @@ def main(argv=None) -> int:
               f"for off-screen rendering)", file=sys.stderr)
         return 2
     errors = _user_errors()
+    args = None
     try:
-        args = build_parser().parse_args(argv)
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit as e:  # --help, --version
+            return int(e.code or 0)
         return int(args.func(args) or 0)
     except errors as e:
         msg = " ".join(str(e).split())
@@ -311,8 +380,30 @@ def main(argv=None) -> int:
         print(msg, file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("qoselm-mj: interrupted", file=sys.stderr)
+        print("qoselm-mj: interrupted" + _resume_hint(args, argv), file=sys.stderr)
         return 130
+
+
+def _resume_hint(args, argv) -> str:
+    """'; resume with: COMMAND' for the commands that continue where they stopped."""
+    import shlex
+
+    command = getattr(args, "command", None)
+    if command == "train" and getattr(args, "out", None):
+        from .rundir import RunDir
+
+        if not RunDir(args.out).is_run():
+            return ""  # interrupted before the run directory existed: nothing to resume
+        cmd = ["qoselm-mj", "train", "--out", str(args.out), "--resume"]
+        if args.resume and args.episodes is not None:  # not saved in the run's config.toml
+            cmd += ["--episodes", str(args.episodes)]
+        if args.resume and args.tensorboard is not None:
+            cmd += ["--tensorboard", args.tensorboard]
+        return f"; resume with: {shlex.join(cmd)}"
+    if command in ("demo", "reproduce"):  # finished runs are reused, the rest resumed
+        words = sys.argv[1:] if argv is None else list(argv)
+        return f"; run the same command again to continue: {shlex.join(['qoselm-mj', *words])}"
+    return ""
 
 
 if __name__ == "__main__":

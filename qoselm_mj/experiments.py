@@ -493,11 +493,12 @@ def register_cli(sub, parser_class):
     pos_int = argtypes.integer(1)
 
     p = sub.add_parser("reproduce", help="the paper's experiments beside its numbers")
-    p.add_argument("which", choices=list(EXPERIMENTS) + ["all"])
+    p.add_argument("which", choices=list(EXPERIMENTS) + ["all"],
+                   help=f"the experiment: {', '.join(EXPERIMENTS)} or all")
     p.add_argument("--runs", type=pos_int, help="runs per configuration (default: the paper's)")
     p.add_argument("--jobs", type=pos_int, help="parallel processes (default: all cores)")
-    p.add_argument("--out", default="runs/reproduce")
+    p.add_argument("--out", default="runs/reproduce", help="output folder")
     p.add_argument("--quick", action="store_true", help="a few runs with small budgets")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_reproduce)
 

@@ -389,7 +389,7 @@ def _cmd_train(args):
         cfg["train"]["tensorboard"] = args.tensorboard
     if cfg["train"]["tensorboard"]:  # the run must not depend on the cwd
         cfg["train"]["tensorboard"] = str(Path(cfg["train"]["tensorboard"]).resolve())
-    out = args.out or default_out(cfg)
+    out = args.out = args.out or default_out(cfg)  # (cli names it in the Ctrl-C hint)
     run = train(cfg, out, resume=args.resume, force=args.force, quiet=args.quiet)
     rows = run.read_metrics()
     s = summarize(rows)
@@ -442,14 +442,20 @@ def register_cli(sub, parser_class):
     nonneg_float = argtypes.number(0.0)
 
     p = sub.add_parser("train", help="train an agent; writes a run directory")
-    p.add_argument("--algo", choices=ALGOS)
-    p.add_argument("--scenario", help="shipped scenario name or MJCF file")
-    p.add_argument("--episodes", type=pos_int)
-    p.add_argument("--seed", type=nonneg_int)
+    p.add_argument("--algo", choices=ALGOS,
+                   help="td, q-oselm or pso-elm (default: the config file's, else q-oselm)")
+    p.add_argument("--scenario", help="shipped scenario name or MJCF file (default: the "
+                                      "config file's, else paper_fig7)")
+    p.add_argument("--episodes", type=pos_int,
+                   help="training episodes (default: the config file's, else 60)")
+    p.add_argument("--seed", type=nonneg_int,
+                   help="random seed (default: the config file's, else 0)")
     p.add_argument("--out", help="run directory (default runs/ALGO_SCENARIO_sSEED)")
-    p.add_argument("--config", help="TOML file with settings ([env], [agent], [train])")
+    p.add_argument("--config", help="TOML file with settings ([env], [agent], [train]; "
+                                    "default: none)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override one setting, e.g. --set agent.n_hidden=64 (repeatable)")
+                   help="override one setting, e.g. --set agent.n_hidden=64 (repeatable; "
+                        "default: none)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run")
     p.add_argument("--force", action="store_true", help="replace an existing run directory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -460,14 +466,16 @@ def register_cli(sub, parser_class):
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("evaluate", help="greedy episodes with a trained run's agent")
-    p.add_argument("run")
-    p.add_argument("--scenario", help="evaluate in another scenario")
-    p.add_argument("--episodes", type=pos_int, default=1)
+    p.add_argument("run", help="run directory (from qoselm-mj train)")
+    p.add_argument("--scenario", help="evaluate in another scenario (default: the run's)")
+    p.add_argument("--episodes", type=pos_int, default=10,
+                   help="greedy episodes, as SB3's evaluate_policy; without start or heading "
+                        "noise they are identical (deterministic start and policy)")
     p.add_argument("--start-noise", type=nonneg_float, default=0.0,
                    help="uniform start position jitter (m), for varied greedy episodes")
     p.add_argument("--heading-noise", type=nonneg_float, default=0.0,
                    help="uniform start heading jitter (degrees)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_cmd_evaluate)
 
 

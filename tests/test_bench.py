@@ -22,3 +22,14 @@ def test_bench_learn_smoke():
 def test_bench_sweep_smoke():
     r = bench_sweep(runs=2, episodes=1)
     assert r["runs"] == 2 and r["speedup"] > 0
+
+
+def test_bench_env_reports_measured_parts_never_a_negative_overhead(capsys):
+    r = bench_env(steps=60, repeats=2, progress=True)
+    inst = r["instrumented"]
+    parts = ("physics_step_us", "task_code_us", "dm_control_and_timers_us")
+    assert all(inst[k] >= 0 for k in parts) and inst["physics_step_us"] > 0
+    assert sum(inst[k] for k in parts) <= inst["env_step_us_per_step"] * (1 + 1e-9)
+    assert not any(isinstance(v, float) and v < 0 for v in r.values())
+    assert "overhead" not in " ".join(r)
+    assert "bench env" in capsys.readouterr().err  # the progress bar
