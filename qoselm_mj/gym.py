@@ -1,9 +1,18 @@
 """A Gymnasium face of the navigation task, with the discrete action set the agents use.
 
-    import gymnasium, qoselm_mj.gym                     # importing registers the id
-    env = gymnasium.make("QoselmMJ-v0", scenario="paper_fig7", time_limit=30.0)
+    import gymnasium
+    env = gymnasium.make("qoselm_mj.gym:QoselmMJ-v0", scenario="paper_fig7", time_limit=30.0)
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(0)      # 0 = forward (arc3)
+
+``"qoselm_mj.gym:QoselmMJ-v0"`` makes Gymnasium import this module, which registers the
+id (so does ``import qoselm_mj.gym``; with Gymnasium 0.26-0.29 the package's
+``gymnasium.envs`` entry point registers it on ``import gymnasium``, see
+`qoselm_mj.registration`).  The spec's ``max_episode_steps`` is 240, the default time
+limit (60 s) in control steps (0.25 s); the task ends an episode at its own time limit
+as well (truncated), so a shorter ``time_limit`` needs nothing more, and a longer one
+needs ``max_episode_steps`` passed to ``gymnasium.make`` too (the environment cannot see
+the TimeLimit wrapper's value: make leaves it out of the spec it gives the env).
 
 It is the same dm_control task underneath (`qoselm_mj.task.load`): same physics, reward,
 observation content and episode protocol.  Only the interface changes:
@@ -56,8 +65,7 @@ from gymnasium import spaces
 
 from .agents.actions import ActionSet
 from .config import ENV_DEFAULTS
-
-ENV_ID = "QoselmMJ-v0"
+from .registration import ENV_ID, register
 
 __all__ = ["ENV_ID", "QoselmEnv", "flatten_observation", "make_env", "register"]
 
@@ -203,12 +211,4 @@ def make_env(scenario="paper_fig7", **kwargs) -> QoselmEnv:
     return QoselmEnv(scenario, **kwargs)
 
 
-def register() -> None:
-    """Register ENV_ID with Gymnasium (idempotent; done on import of this module)."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="qoselm_mj.gym:QoselmEnv",
-                           kwargs={"scenario": "paper_fig7"}, max_episode_steps=None,
-                           disable_env_checker=False)
-
-
-register()
+register()  # registration.register: ENV_ID with max_episode_steps for the default limit

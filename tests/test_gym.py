@@ -202,3 +202,38 @@ def test_env_options_mean_what_train_make_env_makes():
             if term or trunc:
                 assert ts.last()
                 break
+
+
+def test_make_without_importing_the_package_first():
+    """Gymnasium >= 1.0: the "module:id" form imports the module that registers the id;
+    the spec carries max_episode_steps (the default time limit in control steps)."""
+    code = ("import sys, gymnasium; assert 'qoselm_mj' not in sys.modules; "
+            "env = gymnasium.make('qoselm_mj.gym:QoselmMJ-v0', scenario='paper_pso10', "
+            "time_limit=5.0); env.reset(seed=0); s = gymnasium.spec('QoselmMJ-v0'); "
+            "print(s.max_episode_steps, env.spec.max_episode_steps, "
+            "env.unwrapped.scenario.name, s.entry_point)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["240", "240", "paper_pso10", "qoselm_mj.gym:QoselmEnv"]
+
+
+def test_plugin_entry_point_registers_with_the_spec():
+    """The gymnasium.envs entry point (Gymnasium 0.26-0.29 load it on import; 1.0 dropped
+    plugins) names a light function: calling it as those versions do registers the id
+    with max_episode_steps, without importing MuJoCo or the env module."""
+    from importlib import metadata
+
+    eps = [e for e in metadata.entry_points(group="gymnasium.envs")
+           if e.value.startswith("qoselm_mj")]
+    assert [(e.name, e.value) for e in eps] == [("__root__", "qoselm_mj.registration:register")]
+    code = ("import sys, gymnasium; from importlib import metadata; "
+            "ep = [e for e in metadata.entry_points(group='gymnasium.envs') "
+            "if e.value.startswith('qoselm_mj')][0]; ep.load()(); "
+            "heavy = [m for m in ('mujoco', 'dm_control', 'qoselm_mj.gym') if m in sys.modules]; "
+            "s = gymnasium.spec('QoselmMJ-v0'); print(s.max_episode_steps, s.kwargs, heavy)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "240 {'scenario': 'paper_fig7'} []"
+
