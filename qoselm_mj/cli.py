@@ -150,6 +150,28 @@ def cmd_scenario_preview(args):
     return 0
 
 
+def cmd_scenario_export(args):
+    from pathlib import Path
+
+    from .export import export_mjcf
+    from .fileio import check_writable
+    from .scenario import load_scenario
+
+    out = Path(args.output)
+    if out.exists() and not args.force:
+        raise UsageError(f"{out}: already exists (use --force to overwrite)")
+    if out.suffix.lower() != ".xml":
+        raise UsageError(f"{out}: an MJCF file must end in .xml")
+    check_writable(out)
+    sc = load_scenario(args.file)
+    res = export_mjcf(sc, out, args.n_beams, args.fov, args.cutoff)
+    note = (f"; asset files by absolute path: {', '.join(res['asset_files'])}"
+            if res["asset_files"] else "")
+    print(f"wrote {out}: {sc.name} with the robot, {res['bodies']} bodies, {res['geoms']} "
+          f"geoms, {res['sensors']} sensors, {res['actuators']} actuators{note}")
+    return 0
+
+
 def cmd_scenario_edit(args):
     from .editing import ScenarioEditor
 
@@ -281,6 +303,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", default="640x480", help="WxH, multiples of 16")
     s.set_defaults(func=cmd_scenario_preview)
 
+    s = ssub.add_parser("export", help="one self-contained MJCF file: the arena with the robot",
+                        description="Write the model the task simulates (the arena, the robot "
+                                    "at the start, its rangefinders, cameras) as one MJCF file "
+                                    "that plain MuJoCo loads: mujoco.MjModel.from_xml_path, "
+                                    "python -m mujoco.viewer --mjcf FILE.")
+    s.add_argument("file", help="scenario: a shipped name or an MJCF file")
+    s.add_argument("-o", "--output", required=True, help="the MJCF file to write (required)")
+    s.add_argument("--n-beams", type=_positive_int, default=16, help="rangefinder beams")
+    s.add_argument("--fov", type=_positive, default=360.0, help="field of view of the fan (deg)")
+    s.add_argument("--cutoff", type=_positive, default=4.0, help="rangefinder cutoff (m)")
+    s.add_argument("--force", action="store_true", help="overwrite an existing file")
+    s.set_defaults(func=cmd_scenario_export)
+
     ed = ssub.add_parser("edit", help="add, move, rotate, resize or remove a box; move start/goal")
     ed.add_argument("file", help="the scenario's MJCF file")
     ed.set_defaults(func=_show_help(ed, 2))
@@ -337,7 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _register_extra(sub):
     """Commands from later modules (training, rendering, experiments) register here."""
-    for mod in ("train", "render", "report", "experiments"):
+    for mod in ("train", "render", "report", "experiments", "viewer"):
         try:
             m = __import__(f"qoselm_mj.{mod}", fromlist=["register_cli"])
         except ModuleNotFoundError as e:

@@ -34,6 +34,12 @@ _CONTACT_CHECK_CLEARANCE = 0.05  # metres
 def build_model(scenario: Scenario, n_beams: int = DEFAULT_BEAMS, fov: float = DEFAULT_FOV,
                 cutoff: float = DEFAULT_CUTOFF) -> mj.MjModel:
     """Compile the scenario with the robot attached at the start pose (prefix 'robot/')."""
+    return build_spec(scenario, n_beams, fov, cutoff).compile()
+
+
+def build_spec(scenario: Scenario, n_beams: int = DEFAULT_BEAMS, fov: float = DEFAULT_FOV,
+               cutoff: float = DEFAULT_CUTOFF) -> mj.MjSpec:
+    """The MjSpec that `build_model` compiles: the arena with the robot attached."""
     arena = mj.MjSpec.from_file(str(scenario.path))
     robot = robot_spec(n_beams, fov, cutoff)
     # Physics options are the robot's (they were tuned together); the arena's are ignored.
@@ -53,7 +59,7 @@ def build_model(scenario: Scenario, n_beams: int = DEFAULT_BEAMS, fov: float = D
     frame.attach_body(robot.body("chassis"), PREFIX, "")
     # A camera for the top-down view and a chase camera behind the robot.
     _add_cameras(arena, scenario)
-    return arena.compile()
+    return arena
 
 
 def _add_cameras(spec, scenario):
