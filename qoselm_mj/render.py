@@ -22,7 +22,7 @@ import numpy as np
 
 TRAIL_RGBA = (0.95, 0.15, 0.1, 1.0)  # red, like the paper's robot route
 PATH_RGBA = (0.1, 0.35, 0.95, 1.0)  # blue, like the paper's "better path"
-BEAM_RGBA = (1.0, 0.75, 0.0, 0.6)
+BEAM_RGBA = (0.55, 0.05, 0.75, 0.9)  # purple: stands out on the light floor and grey boxes
 OVERLAY_Z = 0.006
 
 
@@ -309,13 +309,17 @@ def scenario_overlay(scenario, plan=None) -> Overlay:
 
 
 def preview_scenario(scenario, path, size=(640, 480)) -> None:
-    """Top-down PNG of a scenario with the robot at the start and the shortest path."""
+    """Top-down PNG of a scenario with the robot at the start and the shortest path, in
+    the colours of the replays (arena_look)."""
     model = _task().build_model(scenario)
+    floor = arena_look(model, scenario)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    with FrameRenderer(model, *size) as fr:
+    with FrameRenderer(model, *size, samples=STILL_SAMPLES) as fr:
         fr.frame_arena(scenario.bounds)
         ov = scenario_overlay(scenario)
+        ov.boxes = floor
+        ov.lines += heading_arrow(scenario.start, scenario.bounds)
         length = "unreachable" if scenario.shortest is None else f"{scenario.shortest.length:.2f} m"
         ov.text = f"{scenario.name}: {len(scenario.obstacles)} obstacles, shortest path {length}"
         img = fr.render(data, "top", ov)
@@ -327,9 +331,14 @@ def preview_scenario(scenario, path, size=(640, 480)) -> None:
 EPISODE_NAMES = ("first", "last", "best", "greedy")
 KINDS = ("greedy", "train")
 OBSTACLE_RGBA = (0.30, 0.32, 0.36, 1.0)  # replays draw obstacles grey, so red is the route
+WALL_RGBA = (0.16, 0.17, 0.20, 1.0)
+FLOOR_RGBA = (0.92, 0.92, 0.90, 1.0)  # for a floor left at MuJoCo's default grey
+ARROW_RGBA = (1.0, 1.0, 1.0, 1.0)  # the robot's heading, white on a dark outline
+ARROW_OUTLINE_RGBA = (0.05, 0.05, 0.08, 1.0)
+ARROW_Z = 0.2  # above the robot's mast
 START_RGBA = (0.1, 0.3, 0.95, 1.0)
 GOAL_RGBA = (0.1, 0.8, 0.2, 0.5)
-NO_HIT_RGBA = (1.0, 0.85, 0.4, 0.25)
+NO_HIT_RGBA = (0.55, 0.05, 0.75, 0.3)  # a beam that hit nothing: the same purple, faint
 TRAIL_Z = OVERLAY_Z + 0.003  # the route is drawn above the shortest path
 VIDEO_SAMPLES = 0  # multisampling for videos: off renders ~2-3x faster on llvmpipe
 STILL_SAMPLES = 4
@@ -477,9 +486,7 @@ class RunRenderer:
             build_model = _task().build_model
             e = self.cfg["env"]
             m = build_model(self.scenario, e["n_beams"], e["fov"], e["cutoff"])
-            _recolor_obstacles(m, self.scenario)
-            self._floor = _untextured_floor(m, self.scenario)
-            m.vis.headlight.specular[:] = 0.1  # no glare on the box tops seen from above
+            self._floor = arena_look(m, self.scenario)
             self._model = m
         return self._model
 
@@ -654,9 +661,11 @@ class RunRenderer:
             trail = np.vstack([ep.pose[idx, :2], ep.pose[t:t + 1, :2]])
             lines = base.lines + [Polyline(trail, TRAIL_RGBA, 0.06, TRAIL_Z, "flat")]
             if beams:  # flat strips, wide enough to see from above without anti-aliasing
-                bw = 0.025 if camera == "top" else 0.012
+                bw = 0.045 if camera == "top" else 0.012  # about 2 px at 640x480
                 lines += [Polyline(np.array([a, b]), rgba, bw, style="flat")
                           for a, b, rgba in beam_segments(m, d)]
+            if camera == "top":
+                lines = lines + heading_arrow(ep.pose[t], self.scenario.bounds)
             ov = Overlay(lines=lines, discs=base.discs, boxes=base.boxes)
             if text:
                 status = ep.outcome if t == T else "running"
@@ -732,19 +741,63 @@ class RunRenderer:
         return fr.render(d, "top", ov)
 
 
-def _recolor_obstacles(m: mujoco.MjModel, scenario) -> None:
-    """Paint the scenario's (non-wall) obstacle boxes OBSTACLE_RGBA in this model."""
+def heading_arrow(pose, bounds) -> list:
+    """The robot's heading for the top view: a white arrow on a dark outline from the
+    centre of the robot at `pose` (x, y, yaw), long enough to read at any arena size."""
+    x, y, yaw = (float(v) for v in pose[:3])
+    xmin, ymin, xmax, ymax = bounds
+    length = max(0.3, 0.045 * max(xmax - xmin, ymax - ymin))
+    c, s = np.cos(yaw), np.sin(yaw)
+    tip = np.array([x + length * c, y + length * s])
+    head = 0.4 * length
+
+    def back(angle):
+        return tip - head * np.array([np.cos(yaw + angle), np.sin(yaw + angle)])
+
+    pts = [np.array([x, y]), tip]
+    barbs = [back(0.6), tip, back(-0.6)]
+    width = 0.12 * length
+    out = []
+    for rgba, w, dz in ((ARROW_OUTLINE_RGBA, 2.2 * width, 0.0), (ARROW_RGBA, width, 0.002)):
+        out += [Polyline(np.array(pts), rgba, w, ARROW_Z + dz, "flat"),
+                Polyline(np.array(barbs), rgba, w, ARROW_Z + dz, "flat")]
+    return out
+
+
+def arena_look(m: mujoco.MjModel, scenario) -> list:
+    """The colours of every picture of an arena (previews, replays, stills): obstacles
+    one matte OBSTACLE_RGBA, walls WALL_RGBA, a floor left at MuJoCo's default grey made
+    light (so boxes without a colour of their own stand out from it), a textured floor
+    as flat colours (returned: the overlay boxes of its squares, _untextured_floor), no
+    glare on box tops seen from above, and a brighter headlight in an arena without
+    lights."""
+    _recolor_boxes(m, scenario.obstacles, OBSTACLE_RGBA)
+    _recolor_boxes(m, scenario.walls, WALL_RGBA)
+    default = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='1'/>"
+                                             "</worldbody></mujoco>").geom_rgba[0]
+    for g in np.flatnonzero(m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE):
+        if m.geom_matid[g] < 0 and np.allclose(m.geom_rgba[g], default):
+            m.geom_rgba[g] = FLOOR_RGBA
+    m.vis.headlight.specular[:] = 0.1
+    if m.nlight == 0:  # the headlight alone (ambient 0.1 + diffuse 0.4) shows colours dim
+        m.vis.headlight.ambient[:] = 0.35
+        m.vis.headlight.diffuse[:] = 0.6
+    return _untextured_floor(m, scenario)
+
+
+def _recolor_boxes(m: mujoco.MjModel, boxes, rgba) -> None:
+    """Paint the geoms of `boxes` (scenario Boxes) a matte `rgba` in this model."""
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
     robot = m.body("robot/chassis").id
-    obstacles = [(np.array(b.center), np.array(b.half)) for b in scenario.obstacles]
+    wanted = [(np.array(b.center), np.array(b.half)) for b in boxes]
     for g in range(m.ngeom):
         if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX or m.body_rootid[m.geom_bodyid[g]] == robot:
             continue
         xy, half = d.geom_xpos[g][:2], m.geom_size[g][:2]
         if any(np.allclose(xy, c, atol=1e-6) and np.allclose(half, h, atol=1e-6)
-               for c, h in obstacles):
-            m.geom_rgba[g] = OBSTACLE_RGBA
+               for c, h in wanted):
+            m.geom_rgba[g] = rgba
             m.geom_matid[g] = -1
 
 
