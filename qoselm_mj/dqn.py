@@ -103,17 +103,67 @@ def _greedy_episode(model, env) -> dict:
             "collision": info["outcome"] == "collision", "path_length": info["path_length"]}
 
 
+def _recorder(env):
+    """`env` wrapped to keep the MuJoCo states of its episodes as train.Rollout objects:
+    `.finished` is the last finished episode (SB3's vector env resets right after the
+    last step, so the states are taken as the steps happen)."""
+    import gymnasium
+
+    from .train import Rollout
+
+    class Recorder(gymnasium.Wrapper):
+        current = finished = None
+
+        def reset(self, **kwargs):
+            out = self.env.reset(**kwargs)
+            self.current = Rollout()
+            self.current.record_state(self.env.unwrapped.physics)
+            return out
+
+        def step(self, action):
+            out = self.env.step(action)
+            ro = self.current
+            ro.action.append(int(action))
+            ro.reward.append(float(out[1]))
+            ro.record_state(self.env.unwrapped.physics)
+            if out[2] or out[3]:
+                ro.outcome = out[4]["outcome"] or "timeout"
+                self.finished = ro
+            return out
+
+    return Recorder(env)
+
+
+def _run_config(sc, seed, step_budget, eval_every, env_options, cfg, policy_kwargs, explore,
+                actions) -> dict:
+    """config.toml of a DQN run directory (scalars and strings, as config.to_toml writes)."""
+    from .config import ENV_DEFAULTS
+
+    agent = {k: v for k, v in cfg.items() if isinstance(v, (bool, int, float, str))}
+    agent.update(actions=actions, exploration_steps=explore,
+                 net_arch=" ".join(str(n) for n in policy_kwargs.get("net_arch", ())))
+    return {"algo": "dqn", "scenario": str(sc.path), "episodes": 0, "seed": seed,
+            "env": {**ENV_DEFAULTS, **env_options}, "agent": agent,
+            "train": {"greedy_eval": eval_every == 1, "save_trajectories": True,
+                      "step_budget": int(step_budget), "eval_every_episodes": eval_every}}
+
+
 def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
             eval_every_episodes: int = 1, env_options: dict | None = None,
             dqn_kwargs: dict | None = None, actions: str = "arc3",
-            progress: bool = False) -> dict:
+            progress: bool = False, run_dir=None, bar: bool = False) -> dict:
     """Train SB3 DQN until the greedy evaluations converge or `step_budget` env steps.
 
     scenario: a shipped name or MJCF path.  env_options: [env]-section options
     (config.ENV_DEFAULTS keys and units).  dqn_kwargs: overrides of DEFAULT_DQN, or any
     other stable_baselines3.DQN argument.  eval_every_episodes: a greedy episode after every
     k-th training episode (1 = the project's protocol); convergence counts consecutive
-    evaluations.  progress: print one line per training episode to stderr.
+    evaluations.  progress: print one line per training episode to stderr.  bar: a
+    progress bar over the step budget on stderr.  run_dir: also write a run directory
+    there (config.toml with algo "dqn", metrics.csv, episodes/NNNNNN.npz with the MuJoCo
+    states of the training and greedy episodes, status.json), which `qoselm-mj render`
+    and `report` accept; an existing run directory there is replaced.  It holds no
+    checkpoint: the network is not saved, so it cannot be resumed or rolled out again.
 
     Returns a dict: converged, converged_at_episode (1-based training episode of the first
     of the 5 successful evaluations), env_steps_to_convergence (training env steps when the
@@ -151,6 +201,17 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
     rows: list[dict] = []
     state = {"evals": [], "eval_steps": 0, "run": 0, "conv": None, "known": None,
              "ret": 0.0}
+    run = None
+    if run_dir is not None:
+        from .rundir import RunDir
+
+        run = RunDir(run_dir)
+        run.create(_run_config(sc, seed, step_budget, eval_every_episodes, env_options, cfg,
+                               policy_kwargs, explore, actions), force=True)
+    from tqdm import tqdm
+
+    pbar = tqdm(total=int(step_budget), desc=f"dqn {sc.name} seed {seed}", unit="step",
+                dynamic_ncols=True, disable=not bar, file=sys.stderr)
 
     class GreedyEval(BaseCallback):
         def __init__(self, eval_env, t0):
@@ -161,6 +222,7 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
 
         def _on_step(self) -> bool:
             state["ret"] += float(self.locals["rewards"][0])
+            pbar.update(1)
             if not self.locals["dones"][0]:
                 return True
             info = self.locals["infos"][0]
@@ -189,6 +251,13 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
             row["wall_s"] = now - self.last_t
             self.last_t = now
             rows.append(row)
+            if run is not None:
+                greedy = self.eval_env.finished if "greedy_steps" in row else None
+                run.save_episode(row["episode"], {"train": train_recorder.finished,
+                                                  "greedy": greedy})
+                run.write_metrics(rows)
+                run.write_status(len(rows), len(rows) + 1)
+            pbar.set_postfix(episodes=len(rows), greedy_run=state["run"], refresh=False)
             if progress:
                 print(f"ep {row['episode']:4d} steps {row['env_steps']:7d} "
                       f"eps {row['epsilon']:.2f} train {outcome or 'timeout':9s} "
@@ -206,8 +275,9 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
     torch.set_num_threads(1)
     try:
         with threadpool_limits(1):
-            train_env = QoselmEnv(sc, actions=actions, **env_options)
-            eval_env = QoselmEnv(sc, actions=actions, **env_options)
+            train_env = train_recorder = _recorder(QoselmEnv(sc, actions=actions,
+                                                             **env_options))
+            eval_env = _recorder(QoselmEnv(sc, actions=actions, **env_options))
             eval_env.reset(seed=seed + 1)  # only start noise draws from it
             model = DQN("MlpPolicy", train_env, policy_kwargs=policy_kwargs, seed=seed,
                         device="cpu", verbose=0, **cfg)
@@ -218,6 +288,9 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
             total_steps = int(model.num_timesteps)
     finally:
         torch.set_num_threads(prev_threads)
+        pbar.close()
+    if run is not None:
+        run.write_status(len(rows), len(rows))  # finished: converged or budget spent
 
     conv, known = state["conv"], state["known"]
     by_ep = {r["episode"]: r for r in rows}

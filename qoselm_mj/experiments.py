@@ -392,7 +392,8 @@ def exp_dqn(out, st, jobs, progress):
                 if r.get("step_budget") == st["dqn_budget"]:
                     results.append(r)
                     continue
-            r = run_dqn("paper_fig7", seed=seed, step_budget=st["dqn_budget"], progress=False)
+            r = run_dqn("paper_fig7", seed=seed, step_budget=st["dqn_budget"], progress=False,
+                        run_dir=out / "runs" / f"dqn_s{seed}", bar=progress)
             p.parent.mkdir(parents=True, exist_ok=True)
             from .fileio import write_text
 

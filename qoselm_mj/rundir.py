@@ -84,7 +84,8 @@ class RunDir:
             return False
         from .config import ALGOS
 
-        return cfg.get("algo") in ALGOS and all(isinstance(cfg.get(k), dict)
+        # "dqn": the SB3 baseline's runs (dqn.run_dqn), for render and report.
+        return cfg.get("algo") in ALGOS + ("dqn",) and all(isinstance(cfg.get(k), dict)
                                                 for k in ("env", "agent", "train"))
 
     # -- creation ------------------------------------------------------------------------------

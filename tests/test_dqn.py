@@ -132,3 +132,28 @@ def test_stops_at_convergence(monkeypatch):
 
 def test_import_is_lazy():
     assert not hasattr(dqn, "torch") and not hasattr(dqn, "DQN")
+
+
+def test_run_directory_is_one_render_and_report_accept(tmp_path, capsys):
+    _needs_sb3()
+    from qoselm_mj.cli import main
+    from qoselm_mj.rundir import RunDir
+
+    out = tmp_path / "dqn_s0"
+    res = run_dqn("paper_fig7", seed=0, step_budget=600, env_options={"time_limit": 10.0},
+                  run_dir=out, bar=True)
+    assert "dqn paper_fig7 seed 0" in capsys.readouterr().err  # the progress bar
+    run = RunDir(out)
+    assert run.is_run() and run.load_config()["algo"] == "dqn"
+    rows = run.read_metrics()
+    assert len(rows) == res["episodes"] and [r["steps"] for r in rows] == [
+        r["steps"] for r in res["rows"]]
+    assert run.status() == {"episodes_done": len(rows), "episodes_planned": len(rows),
+                            "complete": True}
+    ep = run.load_episode(1)
+    assert len(ep["train_action"]) == rows[0]["steps"] == len(ep["train_qpos"]) - 1
+    assert len(ep["greedy_action"]) == rows[0]["greedy_steps"]
+    assert main(["render", str(out), "--still", "-o", str(tmp_path / "s.png")]) == 0
+    assert main(["render", str(out), "--size", "320x240", "-o", str(tmp_path / "v.mp4")]) == 0
+    assert main(["report", str(out), "--no-video", "-o", str(tmp_path / "r.html")]) == 0
+    assert (tmp_path / "r.html").stat().st_size > 10_000
