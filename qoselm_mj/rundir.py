@@ -189,10 +189,11 @@ class RunDir:
             cfg = read_toml(p)
         except ConfigError as e:
             raise RunError(_one_line(e)) from None
-        if cfg.get("algo") not in ALGOS or not all(isinstance(cfg.get(k), dict)
+        # "dqn": the SB3 baseline's runs (dqn.run_dqn), for render and report.
+        if cfg.get("algo") not in ALGOS + ("dqn",) or not all(isinstance(cfg.get(k), dict)
                                                    for k in ("env", "agent", "train")):
             raise RunError(f"{p}: not a run configuration (needs algo = one of "
-                           f"{', '.join(ALGOS)} and tables [env], [agent], [train])")
+                           f"{', '.join(ALGOS + ('dqn',))} and tables [env], [agent], [train])")
         return cfg
 
     # -- creation ------------------------------------------------------------------------------
@@ -337,6 +338,11 @@ class RunDir:
         if not self.path.is_dir():
             raise RunError(f"{self.path}: no such run directory")
         saved = self._read_config()
+        if saved["algo"] == "dqn":  # the SB3 baseline's record (dqn.run_dqn): as written
+            if self.checkpoint_path.exists() or self.checkpoint_path.is_symlink():
+                raise RunError(f"{self.config_path}: says algo dqn, but the run holds a "
+                               f"checkpoint (DQN records have none): not a consistent run")
+            return saved
         try:
             cfg = merge(resolve(saved["algo"]), {k: v for k, v in saved.items() if k != "algo"},
                         str(self.config_path))

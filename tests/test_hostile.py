@@ -430,8 +430,9 @@ DAMAGE = {  # file in the run: {name: (change(path), words)}
         "invalid_toml": (lambda p: p.write_text(p.read_text() + "\n[agent\n"), "not valid TOML"),
         "binary": (lambda p: p.write_bytes(b"\x00\xff" * 100), "config.toml"),
         "not_a_run": (lambda p: p.write_text('title = "my site"\n'), "not a run"),
+        # a DQN record (render and report read those) holding a TD agent's checkpoint
         "algo_dqn": (lambda p: p.write_text(p.read_text().replace('algo = "td"', 'algo = "dqn"')),
-                     "not a run"),
+                     "dqn"),
         "n_beams_negative": (lambda p: p.write_text(p.read_text().replace("n_beams = 16",
                                                                           "n_beams = -3")),
                              "n_beams"),
