@@ -356,26 +356,53 @@ def _sweep_spec(i, out, episodes):
             "seed": i, "sets": [], "path": str(out / f"s{i}")}
 
 
-def bench_sweep(runs: int = 20, episodes: int = 8) -> dict:
-    """The same `runs` short training runs on 1 process and on 2: speed-up (target >= 1.8)."""
+def bench_sweep(runs: int = 20, episodes: int = 8, engine: str = "local",
+                address: str | None = None) -> dict:
+    """The same `runs` short training runs on 1 process and on 2: speed-up (target >= 1.8).
+
+    engine="ray" adds the same runs on Ray (a local Ray with 2 CPUs, or the cluster at
+    `address`): wall time over the 2 local processes', with and without Ray's start-up
+    (ray.init and the shut-down), then once more on the warm Ray.
+    """
     import shutil
     import tempfile
     from pathlib import Path
 
+    from .executor import session
     from .experiments import run_many
 
-    times = {}
-    for jobs in (1, 2):
+    def sweep(jobs, eng="local"):
         d = Path(tempfile.mkdtemp(prefix="qoselm_sweep_"))
         try:
             t0 = time.perf_counter()
-            run_many([_sweep_spec(i, d, episodes) for i in range(runs)], jobs, progress=False)
-            times[jobs] = time.perf_counter() - t0
+            run_many([_sweep_spec(i, d, episodes) for i in range(runs)], jobs, progress=False,
+                     engine=eng, address=address if eng == "ray" else None)
+            return time.perf_counter() - t0
         finally:
             shutil.rmtree(d, ignore_errors=True)
-    return {"benchmark": "sweep", "runs": runs, "wall_s_1_process": times[1],
-            "wall_s_2_processes": times[2], "speedup": times[1] / times[2],
-            "target_speedup": 1.8}
+
+    times = {jobs: sweep(jobs) for jobs in (1, 2)}
+    out = {"benchmark": "sweep", "runs": runs, "episodes_per_run": episodes,
+           "wall_s_1_process": times[1], "wall_s_2_processes": times[2],
+           "speedup": times[1] / times[2], "target_speedup": 1.8}
+    if engine == "ray":
+        t0 = time.perf_counter()
+        with session("ray", 2, address) as ex:
+            ex.start()
+            up = time.perf_counter() - t0
+            cold = sweep(2, "ray")  # the workers import the package on their first run
+            warm = sweep(2, "ray")
+            t1 = time.perf_counter()
+        down = time.perf_counter() - t1
+        out.update({
+            "ray_cluster": address or "local Ray started here", "ray_cpus": ex.cpus,
+            "ray_startup_s": up, "ray_shutdown_s": down, "wall_s_ray": cold,
+            "wall_s_ray_with_startup": up + cold + down, "wall_s_ray_warm": warm,
+            "ratio_ray_over_2_processes": cold / times[2],
+            "ratio_ray_with_startup_over_2_processes": (up + cold + down) / times[2],
+            "ratio_ray_warm_over_2_processes": warm / times[2],
+        })
+    return out
 
 
 def bench_all() -> dict:

@@ -33,7 +33,7 @@ def _user_errors():
     errs = [UsageError, ScenarioError, EditError, GenerationError, OutputError, RenderError]
     for mod, name in (("train", "TrainError"), ("config", "ConfigError"),
                       ("rundir", "RunError"), ("report", "ReportError"),
-                      ("experiments", "ExperimentError")):
+                      ("experiments", "ExperimentError"), ("executor", "ExecutorError")):
         try:
             m = __import__(f"qoselm_mj.{mod}", fromlist=[name])
         except ModuleNotFoundError as e:
@@ -176,8 +176,12 @@ def cmd_bench(args):
     from . import bench
 
     which = args.which
+    if (args.engine != "local" or args.address) and which != "sweep":
+        raise UsageError("bench: --engine and --address apply to bench sweep")
     if which == "env":
         res = bench.bench_env_substeps(steps=args.steps)
+    elif which == "sweep":
+        res = bench.bench_sweep(engine=args.engine, address=args.address)
     else:
         fn = getattr(bench, f"bench_{which}", None)
         if fn is None:
@@ -264,6 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("which", choices=["env", "learn", "render", "sweep", "all"])
     s.add_argument("--json", action="store_true")
     s.add_argument("--steps", type=_nonneg_int, default=2000, help="control steps (env)")
+    from .executor import add_engine_args
+
+    add_engine_args(s)  # bench sweep --engine ray: Ray beside local processes
     s.set_defaults(func=cmd_bench)
 
     _register_extra(sub)

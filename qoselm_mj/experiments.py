@@ -1,10 +1,11 @@
 """The paper's experiments, reproduced side by side with its numbers (`qoselm-mj reproduce`).
 
     qoselm-mj reproduce table1|pso10|pso14|adapt|fig13|heldout|dqn|all [--runs N] [--jobs J]
-                        [--out DIR] [--quick]
+                        [--out DIR] [--quick] [--engine local|ray [--address ADDR]]
 
 Every training run is an ordinary run directory under OUT/runs/ (so any of them can be
-rendered, reported or resumed), runs go in parallel over processes, and an interrupted
+rendered, reported or resumed), runs go in parallel over local processes or a Ray
+cluster (qoselm_mj.executor), and an interrupted
 reproduction continues where it stopped: finished runs are reused, unfinished ones
 resumed.  Runs are deterministic, so the whole reproduction is too (wall times aside).
 Results go to OUT/results.json (every number, the definitions, every run's config) and
@@ -17,7 +18,6 @@ import json
 import os
 import statistics
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -98,28 +98,91 @@ def _pso_sets(particles: int, small: bool) -> list[str]:
 
 # ------------------------------------------------------------------------------ running
 
-def _run_one(spec: dict) -> dict:
-    """Worker: train (or reuse / resume) one run directory and return its metrics."""
-    from .train import summarize, train
+def _spec_config(spec: dict) -> dict:
+    return resolve(spec["algo"], None, spec["sets"], scenario=spec["scenario"],
+                   episodes=spec["episodes"], seed=spec["seed"])
+
+
+def _run_one(spec: dict, local: dict | None = None) -> dict:
+    """Worker: train (or reuse / resume) one run directory and return its metrics.
+
+    local (from the executor): where this worker holds copies of the run directory and
+    of the files the run reads; the run directory still records the original paths.
+    """
+    from .train import train
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    cfg = resolve(spec["algo"], None, spec["sets"], scenario=spec["scenario"],
-                  episodes=spec["episodes"], seed=spec["seed"])
-    path = Path(spec["path"])
+    cfg = _spec_config(spec)
+    path = Path(local["path"] if local else spec["path"])
+    run_cfg = _localized(cfg, (local or {}).get("inputs") or {})
     run = RunDir(path)
     t0 = time.perf_counter()
     if run.is_run() and run.load_config() == _toml_roundtrip(cfg):
         if not run.status().get("complete"):
-            train(cfg, path, resume=True, quiet=True)
+            train(run_cfg, path, resume=True, quiet=True)
     else:
-        train(cfg, path, force=True, quiet=True)
+        train(run_cfg, path, force=True, quiet=True)
+    if run_cfg != cfg:
+        from .config import to_toml
+        from .fileio import write_text
+
+        write_text(run.config_path, to_toml(cfg))
+    return _result(spec, cfg, run, time.perf_counter() - t0)
+
+
+def _result(spec: dict, cfg: dict, run: RunDir, elapsed: float) -> dict:
+    from .train import summarize
+
     rows = run.read_metrics()
     keep = ("episode", "steps", "success", "greedy_success", "greedy_collision",
             "greedy_path_length", "greedy_path_error", "shortest_length", "wall_s")
-    return {"name": spec["name"], "path": str(path), "algo": spec["algo"],
+    return {"name": spec["name"], "path": str(spec["path"]), "algo": spec["algo"],
             "scenario": spec["scenario"], "seed": spec["seed"], "config": cfg,
             "rows": [{k: r.get(k) for k in keep} for r in rows],
-            "summary": summarize(rows), "elapsed_s": time.perf_counter() - t0}
+            "summary": summarize(rows), "elapsed_s": elapsed}
+
+
+# Settings naming files a run reads: a worker without this file system gets copies.
+_INPUTS = {"scenario": ("scenario",), "init_from": ("train", "init_from")}
+
+
+def _inputs(cfg: dict) -> dict:
+    """{key: path} of the files the run reads (a scenario file, the run it starts from)."""
+    out = {}
+    for key, where in _INPUTS.items():
+        v = cfg
+        for k in where:
+            v = v[k]
+        if v and (key != "scenario" or Path(str(v)).is_file()):
+            out[key] = str(v)
+    return out
+
+
+def _localized(cfg: dict, inputs: dict) -> dict:
+    if not inputs:
+        return cfg
+    import copy
+
+    cfg = copy.deepcopy(cfg)
+    for key, path in inputs.items():
+        *up, last = _INPUTS[key]
+        d = cfg
+        for k in up:
+            d = d[k]
+        d[last] = path
+    return cfg
+
+
+def _finished(spec: dict, cfg: dict) -> dict | None:
+    """The result of a finished run directory with these settings, else None."""
+    run = RunDir(spec["path"])
+    try:
+        if (run.is_run() and run.status().get("complete")
+                and run.load_config() == _toml_roundtrip(cfg)):
+            return _result(spec, cfg, run, 0.0)
+    except (OSError, ValueError):  # RunError, a damaged status.json: train it again
+        pass
+    return None
 
 
 def _toml_roundtrip(cfg: dict) -> dict:
@@ -132,34 +195,33 @@ def _toml_roundtrip(cfg: dict) -> dict:
     return tomllib.loads(to_toml(cfg))
 
 
-def run_many(specs: list[dict], jobs: int, progress: bool = True, desc: str = "runs") -> dict:
-    """Run specs in `jobs` processes (1 = in this process); {name: result}."""
-    results = {}
-    bar = None
-    if progress:
-        from tqdm import tqdm
+def run_many(specs: list[dict], jobs: int, progress: bool = True, desc: str = "runs",
+             engine: str = "local", address: str | None = None) -> dict:
+    """Train the specs' run directories, reusing finished ones; {name: result}.
 
-        bar = tqdm(total=len(specs), desc=desc, unit="run", dynamic_ncols=True)
-    try:
-        if jobs <= 1:
-            for spec in specs:
-                r = _run_one(spec)
-                results[r["name"]] = r
-                if bar is not None:
-                    bar.update(1)
+    engine "local": `jobs` processes (1 = in this process); "ray": a local Ray with
+    `jobs` CPUs, or the cluster at `address` (see qoselm_mj.executor).  Inside a
+    `reproduce` (an open executor session) the default engine is that session's.
+    Every setting is checked before anything runs; runs that fail twice raise
+    executor.SweepError once all others are done.
+    """
+    from .executor import SweepError, session
+
+    results, todo = {}, []
+    for spec in specs:
+        cfg = _spec_config(spec)
+        done = _finished(spec, cfg)
+        if done is not None:
+            results[spec["name"]] = done
         else:
-            import multiprocessing as mp
-
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-                futs = [ex.submit(_run_one, s) for s in specs]
-                for f in as_completed(futs):
-                    r = f.result()
-                    results[r["name"]] = r
-                    if bar is not None:
-                        bar.update(1)
-    finally:
-        if bar is not None:
-            bar.close()
+            todo.append(dict(spec, inputs=_inputs(cfg)))
+    with session(engine, jobs, address) as ex:
+        try:
+            results.update(ex.map(_run_one, todo, progress=progress, desc=desc,
+                                  already=len(results)))
+        except SweepError as e:
+            e.results.update(results)
+            raise
     return results
 
 
@@ -436,7 +498,11 @@ RUNNERS = {"table1": exp_table1, "pso10": exp_pso10, "pso14": exp_pso14, "adapt"
            "fig13": exp_fig13, "heldout": exp_heldout, "dqn": exp_dqn}
 
 
-def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True) -> dict:
+def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True,
+              engine="local", address=None) -> dict:
+    """Run one experiment (or all) into `out`; engine/address: see run_many."""
+    from .executor import session
+
     out = Path(out)
     if which != "all" and which not in RUNNERS:
         raise ExperimentError(f"unknown experiment {which!r}; choose from "
@@ -462,9 +528,10 @@ def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True)
             results = {}
     names = EXPERIMENTS if which == "all" else (which,)
     t0 = time.perf_counter()
-    for name in names:
-        results[name] = RUNNERS[name](out, st, jobs, progress)
-        _write(out, st, results, time.perf_counter() - t0, jobs)
+    with session(engine, jobs, address):  # one Ray start for all the experiments
+        for name in names:
+            results[name] = RUNNERS[name](out, st, jobs, progress)
+            _write(out, st, results, time.perf_counter() - t0, jobs)
     return results
 
 
@@ -481,7 +548,18 @@ def _write(out: Path, st: dict, results: dict, elapsed: float, jobs: int) -> Non
 # ------------------------------------------------------------------------------ CLI
 
 def _cmd_reproduce(args):
-    res = reproduce(args.which, args.out, args.runs, args.jobs, args.quick, not args.quiet)
+    import sys
+
+    from .executor import SweepError
+
+    try:
+        res = reproduce(args.which, args.out, args.runs, args.jobs, args.quick, not args.quiet,
+                        engine=args.engine, address=args.address)
+    except SweepError as e:
+        print(f"qoselm-mj: error: {e}; the finished runs are kept under "
+              f"{Path(args.out) / 'runs'}: run the same command again to retry the others",
+              file=sys.stderr)
+        return 1
     print(f"wrote {Path(args.out) / 'results.json'} and {Path(args.out) / 'REPORT.md'} "
           f"({', '.join(res)})")
     return 0
@@ -489,13 +567,16 @@ def _cmd_reproduce(args):
 
 def register_cli(sub, parser_class):
     from . import argtypes
+    from .executor import add_engine_args
 
     pos_int = argtypes.integer(1)
 
     p = sub.add_parser("reproduce", help="the paper's experiments beside its numbers")
     p.add_argument("which", choices=list(EXPERIMENTS) + ["all"])
     p.add_argument("--runs", type=pos_int, help="runs per configuration (default: the paper's)")
-    p.add_argument("--jobs", type=pos_int, help="parallel processes (default: all cores)")
+    p.add_argument("--jobs", type=pos_int, help="parallel processes, or the CPUs of the local "
+                   "Ray (default: all cores)")
+    add_engine_args(p)
     p.add_argument("--out", default="runs/reproduce")
     p.add_argument("--quick", action="store_true", help="a few runs with small budgets")
     p.add_argument("--quiet", action="store_true")
