@@ -357,12 +357,13 @@ def _sweep_spec(i, out, episodes):
 
 
 def bench_sweep(runs: int = 20, episodes: int = 8, engine: str = "local",
-                address: str | None = None) -> dict:
+                address: str | None = None, repeats: int = 2) -> dict:
     """The same `runs` short training runs on 1 process and on 2: speed-up (target >= 1.8).
 
     engine="ray" adds the same runs on Ray (a local Ray with 2 CPUs, or the cluster at
-    `address`): wall time over the 2 local processes', with and without Ray's start-up
-    (ray.init and the shut-down), then once more on the warm Ray.
+    `address`): its start-up and shut-down, the first sweep (the workers import the
+    package), then `repeats` sweeps alternating with the 2-process ones (medians), as
+    ratios of Ray's wall time over the 2 processes'.
     """
     import shutil
     import tempfile
@@ -381,28 +382,37 @@ def bench_sweep(runs: int = 20, episodes: int = 8, engine: str = "local",
         finally:
             shutil.rmtree(d, ignore_errors=True)
 
-    times = {jobs: sweep(jobs) for jobs in (1, 2)}
-    out = {"benchmark": "sweep", "runs": runs, "episodes_per_run": episodes,
-           "wall_s_1_process": times[1], "wall_s_2_processes": times[2],
-           "speedup": times[1] / times[2], "target_speedup": 1.8}
-    if engine == "ray":
-        t0 = time.perf_counter()
-        with session("ray", 2, address) as ex:
-            ex.start()
-            up = time.perf_counter() - t0
-            cold = sweep(2, "ray")  # the workers import the package on their first run
-            warm = sweep(2, "ray")
-            t1 = time.perf_counter()
-        down = time.perf_counter() - t1
-        out.update({
-            "ray_cluster": address or "local Ray started here", "ray_cpus": ex.cpus,
-            "ray_startup_s": up, "ray_shutdown_s": down, "wall_s_ray": cold,
-            "wall_s_ray_with_startup": up + cold + down, "wall_s_ray_warm": warm,
-            "ratio_ray_over_2_processes": cold / times[2],
-            "ratio_ray_with_startup_over_2_processes": (up + cold + down) / times[2],
-            "ratio_ray_warm_over_2_processes": warm / times[2],
-        })
-    return out
+    one = sweep(1)
+    if engine != "ray":
+        two = sweep(2)
+        return {"benchmark": "sweep", "runs": runs, "episodes_per_run": episodes,
+                "wall_s_1_process": one, "wall_s_2_processes": two, "speedup": one / two,
+                "target_speedup": 1.8}
+    local2, warm = [], []
+    t0 = time.perf_counter()
+    with session("ray", 2, address) as ex:
+        ex.start()
+        up = time.perf_counter() - t0
+        cold = sweep(2, "ray")
+        for _ in range(max(1, repeats)):  # alternate: the shared machine's load drifts
+            local2.append(sweep(2))
+            warm.append(sweep(2, "ray"))
+        t1 = time.perf_counter()
+    down = time.perf_counter() - t1
+    two, ray_warm = statistics.median(local2), statistics.median(warm)
+    return {
+        "benchmark": "sweep", "runs": runs, "episodes_per_run": episodes,
+        "wall_s_1_process": one, "wall_s_2_processes": two, "speedup": one / two,
+        "target_speedup": 1.8,
+        "ray_cluster": address or "a local Ray started here", "ray_cpus": ex.cpus,
+        "ray_startup_s": up, "ray_shutdown_s": down,
+        "wall_s_ray_first_sweep": cold, "wall_s_ray_warm": ray_warm,
+        "wall_s_ray_with_startup": up + cold + down,
+        "ratio_ray_warm_over_2_processes": ray_warm / two,
+        "ratio_ray_first_sweep_over_2_processes": cold / two,
+        "ratio_ray_with_startup_over_2_processes": (up + cold + down) / two,
+        "wall_s_2_processes_each": local2, "wall_s_ray_warm_each": warm,
+    }
 
 
 def bench_all() -> dict:

@@ -395,7 +395,11 @@ class _RayEngine(_Engine):
 
         self.start()
         ray = self.ray
+        queue = deque((i, 1) for i in range(len(specs)))
         pending = {}
+        # Tasks in flight: enough to keep every CPU of the cluster busy; the others wait
+        # here, so a run directory is read (and sent) only when its turn comes.
+        in_flight = max(4, 2 * int(ray.cluster_resources().get("CPU", 1)))
 
         def submit(i, attempt):
             spec = specs[i]
@@ -406,9 +410,9 @@ class _RayEngine(_Engine):
             pending[ref] = (i, attempt, run["stat"] if run else None)
 
         try:
-            for i in range(len(specs)):
-                submit(i, 1)
-            while pending:
+            while queue or pending:
+                while queue and len(pending) < in_flight:
+                    submit(*queue.popleft())
                 ready, _ = ray.wait(list(pending), num_returns=1, timeout=_POLL_S)
                 for ref in ready:
                     i, attempt, stat = pending.pop(ref)
@@ -421,14 +425,15 @@ class _RayEngine(_Engine):
                             str(e).strip().splitlines()[-1]
                     except RayError as e:  # a dead worker or node, a lost object
                         lines = str(e).strip().splitlines()
-                        error = f"{type(e).__name__}: {lines[0] if lines else ''}"
+                        first = lines[0].split(". ")[0] if lines else ""
+                        error = f"{type(e).__name__}: {first}"
                     except (OSError, _InstallError) as e:
                         error = f"could not put its files into {specs[i]['path']}: {e}"
                     else:
                         sweep.done(i, out["result"])
                         continue
                     if sweep.failed(i, attempt, error):
-                        submit(i, attempt + 1)
+                        queue.append((i, attempt + 1))
         except BaseException:
             # Ctrl-C (or a bug here): the cluster stops these tasks (a KeyboardInterrupt
             # in each, so they remove their temporary folders); wait a moment for that.
@@ -444,7 +449,8 @@ def _ray_task(fn, spec, run, inputs):
     """On a Ray worker: the task in a temporary folder; returns its result and files."""
     for k in BLAS_VARS:
         os.environ.setdefault(k, "1")
-    tmp = Path(tempfile.mkdtemp(prefix="qoselm-ray-"))
+    _sweep_dead_workers_folders()
+    tmp = Path(tempfile.mkdtemp(prefix=f"{_folder_prefix()}{os.getpid()}-"))
     try:
         path = tmp / "run"
         if run is not None:
@@ -457,6 +463,28 @@ def _ray_task(fn, spec, run, inputs):
         return {"result": result, "tree": _tree(path, run)}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _folder_prefix() -> str:
+    """qoselm-ray-HOST-: a worker's temporary folder is qoselm-ray-HOST-PID-random."""
+    import socket
+
+    return f"qoselm-ray-{hashlib.sha1(socket.gethostname().encode()).hexdigest()[:8]}-"
+
+
+def _sweep_dead_workers_folders():
+    """Remove the temporary folders of this node's workers that were killed mid-task."""
+    prefix = _folder_prefix()
+    for d in Path(tempfile.gettempdir()).glob(prefix + "*-*"):
+        pid = d.name[len(prefix):].split("-")[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(d, ignore_errors=True)
+        except OSError:  # alive (another user's process)
+            pass
 
 
 # ------------------------------------------------------------------------------ files

@@ -223,6 +223,23 @@ def test_worker_without_shared_files(tmp_path):
         sorted(p.name for p in (here / "in_place" / "episodes").iterdir())
 
 
+def test_folders_of_killed_workers_are_removed(tmp_path, monkeypatch):
+    import subprocess
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    prefix = executor._folder_prefix()
+    gone = tmp_path / f"{prefix}{dead}-abc"
+    alive = tmp_path / f"{prefix}{os.getppid()}-def"
+    other = tmp_path / f"qoselm-ray-0000ffff-{dead}-ghi"  # another node's (shared /tmp)
+    for d in (gone, alive, other):
+        (d / "run").mkdir(parents=True)
+    executor._sweep_dead_workers_folders()
+    assert not gone.exists() and alive.exists() and other.exists()
+
+
 # ------------------------------------------------------------------------------ Ray only
 
 def test_reproduce_table1_same_on_both_engines(ray_local, tmp_path):
@@ -260,7 +277,8 @@ def test_reproduce_table1_same_on_both_engines(ray_local, tmp_path):
 def test_bench_sweep_ray_smoke(ray_local):
     from qoselm_mj.bench import bench_sweep
 
-    r = bench_sweep(runs=2, episodes=1, engine="ray")
-    assert r["ray_cpus"] == 2 and r["wall_s_ray"] > 0
-    assert r["ratio_ray_over_2_processes"] == pytest.approx(r["wall_s_ray"] / r["wall_s_2_processes"])
-    assert r["wall_s_ray_with_startup"] >= r["wall_s_ray"]
+    r = bench_sweep(runs=2, episodes=1, engine="ray", repeats=1)
+    assert r["ray_cpus"] == 2 and r["wall_s_ray_warm"] > 0
+    assert r["ratio_ray_warm_over_2_processes"] == pytest.approx(
+        r["wall_s_ray_warm"] / r["wall_s_2_processes"])
+    assert r["wall_s_ray_with_startup"] >= r["wall_s_ray_first_sweep"] > 0
