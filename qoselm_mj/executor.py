@@ -87,9 +87,11 @@ def session(engine: str = "local", jobs: int = 1, address: str | None = None):
                             f"{', '.join(ENGINES)}")
     if address and engine != "ray":
         raise ExecutorError("--address names a Ray cluster: use it with --engine ray")
-    if _ACTIVE and (engine, address) in (("local", None), (_ACTIVE[-1].engine, _ACTIVE[-1].address)):
-        yield _ACTIVE[-1]
-        return
+    if _ACTIVE:
+        outer = _ACTIVE[-1]
+        if (engine, address) in (("local", None), (outer.engine, outer.address)):
+            yield outer
+            return
     ex = _RayEngine(jobs, address) if engine == "ray" else _LocalEngine(jobs)
     _ACTIVE.append(ex)
     try:

@@ -202,7 +202,7 @@ def test_worker_without_shared_files(tmp_path):
     packed = {k: executor._pack(p, skip_episodes=True) for k, p in inputs.items()}
     assert not any(f.startswith("episodes/") for f in packed["init_from"]["files"])
 
-    in_place = _run_one(dict(spec, path=str(here / "in_place")))
+    _run_one(dict(spec, path=str(here / "in_place")))
     moved = tmp_path / "moved_away"
     here.rename(moved)  # the worker cannot see this machine's files
     try:
