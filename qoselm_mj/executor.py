@@ -109,6 +109,8 @@ class _Engine:
             already: int = 0) -> dict:
         """Run fn on every spec; {name: result}.  Raises SweepError after all tasks
         ended if some failed twice.  already: runs done before (the bar starts there)."""
+        if specs:
+            self.start()
         sweep = _Sweep(specs, progress, desc, already)
         try:
             if specs:
@@ -118,6 +120,9 @@ class _Engine:
         if sweep.failures:
             raise SweepError(sweep.failures, sweep.results, already + len(specs))
         return sweep.results
+
+    def start(self):
+        pass
 
     def close(self):
         pass
@@ -376,6 +381,7 @@ class _RayEngine(_Engine):
             if not self.address:  # a new local Ray, even where a `ray start` one runs
                 kw.update(address="local", num_cpus=self.jobs, include_dashboard=False)
             else:
+                _check_reachable(self.address)
                 kw.update(address=self.address)
             try:
                 ray.init(**kw)
@@ -395,7 +401,6 @@ class _RayEngine(_Engine):
     def _run(self, fn, specs, sweep):
         from ray.exceptions import RayError, RayTaskError
 
-        self.start()
         ray = self.ray
         queue = deque((i, 1) for i in range(len(specs)))
         pending = {}
@@ -445,6 +450,23 @@ class _RayEngine(_Engine):
                     ray.cancel(ref)
                 ray.wait(refs, num_returns=len(refs), timeout=5.0)
             raise
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """A HOST:PORT nobody listens on makes ray.init retry for minutes: say so at once."""
+    import socket
+
+    if address == "auto" or "://" in address or address.count(":") != 1:
+        return
+    host, port = address.rsplit(":", 1)
+    if not port.isdigit():
+        raise ExecutorError(f"--address {address}: expected HOST:PORT (e.g. 10.0.0.1:6379)")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise ExecutorError(f"--address {address}: no Ray cluster answers there "
+                            f"({e.strerror or e}); `ray start --head` prints the address "
+                            f"to use") from None
 
 
 def _ray_task(fn, spec, run, inputs):

@@ -163,6 +163,16 @@ def test_engine_errors(tmp_path, capsys, monkeypatch):
     assert "--address names a Ray cluster" in capsys.readouterr().err
     assert main(["bench", "env", "--engine", "ray"]) == 2
     assert "apply to bench sweep" in capsys.readouterr().err
+    import socket
+
+    with socket.socket() as sock:  # a port nobody listens on (ray.init would retry minutes)
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    with pytest.raises(ExecutorError, match=f"--address 127.0.0.1:{port}: no Ray cluster "
+                                            f"answers there"):
+        executor._check_reachable(f"127.0.0.1:{port}")
+    with pytest.raises(ExecutorError, match="expected HOST:PORT"):
+        executor._check_reachable("head:port")
     monkeypatch.setitem(sys.modules, "ray", None)  # as if the extra were not installed
     assert main(["reproduce", "table1", "--quick", "--out", str(out), "--engine", "ray"]) == 2
     assert "pip install -e '.[cluster]'" in capsys.readouterr().err
