@@ -27,8 +27,13 @@ from pathlib import Path
 from .config import ConfigError, parse_sets, resolve
 
 
-class SweepError(ValueError):
+class GridError(ValueError):
     """A sweep request that cannot be carried out (one-line message)."""
+
+
+def _local_only(algos, engine):
+    if engine != "local" and "dqn" in algos:
+        raise GridError("--algo dqn runs on local processes only (--engine local)")
 
 
 SWEEP_ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "dqn")
@@ -43,14 +48,14 @@ def parse_seeds(text: str) -> list[int]:
         if m:
             lo, hi = int(m.group(1)), int(m.group(2))
             if hi < lo:
-                raise SweepError(f"--seeds {text!r}: {part} is an empty range")
+                raise GridError(f"--seeds {text!r}: {part} is an empty range")
             seeds.extend(range(lo, hi + 1))
         elif part.isdigit():
             seeds.append(int(part))
         else:
-            raise SweepError(f"--seeds {text!r}: expected N, N-M or a comma list of them")
+            raise GridError(f"--seeds {text!r}: expected N, N-M or a comma list of them")
     if len(set(seeds)) != len(seeds):
-        raise SweepError(f"--seeds {text!r}: a seed is listed twice")
+        raise GridError(f"--seeds {text!r}: a seed is listed twice")
     return seeds
 
 
@@ -59,14 +64,14 @@ def parse_grid(items) -> list[tuple[str, list[str]]]:
     axes = []
     for item in items or ():
         if "=" not in item:
-            raise SweepError(f"--grid {item!r}: expected SECTION.KEY=V1,V2,...")
+            raise GridError(f"--grid {item!r}: expected SECTION.KEY=V1,V2,...")
         key, values = item.split("=", 1)
         key = key.strip()
         vals = [v.strip() for v in values.split(",") if v.strip()]
         if not vals:
-            raise SweepError(f"--grid {item!r}: no values")
+            raise GridError(f"--grid {item!r}: no values")
         if key in (k for k, _ in axes):
-            raise SweepError(f"--grid {key}: given twice")
+            raise GridError(f"--grid {key}: given twice")
         axes.append((key, vals))
     return axes
 
@@ -92,7 +97,7 @@ def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budg
     specs = []
     for algo in algos:
         if algo not in SWEEP_ALGOS:
-            raise SweepError(f"--algo {algo!r}: choose from {', '.join(SWEEP_ALGOS)}")
+            raise GridError(f"--algo {algo!r}: choose from {', '.join(SWEEP_ALGOS)}")
         for cell in grid_cells(axes):
             label = cell_label(cell)
             for seed in seeds:
@@ -108,7 +113,7 @@ def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budg
                         resolve(algo, None, all_sets, scenario=scenario, episodes=episodes,
                                 seed=seed)
                     except ConfigError as e:
-                        raise SweepError(f"{algo}, {label}: {e}") from None
+                        raise GridError(f"{algo}, {label}: {e}") from None
                 specs.append(spec)
     return specs
 
@@ -213,8 +218,10 @@ def format_table(rows: list[dict]) -> str:
 
 
 def sweep(algos, scenario, episodes, seeds, grid=(), sets=(), out="runs/sweep", jobs=None,
-          progress=True, dqn_budget=60_000) -> dict:
-    """Run the grid; write OUT/results.json and OUT/SWEEP.md; return the results document."""
+          progress=True, dqn_budget=60_000, engine="local", address=None) -> dict:
+    """Run the grid; write OUT/results.json and OUT/SWEEP.md; return the results document.
+
+    engine / address: where the runs execute (qoselm_mj.executor: local processes or Ray)."""
     import os
 
     from .experiments import run_many
@@ -222,18 +229,20 @@ def sweep(algos, scenario, episodes, seeds, grid=(), sets=(), out="runs/sweep", 
     from .scenario import load_scenario
 
     out = Path(out)
+    _local_only(algos, engine)
     axes = parse_grid(grid)
     load_scenario(scenario)  # a bad scenario fails before anything runs
     if episodes < 1:
-        raise SweepError(f"--episodes must be at least 1, got {episodes}")
+        raise GridError(f"--episodes must be at least 1, got {episodes}")
     specs = make_specs(list(algos), scenario, episodes, list(seeds), axes, list(sets), out,
                        dqn_budget)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise SweepError(f"{out}: cannot create: {e.strerror or e}") from None
+        raise GridError(f"{out}: cannot create: {e.strerror or e}") from None
     t0 = time.perf_counter()
-    res = run_many(specs, jobs or os.cpu_count() or 1, progress, "sweep")
+    res = run_many(specs, jobs or os.cpu_count() or 1, progress, "sweep", engine=engine,
+                   address=address)
     results = [res[s["name"]] for s in specs]
     table = cell_table(results, specs)
     doc = {"scenario": scenario, "episodes": episodes, "seeds": list(seeds),
@@ -260,7 +269,8 @@ def _seed_text(seeds) -> str:
 
 def _cmd_sweep(args):
     doc = sweep(args.algo or ["q-oselm"], args.scenario, args.episodes, parse_seeds(args.seeds),
-                args.grid, args.set, args.out, args.jobs, not args.quiet, args.dqn_budget)
+                args.grid, args.set, args.out, args.jobs, not args.quiet, args.dqn_budget,
+                args.engine, args.address)
     print(format_table(doc["table"]))
     print(f"wrote {Path(args.out) / 'results.json'} and {Path(args.out) / 'SWEEP.md'}")
     return 0
@@ -268,6 +278,7 @@ def _cmd_sweep(args):
 
 def register_cli(sub, parser_class):
     from . import argtypes
+    from .executor import add_engine_args
 
     pos_int = argtypes.integer(1)
     p = sub.add_parser("sweep", help="a grid of settings over many seeds, with the "
@@ -282,10 +293,11 @@ def register_cli(sub, parser_class):
     p.add_argument("--grid", action="append", metavar="KEY=V1,V2",
                    help="one axis of the grid, e.g. env.influence=1.0,0.3 (repeatable)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a setting for every cell (repeatable)")
+                   help="a setting for every cell (repeatable; default: none)")
     p.add_argument("--out", default="runs/sweep", help="output folder (default: %(default)s)")
     p.add_argument("--jobs", type=pos_int, help="parallel processes (default: all cores)")
     p.add_argument("--dqn-budget", type=pos_int, default=60_000,
                    help="DQN training env steps at most (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_engine_args(p)
     p.set_defaults(func=_cmd_sweep)
