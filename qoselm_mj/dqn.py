@@ -53,6 +53,8 @@ import json
 import sys
 import time
 
+import numpy as np
+
 BENCH_HINT = ("pip install torch==2.13.0 first (the pinned CPU wheel), then "
               "pip install -e '.[bench]'")
 
@@ -149,10 +151,40 @@ def _run_config(sc, seed, step_budget, eval_every, env_options, cfg, policy_kwar
                       "step_budget": int(step_budget), "eval_every_episodes": eval_every}}
 
 
+def _feature_view(env, features: dict):
+    """`env` whose observations are the ELM learners' feature vector (agents.features
+    .FeatureMap with these [agent] settings) instead of the flat observation: the control
+    that gives DQN exactly what Q-OSELM sees."""
+    import gymnasium
+
+    from .agents.features import FeatureMap
+    from .robot import beam_angles
+
+    e = env.unwrapped
+    n = e.observation_space.shape[0] - 3
+    opts = e.env_options
+    fmap = FeatureMap(features["features"], beam_angles(opts["n_beams"], opts["fov"]),
+                      opts["cutoff"], features["n_sectors"], features["sector_span"],
+                      features["near"])
+
+    class Features(gymnasium.ObservationWrapper):
+        def __init__(self, inner):
+            super().__init__(inner)
+            self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (fmap.n_features,),
+                                                          np.float32)
+
+        def observation(self, obs):
+            o = np.asarray(obs, np.float64)
+            return fmap({"ranges": o[:n], "goal": o[n:]}).astype(np.float32)
+
+    return Features(env)
+
+
 def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
             eval_every_episodes: int = 1, env_options: dict | None = None,
             dqn_kwargs: dict | None = None, actions: str = "arc3",
-            progress: bool = False, run_dir=None, bar: bool = False) -> dict:
+            progress: bool = False, run_dir=None, bar: bool = False,
+            features: dict | None = None) -> dict:
     """Train SB3 DQN until the greedy evaluations converge or `step_budget` env steps.
 
     scenario: a shipped name or MJCF path.  env_options: [env]-section options
@@ -263,7 +295,7 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
             self.last_t = now
             rows.append(row)
             if run is not None:
-                greedy = self.eval_env.finished if "greedy_steps" in row else None
+                greedy = recorders["eval"].finished if "greedy_steps" in row else None
                 run.save_episode(row["episode"], {"train": train_recorder.finished,
                                                   "greedy": greedy})
                 run.write_metrics(rows)
@@ -282,13 +314,18 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
                 return False
             return True
 
+    recorders = {}
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         with threadpool_limits(1):
             train_env = train_recorder = _recorder(QoselmEnv(sc, actions=actions,
                                                              **env_options))
-            eval_env = _recorder(QoselmEnv(sc, actions=actions, **env_options))
+            eval_env = recorders["eval"] = _recorder(QoselmEnv(sc, actions=actions,
+                                                               **env_options))
+            if features is not None:  # the ELM learners' inputs (a control, not the default)
+                train_env = _feature_view(train_recorder, features)
+                eval_env = _feature_view(eval_env, features)
             eval_env.reset(seed=seed + 1)  # only start noise draws from it
             model = DQN("MlpPolicy", train_env, policy_kwargs=policy_kwargs, seed=seed,
                         device="cpu", verbose=0, **cfg)

@@ -118,15 +118,29 @@ def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budg
     return specs
 
 
+# [agent] settings DQN takes: its discount, and (a control) the ELM learners' inputs.
+_DQN_FEATURE_KEYS = ("features", "n_sectors", "sector_span", "near")
+
+
 def dqn_spec(scenario, seed, sets, budget, path: Path) -> dict:
-    """DQN takes the [env] settings and agent.gamma; other agent settings are the ELMs'."""
-    cfg = resolve("q-oselm", None, [s for s in sets if s.startswith(("env.", "train."))],
-                  scenario=scenario, seed=seed)
-    gamma = parse_sets([s for s in sets if s.startswith("agent.gamma=")]).get("agent", {})
-    unused = [s for s in sets if s.startswith("agent.") and not s.startswith("agent.gamma=")]
+    """DQN takes the [env] settings, agent.gamma and, given agent.features, the ELM
+    learners' feature vector as its input; other agent settings are the ELMs' own."""
+    cfg = resolve("q-oselm", None, [s for s in sets if s.startswith(("env.", "train.", "agent."))
+                                    and _dqn_key(s)], scenario=scenario, seed=seed)
+    agent = parse_sets([s for s in sets if s.startswith("agent.")]).get("agent", {})
+    unused = [s for s in sets if s.startswith("agent.") and not _dqn_key(s)]
+    features = ({k: cfg["agent"][k] for k in _DQN_FEATURE_KEYS}
+                if "features" in agent else None)
     return {"path": str(path) + ".json", "env_options": cfg["env"], "dqn_budget": int(budget),
-            "dqn_kwargs": {"gamma": float(gamma["gamma"])} if "gamma" in gamma else {},
-            "ignored_for_dqn": unused}
+            "dqn_kwargs": {"gamma": float(agent["gamma"])} if "gamma" in agent else {},
+            "features": features, "ignored_for_dqn": unused}
+
+
+def _dqn_key(setting: str) -> bool:
+    if not setting.startswith("agent."):
+        return True
+    key = setting.split("=", 1)[0][len("agent."):]
+    return key == "gamma" or key in _DQN_FEATURE_KEYS
 
 
 def run_dqn_spec(spec: dict) -> dict:
@@ -138,6 +152,8 @@ def run_dqn_spec(spec: dict) -> dict:
     p = Path(spec["path"])
     key = {"env_options": spec["env_options"], "step_budget": spec["dqn_budget"],
            "dqn_kwargs": spec["dqn_kwargs"], "seed": spec["seed"]}
+    if spec.get("features") is not None:
+        key["features"] = spec["features"]
     r = None
     if p.is_file():
         try:
@@ -149,7 +165,8 @@ def run_dqn_spec(spec: dict) -> dict:
     t0 = time.perf_counter()
     if r is None:
         r = run_dqn(spec["scenario"], seed=spec["seed"], step_budget=spec["dqn_budget"],
-                    env_options=spec["env_options"], dqn_kwargs=spec["dqn_kwargs"])
+                    env_options=spec["env_options"], dqn_kwargs=spec["dqn_kwargs"],
+                    features=spec.get("features"))
         r["spec_key"] = key
         p.parent.mkdir(parents=True, exist_ok=True)
         write_text(p, json.dumps(r, default=_json_default) + "\n")
