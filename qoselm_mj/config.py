@@ -21,6 +21,12 @@ except ModuleNotFoundError:  # Python 3.10
 ALGOS = ("q-oselm", "pso-elm", "td")
 
 
+# A run's config.toml also records the machine and stack it ran on in this table
+# (qoselm_mj.provenance).  It is a record, not a setting: a config file that holds it (a
+# run's config.toml passed as --config) is read without it.
+PROVENANCE_TABLE = "provenance"
+
+
 class ConfigError(ValueError):
     """A configuration problem (one-line message)."""
 
@@ -226,6 +232,7 @@ def parse_sets(items) -> dict:
 def resolve(algo=None, config_file=None, sets=None, **run) -> dict:
     """Defaults for the algorithm, then the TOML file, then --set flags, then run flags."""
     file_cfg = read_toml(config_file) if config_file else {}
+    file_cfg.pop(PROVENANCE_TABLE, None)
     set_cfg = parse_sets(sets)
     chosen = algo or set_cfg.get("algo") or file_cfg.get("algo") or RUN_DEFAULTS["algo"]
     if not isinstance(chosen, str):

@@ -473,9 +473,20 @@ def _write(out: Path, st: dict, results: dict, elapsed: float, jobs: int) -> Non
     from .report_md import write_report_md
 
     doc = {"definitions": DEFINITIONS, "paper": PAPER, "settings": st, "jobs": jobs,
-           "elapsed_s_this_call": elapsed, "experiments": results}
+           "elapsed_s_this_call": elapsed, "experiments": results, **_stacks(out)}
     write_text(out / "results.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
     write_report_md(out, doc)
+
+
+def _stacks(out: Path) -> dict:
+    """This process's machine and stack, and the distinct stacks the runs were made on
+    (a reused run may come from another machine: same stack, same numbers)."""
+    from .provenance import collect, summarize_runs
+
+    runs = [RunDir(p) for p in sorted((out / "runs").glob("*"))] if (out / "runs").is_dir() \
+        else []
+    return {"provenance": collect(),
+            "run_stacks": summarize_runs([r.load_provenance() for r in runs if r.is_run()])}
 
 
 # ------------------------------------------------------------------------------ CLI

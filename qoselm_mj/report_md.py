@@ -218,4 +218,40 @@ def write_report_md(out: Path, doc: dict) -> None:
                          f"{_q(g['wall_s_to_convergence'])} | {_q(g['path_error'], pct=True)} |")
             L += [""]
     L += ["## Settings", "", "```", *(f"{k} = {v}" for k, v in s.items()), "```", ""]
+    L += _stack_section(doc)
     write_text(out / "REPORT.md", "\n".join(L))
+
+
+def _stack_section(doc: dict) -> list[str]:
+    """The machine and software stack: the same stack reruns every number bit for bit."""
+    from .provenance import format_lines
+
+    prov = doc.get("provenance")
+    if not prov:
+        return []
+    L = ["## Machine and software stack", "",
+         "Written on (results.json `provenance`; every run's config.toml has its own in "
+         "`[provenance]`):", "", "```", *format_lines(prov), "```", ""]
+    stacks = doc.get("run_stacks") or []
+    n = sum(g["runs"] for g in stacks)
+    if len(stacks) == 1:
+        L += [f"All {n} runs under `runs/` were made on one stack"
+              + (" (this one)." if _same_stack(stacks[0]["provenance"], prov) else
+                 " (another one: " + _stack_words(stacks[0]["provenance"]) + ")."), ""]
+    elif stacks:
+        L += [f"The {n} runs under `runs/` were made on {len(stacks)} stacks (numbers from "
+              "different stacks agree in distribution, not bit for bit):", ""]
+        L += [f"* {g['runs']} run{'s' if g['runs'] != 1 else ''}: "
+              f"{_stack_words(g['provenance'])}" for g in stacks] + [""]
+    return L
+
+
+def _same_stack(a: dict, b: dict) -> bool:
+    from .provenance import differences
+
+    return not differences(a, b)
+
+
+def _stack_words(p: dict) -> str:
+    keys = ("mujoco", "dm_control", "numpy", "scipy", "blas", "numpy_simd", "libc")
+    return ", ".join(f"{k} {p.get(k) or 'unrecorded'}" for k in keys)

@@ -1,9 +1,11 @@
 """The run directory: what a training run leaves behind, written so a kill never corrupts it.
 
-    RUN/config.toml         the resolved configuration
+    RUN/config.toml         the resolved configuration, and in its [provenance] table the
+                            machine and software stack the run ran on (qoselm_mj.provenance)
     RUN/metrics.csv         one row per finished episode (rewritten whole, atomically)
     RUN/episodes/NNNNNN.npz trajectories of episode N: training and greedy rollouts
-                            (pose, MuJoCo qpos/qvel per control step, actions, rewards)
+                            (pose, MuJoCo qpos/qvel per control step, actions, the
+                            agent's Q values at each decision, rewards)
     RUN/checkpoint.pkl      agent state, random states, counters and the metrics rows
     RUN/status.json         episodes done / planned, complete or not
 
@@ -25,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, read_toml, to_toml
+from .config import PROVENANCE_TABLE, ConfigError, read_toml, to_toml
 from .fileio import atomic_path, write_text
 
 METRIC_FIELDS = (
@@ -109,12 +111,12 @@ class RunDir:
         try:
             p.mkdir(parents=True)
             # config.toml first: a directory killed right here is still a (resumable) run.
-            write_text(self.config_path, to_toml(cfg))
+            write_text(self.config_path, to_toml({**cfg, PROVENANCE_TABLE: _provenance()}))
             self.episodes_dir.mkdir()
         except OSError as e:
             raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
 
-    def load_config(self) -> dict:
+    def _read_config_file(self) -> dict:
         if not self.path.is_dir():
             raise RunError(f"{self.path}: no such run directory")
         if not self.is_run():
@@ -123,6 +125,25 @@ class RunDir:
             return read_toml(self.config_path)
         except ConfigError as e:
             raise RunError(str(e)) from None
+
+    def load_config(self) -> dict:
+        """The run's settings (without the [provenance] record)."""
+        doc = self._read_config_file()
+        doc.pop(PROVENANCE_TABLE, None)
+        return doc
+
+    def load_provenance(self) -> dict:
+        """The machine and stack recorded at creation ({} for runs made before it was)."""
+        p = self._read_config_file().get(PROVENANCE_TABLE)
+        return dict(p) if isinstance(p, dict) else {}
+
+    def note_provenance(self, key: str, value: str) -> None:
+        """Add one line to the [provenance] record (e.g. a resume on another stack)."""
+        doc = self._read_config_file()
+        prov = doc.setdefault(PROVENANCE_TABLE, {})
+        if isinstance(prov, dict):
+            prov[key] = str(value)
+            write_text(self.config_path, to_toml(doc))
 
     # -- per-episode outputs -----------------------------------------------------------------------
 
@@ -192,6 +213,12 @@ class RunDir:
         if not self.status_path.is_file():
             return {"episodes_done": 0, "episodes_planned": None, "complete": False}
         return json.loads(self.status_path.read_text())
+
+
+def _provenance() -> dict:
+    from .provenance import collect
+
+    return collect()
 
 
 def _fmt(v):

@@ -248,6 +248,12 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
             env = None
         if not resume:
             run.create(cfg, force=force)
+        elif run.is_run():
+            from .provenance import note_resume
+
+            warning = note_resume(run, len(state["rows"]) if state else 0)
+            if warning:
+                print(warning, file=sys.stderr)
         if state is None and source is not None:
             agent.set_state(source)  # a trained agent from another run...
             agent.apply_config(cfg["agent"])  # ...with this run's hyper-parameters
