@@ -33,7 +33,7 @@ def _user_errors():
     errs = [UsageError, ScenarioError, EditError, GenerationError, OutputError, RenderError]
     for mod, name in (("train", "TrainError"), ("config", "ConfigError"),
                       ("rundir", "RunError"), ("report", "ReportError"),
-                      ("experiments", "ExperimentError")):
+                      ("experiments", "ExperimentError"), ("trace", "TraceError")):
         try:
             m = __import__(f"qoselm_mj.{mod}", fromlist=[name])
         except ModuleNotFoundError as e:
@@ -272,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _register_extra(sub):
     """Commands from later modules (training, rendering, experiments) register here."""
-    for mod in ("train", "render", "report", "experiments"):
+    for mod in ("train", "render", "report", "experiments", "trace"):
         try:
             m = __import__(f"qoselm_mj.{mod}", fromlist=["register_cli"])
         except ModuleNotFoundError as e:

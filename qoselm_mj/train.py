@@ -35,12 +35,15 @@ class TrainError(RuntimeError):
 
 @dataclass
 class Rollout:
-    """One episode: per control step poses, MuJoCo states, actions, rewards."""
+    """One episode: per control step poses, MuJoCo states, actions, rewards, and the
+    agent's Q values of all actions at each decision (what chose the action; for TD the
+    table row), so two runs can be compared step by step (qoselm_mj.trace)."""
 
     pose: list = field(default_factory=list)
     qpos: list = field(default_factory=list)
     qvel: list = field(default_factory=list)
     action: list = field(default_factory=list)
+    q: list = field(default_factory=list)
     reward: list = field(default_factory=list)
     outcome: str = "timeout"
 
@@ -68,6 +71,7 @@ class Rollout:
             "qpos": np.asarray(self.qpos, np.float64),
             "qvel": np.asarray(self.qvel, np.float64),
             "action": np.asarray(self.action, np.int16),
+            "q": np.asarray(self.q, np.float64),
             "reward": np.asarray(self.reward, np.float64),
             "outcome": np.array(self.outcome),
         }
@@ -81,6 +85,7 @@ def run_episode(env, agent, learn: bool, greedy: bool) -> Rollout:
     ro.record_state(physics)
     obs = ts.observation
     action = agent.act(obs, greedy=greedy)
+    ro.q.append(np.array(agent.q_values(obs), np.float64))  # before learning from the step
     while True:
         ts = env.step(agent.actions.command(action))
         ro.action.append(action)
@@ -88,6 +93,8 @@ def run_episode(env, agent, learn: bool, greedy: bool) -> Rollout:
         ro.record_state(physics)
         terminal = ts.last() and ts.discount == 0.0
         next_action = None if terminal else agent.act(ts.observation, greedy=greedy)
+        if not ts.last():
+            ro.q.append(np.array(agent.q_values(ts.observation), np.float64))
         if learn:
             agent.learn(obs, action, ts.reward, ts.observation, terminal, next_action)
         if ts.last():
