@@ -21,8 +21,9 @@ t = max(dead_band, s cos(cone)).  Since D = -s cos(phi) for a step at angle phi 
 direction to the target (or to the nearest obstacle point), this says: toward means the
 movement direction lies within `cone` degrees of the target's direction, away within
 `cone` of the opposite direction, anything else (sideways, standing still, or farther
-than `influence` from every obstacle) is "another movement state".  cone = 90 reduces
-to the sign of the distance change (with the small absolute dead band only).
+than `influence` from every obstacle) is "another movement state"; so is a step exactly
+at the cone angle (within TIE_TOLERANCE, so the class never hangs on rounding).  cone =
+90 reduces to the sign of the distance change (with the small absolute dead band only).
 """
 
 from __future__ import annotations
@@ -39,6 +40,13 @@ DEFAULT_INFLUENCE = 1.0  # metres of clearance within which obstacles shape the 
 DEFAULT_DEAD_BAND = 0.002  # metres per control step (standing still is "another state")
 DEFAULT_GOAL_CONE = 45.0  # degrees
 DEFAULT_OBSTACLE_CONE = 45.0  # degrees
+# Distance changes within this much of the threshold are "another movement state", not
+# toward / away.  A step exactly at the cone angle is a tie decided by the last bits of
+# the physics otherwise: on paper_fig7 the robot starts heading at 45 degrees to the
+# axis-aligned boxes, and driving straight its clearance changes by s cos(45 deg) to
+# within 1e-16 m for many steps, so a MuJoCo build (or libm) one ulp apart gave other
+# rewards there and, 30 episodes later, another TD run.  Far below any physical scale.
+TIE_TOLERANCE = 1e-9  # metres
 
 
 def movement_threshold(step_length: float, cone_deg: float, dead_band: float) -> float:
@@ -47,8 +55,9 @@ def movement_threshold(step_length: float, cone_deg: float, dead_band: float) ->
 
 
 def movement(change: float, step_length: float, cone: float, dead_band: float) -> int:
-    """-1 toward, +1 away, 0 another movement state, for a distance change over one step."""
-    t = movement_threshold(step_length, cone, dead_band)
+    """-1 toward, +1 away, 0 another movement state, for a distance change over one step
+    (a change within TIE_TOLERANCE of the threshold is another movement state)."""
+    t = movement_threshold(step_length, cone, dead_band) + TIE_TOLERANCE
     return -1 if change < -t else (1 if change > t else 0)
 
 

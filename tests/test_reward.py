@@ -78,3 +78,16 @@ def test_cone_90_is_the_sign_of_the_change():
     assert rw.goal_reward(5.0, 4.99, step_length=0.1, cone=90.0) == 0.5
     assert rw.goal_reward(5.0, 5.01, step_length=0.1, cone=90.0) == -0.5
     assert rw.obstacle_reward(0.5, 0.49, False, step_length=0.1, cone=90.0) == -0.4
+
+
+def test_a_step_exactly_at_the_cone_angle_does_not_hang_on_rounding():
+    # paper_fig7: heading 45 degrees to an axis-aligned wall, the clearance changes by
+    # s cos(45 deg) up to the last bits of the physics: both roundings give one class.
+    step = 0.125
+    exact = -step * math.cos(math.radians(45.0))
+    for ulps in range(-4, 5):
+        change = exact + ulps * 1.4e-17
+        assert rw.obstacle_reward(0.5, 0.5 + change, False, step_length=step, cone=45.0) == 0.0
+        assert rw.goal_reward(5.0, 5.0 + change, step_length=step, cone=45.0) == 0.0
+    # A micrometre past the cone edge is a real movement toward.
+    assert rw.obstacle_reward(0.5, 0.5 + exact - 1e-6, False, step_length=step) == -0.4
