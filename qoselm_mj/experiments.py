@@ -6,7 +6,9 @@
 Every training run is an ordinary run directory under OUT/runs/ (so any of them can be
 rendered, reported or resumed), runs go in parallel over processes, and an interrupted
 reproduction continues where it stopped: finished runs are reused, unfinished ones
-resumed.  Runs are deterministic, so the whole reproduction is too (wall times aside).
+resumed.  Runs are deterministic on one machine and stack, so the whole reproduction is
+too (wall times aside); results.json and REPORT.md record the stack (README,
+"Reproducibility", says what holds across machines).
 Results go to OUT/results.json (every number, the definitions, every run's config) and
 OUT/REPORT.md (tables beside the paper's numbers, and plots).
 """

@@ -26,10 +26,10 @@ from pathlib import Path
 from .config import PROVENANCE_TABLE
 
 # Environment variables that change the numerics of a run (kernel choice, SIMD dispatch,
-# libm variants, thread counts).
-NUMERIC_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
-               "NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES", "GLIBC_TUNABLES",
-               "MKL_CBWR")
+# libm variants).  Thread counts are not among them: training runs one BLAS thread (the
+# blas entry says how many a library had when the record was made).
+NUMERIC_ENV = ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES",
+               "GLIBC_TUNABLES", "MKL_CBWR", "MKL_ENABLE_INSTRUCTIONS")
 
 # CPU flags that select code paths in numerical libraries (the full list is ~100 flags).
 _SIMD_PREFIXES = ("sse", "ssse", "pni", "avx", "fma", "f16c", "amx", "sha_ni")
