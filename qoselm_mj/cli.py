@@ -79,7 +79,7 @@ def _user_errors():
     for mod, name in (("train", "TrainError"), ("config", "ConfigError"),
                       ("rundir", "RunError"), ("report", "ReportError"),
                       ("experiments", "ExperimentError"), ("sweep", "GridError"),
-                      ("executor", "ExecutorError")):
+                      ("executor", "ExecutorError"), ("trace", "TraceError")):
         try:
             m = __import__(f"qoselm_mj.{mod}", fromlist=[name])
         except ModuleNotFoundError as e:
@@ -396,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _register_extra(sub):
     """Commands from later modules (training, rendering, experiments) register here."""
-    for mod in ("train", "render", "report", "experiments", "sweep", "viewer"):
+    for mod in ("train", "render", "report", "experiments", "sweep", "viewer", "trace"):
         try:
             m = __import__(f"qoselm_mj.{mod}", fromlist=["register_cli"])
         except ModuleNotFoundError as e:

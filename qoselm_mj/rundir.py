@@ -1,11 +1,13 @@
 """The run directory: what a training run leaves behind, written so a kill never corrupts it.
 
-    RUN/config.toml         the resolved configuration (TOML)
+    RUN/config.toml         the resolved configuration (TOML), and in its [provenance] table
+                            the machine and software stack the run ran on
     RUN/scenario.xml        the run's own copy of its scenario (MJCF; includes inlined)
     RUN/scenario.json       the scenario's name, source and the sha256 of the copy (JSON)
     RUN/metrics.csv         one row per finished episode (CSV, rewritten whole, atomically)
     RUN/episodes/NNNNNN.npz trajectories of episode N: training and greedy rollouts
-                            (pose, MuJoCo qpos/qvel per control step, actions, rewards)
+                            (pose, MuJoCo qpos/qvel per control step, actions, the
+                            agent's Q values at each decision, rewards)
     RUN/arenas/NNNNNN.xml   the arena of episode N ([train] random_obstacles > 0)
     RUN/checkpoint.npz      agent state, random state, counters, metrics rows, config
                             (qoselm_mj.statefile: arrays + JSON, no pickle)
@@ -37,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, read_toml, to_toml
+from .config import PROVENANCE_TABLE, ConfigError, read_toml, to_toml
 from .fileio import atomic_path, write_text
 
 METRIC_FIELDS = (
@@ -218,7 +220,7 @@ class RunDir:
             self._delete_project_files()
         try:
             # config.toml first: a directory killed right here is still a (resumable) run.
-            write_text(self.config_path, to_toml(cfg))
+            write_text(self.config_path, to_toml({**cfg, PROVENANCE_TABLE: _provenance()}))
             self.episodes_dir.mkdir(exist_ok=True)
         except OSError as e:
             raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
@@ -331,13 +333,28 @@ class RunDir:
 
     # -- configuration ------------------------------------------------------------------------
 
+    def load_provenance(self) -> dict:
+        """The machine and stack recorded at creation ({} for runs made before it was)."""
+        p = self._read_config().get(PROVENANCE_TABLE)
+        return dict(p) if isinstance(p, dict) else {}
+
+    def note_provenance(self, key: str, value: str) -> None:
+        """Add one line to the [provenance] record (e.g. a resume on another stack)."""
+        doc = self._read_config()
+        prov = doc.setdefault(PROVENANCE_TABLE, {})
+        if isinstance(prov, dict):
+            prov[key] = str(value)
+            write_text(self.config_path, to_toml(doc))
+
     def load_config(self) -> dict:
-        """The run's configuration, completed with today's defaults and validated."""
+        """The run's configuration (without the [provenance] record), completed with
+        today's defaults and validated."""
         from .config import merge, resolve, validate
 
         if not self.path.is_dir():
             raise RunError(f"{self.path}: no such run directory")
         saved = self._read_config()
+        saved.pop(PROVENANCE_TABLE, None)
         if saved["algo"] == "dqn":  # the SB3 baseline's record (dqn.run_dqn): as written
             if self.checkpoint_path.exists() or self.checkpoint_path.is_symlink():
                 raise RunError(f"{self.config_path}: says algo dqn, but the run holds a "
@@ -737,6 +754,12 @@ def _plain(v):
     if isinstance(v, (float, np.floating)):
         return float(v)
     return v
+
+
+def _provenance() -> dict:
+    from .provenance import collect
+
+    return collect()
 
 
 def _fmt(v):
