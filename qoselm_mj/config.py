@@ -105,8 +105,9 @@ AGENT_DEFAULTS = {
         **Q_OSELM,
         **SWARM,
         "swarm_every": 1,  # search after every k-th training episode
-        "swarm_patience": 0,  # stop searching after this many searches gaining < swarm_tol (0: never)
-        "swarm_tol": 0.01,  # relative fitness gain that counts as an improvement
+        "swarm_patience": 0,  # stop searching after this many searches in a row that changed
+        # nothing (0: never stop)
+        "swarm_tol": 0.0,  # relative RMSE gain the swarm's best needs to replace the layer
     },
     # The batch reading: a PSO-optimised batch ELM refitted after each episode.
     "pso-elm-batch": {

@@ -86,6 +86,10 @@ class Agent:
 
     def record_td_error(self, delta) -> None:
         """Add TD errors R + gamma Q(s', a') - Q(s, a) (scalar or array) to this episode's."""
+        if isinstance(delta, float):  # the per-step case: no array round trip
+            self._td_abs += abs(delta)
+            self._td_n += 1
+            return
         d = np.abs(np.asarray(delta, dtype=np.float64))
         self._td_abs += float(d.sum())
         self._td_n += int(d.size)

@@ -13,8 +13,10 @@ Two readings of the paper, both here:
   W, b and, by the refit, beta) becomes the agent's.  A new hidden layer makes P and beta
   meaningless, so both are re-initialised from the stored transitions (eq. 7), which the
   refit does anyway.  The swarm is warm-started from the current network (particle 0) and
-  the previous search's personal bests; `swarm_every` and `swarm_patience` say when it
-  searches.
+  the previous search's personal bests.  The swarm's best replaces the current layer only
+  when it fits the samples at least `swarm_tol` (relative RMSE) better; `swarm_every` and
+  `swarm_patience` (stop after that many searches in a row that changed nothing) say when
+  it searches.
 * ``pso-elm-batch``: a batch ELM refitted after each episode, no online updates; the fitness
   is the RMSE on a held-out 30 % of the transitions; `pso_rounds` searches per episode, then
   `fit_rounds` rounds of fitted Q iteration with the chosen hidden layer.  This was the
@@ -98,7 +100,9 @@ class PSOELMAgent(QOSELMAgent):
         before = float(objective(pack_weights(self.W, self.b)[None])[0])
         W, b, best, self.swarm_positions = swarm_search(self.cfg, self.rng, objective, self.W,
                                                         self.b, self.swarm_positions)
-        if best < before:
+        gain = (before - best) / before if before > 0 else 0.0
+        adopt = best < before and gain >= float(self.cfg["swarm_tol"])
+        if adopt:
             # Step 7: the best particle's network -- W, b and its output weights, eq. 7 on
             # the same samples and targets (P and beta of the old layer mean nothing now).
             self.W[...] = W
@@ -106,10 +110,10 @@ class PSOELMAgent(QOSELMAgent):
             H = self.hidden(mem.X[:n])
             self._fit_outputs(self._output_blocks(H), y, H)
             self.sync_target()
-        gain = (before - best) / before if before > 0 else 0.0
-        self.stalls = self.stalls + 1 if gain < float(self.cfg["swarm_tol"]) else 0
+        self.stalls = 0 if adopt else self.stalls + 1
         self.searches += 1
-        self.last_search = {"fitness_before": before, "fitness_after": min(best, before)}
+        self.last_search = {"fitness_before": before,
+                            "fitness_after": best if adopt else before, "adopted": adopt}
         return self.last_search
 
     def end_episode(self) -> dict:

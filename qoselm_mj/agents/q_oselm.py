@@ -123,6 +123,7 @@ class QOSELMAgent(Agent):
         else:
             qn = h_next @ self.beta_target + off
             q_next = float(qn[next_action] if self.sarsa and next_action is not None else qn.max())
+        reward = float(reward)
         self.record_td_error(reward + (0.0 if terminal else self.gamma * q_next) - q_sa)
         return eq1_target(q_sa, reward, q_next, self.kappa, self.gamma, terminal) - off
 
