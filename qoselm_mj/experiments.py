@@ -57,6 +57,33 @@ PAPER = {
 }
 
 EXPERIMENTS = ("table1", "pso10", "pso14", "adapt", "fig13", "heldout", "hand", "dqn")
+# Run by name only (`reproduce ablate`), not by `all`: hundreds of runs, DQN's among them.
+EXTRA_EXPERIMENTS = ("ablate",)
+
+# The path-error ablation on paper_pso14 (`reproduce ablate`): learners x reward readings,
+# with DQN as the control (does an option fix DQN? then the learner is the rest).
+ABLATION = (
+    ("Q-OSELM, paper reward (default: influence 1 m)", "q-oselm", []),
+    ("Q-OSELM, influence 0.3 m", "q-oselm", ["env.influence=0.3"]),
+    ("Q-OSELM, progress R_goal, influence 0.3 m", "q-oselm",
+     ['env.goal_reward="progress"', "env.influence=0.3"]),
+    ("Q-OSELM, geodesic R_goal, influence 0.3 m", "q-oselm",
+     ['env.goal_reward="geodesic"', "env.influence=0.3"]),
+    ("Q-OSELM, 128 hidden nodes, influence 0.3 m", "q-oselm",
+     ["agent.n_hidden=128", "env.influence=0.3"]),
+    ("Q-OSELM, lambda-returns 0.8, influence 0.3 m", "q-oselm",
+     ["agent.trace_lambda=0.8", "env.influence=0.3"]),
+    ("PSO-ELM, paper reward", "pso-elm", ["agent.n_particles=80"]),
+    ("PSO-ELM, influence 0.3 m", "pso-elm", ["agent.n_particles=80", "env.influence=0.3"]),
+    ("DQN, paper reward", "dqn", []),
+    ("DQN, influence 0.3 m", "dqn", ["env.influence=0.3"]),
+    ("DQN on Q-OSELM's inputs, paper reward", "dqn", ["agent.features=sectors"]),
+    ("DQN on Q-OSELM's inputs, influence 0.3 m", "dqn",
+     ["agent.features=sectors", "env.influence=0.3"]),
+    ("DQN on Q-OSELM's inputs, progress R_goal, influence 0.3 m", "dqn",
+     ["agent.features=sectors", 'env.goal_reward="progress"', "env.influence=0.3"]),
+)
+ABLATION_SEEDS = tuple(range(100, 112))  # tuning seeds: settings are chosen here
 
 # The hand-made held-out arenas (models/scenarios/hand_*.xml): kinds nobody tuned to.
 HAND_ARENAS = ("hand_u_trap", "hand_long_wall", "hand_zigzag", "hand_door", "hand_clutter",
@@ -82,6 +109,7 @@ def settings(quick: bool, runs: int | None) -> dict:
             "heldout_seeds": 1, "heldout_episodes": {"q-oselm": 6, "pso-elm": 4, "td": 10},
             "heldout_eval": 4, "heldout_obstacles": 6, "dqn_seeds": 1, "dqn_budget": 3000,
             "hand_seeds": 1, "hand_episodes": 3, "hand_arenas": ["hand_u_trap", "hand_door"],
+            "ablate_seeds": [100], "ablate_episodes": 3, "ablate_dqn_budget": 1500,
         }
     else:
         s = {
@@ -91,6 +119,8 @@ def settings(quick: bool, runs: int | None) -> dict:
             "heldout_seeds": 2, "heldout_episodes": {"q-oselm": 100, "pso-elm": 60, "td": 300},
             "heldout_eval": 50, "heldout_obstacles": 10, "dqn_seeds": 3, "dqn_budget": 100_000,
             "hand_seeds": 3, "hand_episodes": 40, "hand_arenas": list(HAND_ARENAS),
+            "ablate_seeds": list(ABLATION_SEEDS), "ablate_episodes": 30,
+            "ablate_dqn_budget": 60_000,
         }
     if runs is not None:
         for k in ("table1_runs", "pso10_runs", "pso14_runs", "adapt_runs", "fig13_runs"):
@@ -98,6 +128,7 @@ def settings(quick: bool, runs: int | None) -> dict:
         s["dqn_seeds"] = min(s["dqn_seeds"], runs)
         s["heldout_seeds"] = min(s["heldout_seeds"], runs)
         s["hand_seeds"] = min(s["hand_seeds"], runs)
+        s["ablate_seeds"] = s["ablate_seeds"][:runs]
     return s
 
 
@@ -585,8 +616,62 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
+def exp_ablate(out, st, jobs, progress):
+    """The path-error floor on paper_pso14 (issue of the README's Interpretation section):
+    each ABLATION cell on the tuning seeds, with two controls per reward reading: pure
+    pursuit of the shortest path with the same actions (its path error and discounted
+    return) and, for every converged ELM run, whether its longer greedy path earns more
+    than pursuit's under that reward (then the reward, not the learner, keeps it long)."""
+    from .agents.actions import ActionSet
+    from .controllers import discounted_return, pursuit_episode
+    from .sweep import dqn_spec, _slug
+    from .train import make_env
+
+    seeds = st["ablate_seeds"]
+    specs, cells = [], []
+    for label, algo, sets in ABLATION:
+        cell = []
+        for seed in seeds:
+            name = f"ablate_{algo}__{_slug('_'.join(sets)) if sets else 'default'}__s{seed}"
+            full = list(sets) + ["train.stop_on_convergence=true"]
+            spec = _spec(out, name, algo, "paper_pso14", st["ablate_episodes"], seed, full)
+            if algo == "dqn":
+                spec.update(dqn_spec("paper_pso14", seed, full, st["ablate_dqn_budget"],
+                                     out / "dqn" / name))
+            specs.append(spec)
+            cell.append(spec)
+        cells.append((label, algo, sets, cell))
+    res = run_many(specs, jobs, progress, "ablate")
+    rows = []
+    for label, algo, sets, cell in cells:
+        runs = [res[s["name"]] for s in cell]
+        g = _group_stats(runs)
+        env_sets = [x for x in sets if x.startswith("env.")]
+        cfg = resolve("q-oselm", None, env_sets, scenario="paper_pso14")
+        pp = pursuit_episode(make_env(cfg), ActionSet(cfg["agent"]["actions"]),
+                             gamma=cfg["agent"]["gamma"])
+        prefers = []
+        if algo != "dqn":
+            for r in runs:
+                k = r["summary"]["converged_at"]
+                if k is not None:
+                    ep = RunDir(r["path"]).load_episode(k)
+                    prefers.append(discounted_return(ep["greedy_reward"], cfg["agent"]["gamma"])
+                                   >= pp["discounted_return"])
+        rows.append({"label": label, "algo": algo, "sets": list(sets),
+                     **{k: g[k] for k in ("runs", "converged", "failures", "optimal",
+                                          "near_optimal", "sub_optimal", "converged_at",
+                                          "path_error", "first_greedy_success", "per_run")},
+                     "pursuit": {"path_error": pp["path_error"], "outcome": pp["outcome"],
+                                 "discounted_return": pp["discounted_return"]},
+                     "reward_prefers_learned": (sum(prefers) / len(prefers)) if prefers else None})
+    return {"scenario": "paper_pso14", "seeds": list(seeds), "episodes": st["ablate_episodes"],
+            "dqn_budget": st["ablate_dqn_budget"], "cells": rows}
+
+
 RUNNERS = {"table1": exp_table1, "pso10": exp_pso10, "pso14": exp_pso14, "adapt": exp_adapt,
-           "fig13": exp_fig13, "heldout": exp_heldout, "hand": exp_hand, "dqn": exp_dqn}
+           "fig13": exp_fig13, "heldout": exp_heldout, "hand": exp_hand, "dqn": exp_dqn,
+           "ablate": exp_ablate}
 
 
 def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True,
@@ -597,7 +682,7 @@ def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True,
     out = Path(out)
     if which != "all" and which not in RUNNERS:
         raise ExperimentError(f"unknown experiment {which!r}; choose from "
-                              f"{', '.join(EXPERIMENTS)}, all")
+                              f"{', '.join(EXPERIMENTS + EXTRA_EXPERIMENTS)}, all")
     if runs is not None and runs < 1:
         raise ExperimentError(f"--runs must be at least 1, got {runs}")
     jobs = jobs or os.cpu_count() or 1
@@ -674,8 +759,9 @@ def register_cli(sub, parser_class):
     pos_int = argtypes.integer(1)
 
     p = sub.add_parser("reproduce", help="the paper's experiments beside its numbers")
-    p.add_argument("which", choices=list(EXPERIMENTS) + ["all"],
-                   help=f"the experiment: {', '.join(EXPERIMENTS)} or all")
+    p.add_argument("which", choices=list(EXPERIMENTS + EXTRA_EXPERIMENTS) + ["all"],
+                   help=f"the experiment: {', '.join(EXPERIMENTS + EXTRA_EXPERIMENTS)}, or all "
+                        f"(every one but {', '.join(EXTRA_EXPERIMENTS)})")
     p.add_argument("--runs", type=pos_int, help="runs per configuration (default: the paper's)")
     p.add_argument("--jobs", type=pos_int, help="parallel processes, or the CPUs of the local "
                    "Ray (default: all cores)")

@@ -263,6 +263,27 @@ def write_report_md(out: Path, doc: dict) -> None:
                          f"{_q(g['converged_at'])} | {_q(g['env_steps_to_convergence'], 'median')} | "
                          f"{_q(g['wall_s_to_convergence'])} | {_q(g['path_error'], pct=True)} |")
             L += [""]
+    if "ablate" in ex:
+        a = ex["ablate"]
+        L += ["## Beyond the paper: what keeps greedy paths long (ablation on paper_pso14)", "",
+              f"Tuning seeds {a['seeds'][0]}-{a['seeds'][-1]}, at most {a['episodes']} episodes "
+              f"(DQN: {a['dqn_budget']} env steps), stop at convergence.  Pursuit: pure pursuit "
+              "of the shortest path with the same three actions under that cell's reward (its "
+              "path error and discounted return from the start).  'Reward prefers' is the "
+              "share of converged ELM runs whose (longer) greedy path earns at least pursuit's "
+              "discounted return: there the reward, not the learner, keeps the path long.", "",
+              "| setting | opt / near / sub / fail | mean conv. | median path error [IQR] | "
+              "pursuit error | pursuit return | reward prefers |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
+        for c in a["cells"]:
+            ca = c["converged_at"]
+            pp = c["pursuit"]
+            L.append(f"| {c['label']} | {c['optimal']} / {c['near_optimal']} / "
+                     f"{c['sub_optimal']} / {c['failures']} | "
+                     f"{_num(ca['mean'] if ca else None)} | {_q(c['path_error'], pct=True)} | "
+                     f"{_pct(pp['path_error'])} | {_num(pp['discounted_return'], 2)} | "
+                     f"{_pct(c['reward_prefers_learned'], 0)} |")
+        L += [""]
     L += ["## Settings", "", "```", *(f"{k} = {v}" for k, v in s.items()), "```", ""]
     L += _stack_section(doc)
     write_text(out / "REPORT.md", "\n".join(L))
