@@ -33,6 +33,22 @@ def eq1_target(q_sa, reward, q_next, kappa: float, gamma: float, terminal):
     return q_sa + kappa * (reward + future - q_sa)
 
 
+def next_q(Q2, next_action, sarsa: bool):
+    """Q(s', a') of eq. 1: a' is the greedy next action (max over Q(s', .)), or with sarsa
+    the next action taken (the paper's literal form; greedy where none was taken).
+
+    One transition: Q2 (n_actions,), next_action an int or None -> float.  Many: Q2
+    (n, n_actions), next_action (n,) with -1 for none -> (n,) array.
+    """
+    Q2 = np.asarray(Q2)
+    if Q2.ndim == 1:
+        return float(Q2[next_action] if sarsa and next_action is not None else Q2.max())
+    if not sarsa:
+        return Q2.max(1)
+    a2 = np.where(next_action >= 0, next_action, Q2.argmax(1))
+    return Q2[np.arange(len(Q2)), a2]
+
+
 def linear_epsilon(episode: int, start: float, end: float, decay_episodes: int) -> float:
     """Exploration rate for a training episode: linear from start to end over decay_episodes."""
     if decay_episodes <= 0:

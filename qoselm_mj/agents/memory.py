@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import eq1_target
+from .base import eq1_target, next_q
 
 
 class TransitionStore:
@@ -78,13 +78,8 @@ class TransitionStore:
         (lambda_returns).
         """
         n = self.n
-        rows = np.arange(n)
-        q_sa = Q[rows, self.A[:n]]
-        if sarsa:
-            a2 = np.where(self.A2[:n] >= 0, self.A2[:n], Q2.argmax(1))
-            q_next = Q2[rows, a2]
-        else:
-            q_next = Q2.max(1)
+        q_sa = Q[np.arange(n), self.A[:n]]
+        q_next = next_q(Q2, self.A2[:n], sarsa)
         if trace_lambda > 0.0:
             G = np.empty(n)
             o = self.chronological()

@@ -30,7 +30,7 @@ import numpy as np
 from ..elm import activation_function, hidden_layer, make_pso_elm_objective, \
     output_weights_per_output, pack_weights, unpack_weights
 from ..pso import ParticleSwarm
-from .base import Agent, check_rows
+from .base import Agent, check_rows, next_q
 from .features import FeatureMap
 from .memory import TransitionStore
 from .q_oselm import QOSELMAgent
@@ -198,11 +198,8 @@ class PSOELMBatchAgent(Agent):
         idx = (mem.head - 1 - np.arange(k)) % mem.capacity
         Q = self._h(mem.X[idx]) @ self.beta + self.q_offset
         Q2 = self._h(mem.X2[idx]) @ self.beta + self.q_offset
-        rows = np.arange(k)
-        a2 = mem.A2[idx]
-        q_next = Q2.max(1) if not self.sarsa else Q2[rows, np.where(a2 >= 0, a2, Q2.argmax(1))]
-        q_next = np.where(mem.T[idx], 0.0, q_next)
-        return mem.R[idx] + self.gamma * q_next - Q[rows, mem.A[idx]]
+        q_next = np.where(mem.T[idx], 0.0, next_q(Q2, mem.A2[idx], self.sarsa))
+        return mem.R[idx] + self.gamma * q_next - Q[np.arange(k), mem.A[idx]]
 
     # -- refit (sec. 2.6) -------------------------------------------------------------------------
 

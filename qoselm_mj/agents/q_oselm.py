@@ -32,7 +32,7 @@ import numpy as np
 
 from ..elm import OSELMCore, gram_factor, hidden_layer, hidden_vector, init_hidden_weights, \
     one_sample_activation
-from .base import Agent, eq1_target
+from .base import Agent, eq1_target, next_q
 from .features import FeatureMap
 from .memory import TransitionStore
 
@@ -121,8 +121,7 @@ class QOSELMAgent(Agent):
         if terminal:
             q_next = 0.0
         else:
-            qn = h_next @ self.beta_target + off
-            q_next = float(qn[next_action] if self.sarsa and next_action is not None else qn.max())
+            q_next = next_q(h_next @ self.beta_target + off, next_action, self.sarsa)
         reward = float(reward)
         self.record_td_error(reward + (0.0 if terminal else self.gamma * q_next) - q_sa)
         return eq1_target(q_sa, reward, q_next, self.kappa, self.gamma, terminal) - off

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Agent, eq1_target
+from .base import Agent, eq1_target, next_q
 from .features import Discretizer
 
 
@@ -28,8 +28,7 @@ class TDAgent(Agent):
 
     def learn(self, obs, action, reward, next_obs, terminal, next_action=None) -> None:
         s, s2 = self.disc(obs), self.disc(next_obs)
-        row = self.q[s2]
-        q_next = row[next_action] if (self.sarsa and next_action is not None) else row.max()
+        q_next = next_q(self.q[s2], next_action, self.sarsa)
         q_sa = self.q[s, action]
         self.record_td_error(reward + (0.0 if terminal else self.gamma * q_next) - q_sa)
         self.q[s, action] = eq1_target(q_sa, reward, q_next, self.kappa, self.gamma, terminal)
