@@ -307,7 +307,6 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
         # (b) training steps (env + agent, learning) against raw mj_step on the same model.
         cfg = resolve("q-oselm", None, None, scenario="paper_fig7", seed=seed)
         env = make_env(cfg)
-        agent = build_agent(cfg)
         physics = env.physics
         m, d = physics.model.ptr, physics.data.ptr
         nsub = int(round(env.control_timestep() / m.opt.timestep))
@@ -315,6 +314,9 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
         episodes = []  # wheel commands of each training episode, for the raw replay
 
         def run_train():
+            """A fresh agent (the same seed: every repeat is the same work) for `steps`
+            training steps, episode by episode with the end-of-episode refit."""
+            agent = build_agent(cfg)
             n, t = 0, 0.0
             episodes.clear()
             while n < steps:
@@ -362,8 +364,9 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
             "raw_steps_per_s": 1 / raw_s,
             "ratio_train_over_raw_throughput": raw_s / train_s,
             "target_ratio": 0.85,
-            "note": "training episodes (environment, agent choice and per-step update, the "
-                    "end-of-episode refit) against raw mj_step replaying the same wheel "
+            "note": "a fresh agent's first training episodes (environment, agent choice and "
+                    "per-step update, the end-of-episode refit) against raw mj_step "
+                    "replaying the same wheel "
                     "commands episode by episode on the same model",
         },
         **pso,

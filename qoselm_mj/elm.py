@@ -119,6 +119,7 @@ __all__ = [
     "make_pso_elm_objective",
     "pso_elm_fitness",
     "gram_factor",
+    "oselm_initial_weights",
     "output_weights_per_output",
     "ELMRegressor",
     "OSELMCore",
@@ -497,8 +498,13 @@ def oselm_initial_state(H0, T0, alpha=0.0, factor=None):
     cf = gram_factor(H0, alpha) if factor is None else factor
     P0 = np.asfortranarray(scipy.linalg.cho_solve(cf, np.eye(L), check_finite=False))
     P0 = np.asfortranarray(0.5 * (P0 + P0.T))
-    beta0 = np.asfortranarray(scipy.linalg.cho_solve(cf, H0.T @ T0, check_finite=False))
-    return P0, beta0
+    return P0, oselm_initial_weights(H0, T0, cf)
+
+
+def oselm_initial_weights(H0, T0, factor):
+    """The output weights of Step 1.2, eq. 7: ``beta0 = (H0'H0 + alpha I)^-1 H0'T0``, from the
+    Gram factor (:func:`gram_factor`) alone (a refit to new targets that needs no P0)."""
+    return np.asfortranarray(scipy.linalg.cho_solve(factor, H0.T @ T0, check_finite=False))
 
 
 def oselm_update_chunk(P, beta, H, T, forgetting=1.0):

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..elm import OSELMCore, gram_factor, hidden_layer, hidden_vector, init_hidden_weights, \
-    one_sample_activation
+    one_sample_activation, oselm_initial_weights
 from .base import Agent, eq1_target, next_q
 from .features import FeatureMap
 from .memory import TransitionStore
@@ -176,10 +176,13 @@ class QOSELMAgent(Agent):
         n = mem.n
         H, H2 = self.hidden(mem.X[:n]), self.hidden(mem.X2[:n])
         blocks = self._output_blocks(H)
-        off = self.q_offset
-        for _ in range(self.refit_rounds):
+        for r in range(self.refit_rounds):
             y = self.stored_targets(H, H2)
-            self._fit_outputs(blocks, y, H)
+            if r + 1 < self.refit_rounds:  # only the last round needs P and fit_r2
+                for o, m, Hk, cf in blocks:
+                    o.beta[...] = oselm_initial_weights(Hk, y[m].reshape(-1, 1), cf)
+            else:
+                self._fit_outputs(blocks, y, H)
         self.sync_target()
 
     def stored_targets(self, H, H2) -> np.ndarray:
