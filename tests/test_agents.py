@@ -292,3 +292,27 @@ def test_lambda_returns_are_pengs_recursion_per_episode():
     np.testing.assert_allclose(lambda_returns(R, T, E, V, g, 0.0), R + g * np.where(T, 0, V))
     mc = lambda_returns(R, T, E, V, g, 1.0)
     assert mc[0] == pytest.approx(sum(g ** k * R[k] for k in range(10)))
+
+
+def test_q_oselm_forgetting_and_repair_run_on_the_estimators_core():
+    """The agent's outputs are elm.OSELMCore objects: the same forgetting guard and
+    repair the estimator tests check are what training uses."""
+    import warnings
+
+    from qoselm_mj.elm import OSELMCore
+
+    ag = _agent("q-oselm", forgetting=0.9, episode_refit=False, n_hidden=8)
+    assert all(isinstance(o, OSELMCore) for o in ag.outputs)
+    o1, o2 = _obs(dist=5.0), _obs(dist=4.9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no repair needed: the trace cap holds P
+        for _ in range(5000):  # one input over and over: 7 of 8 directions unexcited
+            ag.learn(o1, 0, 0.5, o2, False)
+    P = ag.outputs[0].full_P()
+    assert np.isfinite(P).all() and np.linalg.eigvalsh(P)[0] > 0
+    assert np.trace(P) <= 8 / 0.01 * (1 + 1e-9)  # the default cap, L / alpha
+    # A P that lost definiteness is repaired on the next update, as in the estimator.
+    ag.outputs[1].P[...] = -np.eye(8)
+    with pytest.warns(RuntimeWarning, match="positive definiteness"):
+        ag.learn(o1, 1, 0.5, o2, False)
+    assert ag.outputs[1].n_repairs == 1 and np.linalg.eigvalsh(ag.outputs[1].full_P())[0] > 0
