@@ -10,24 +10,30 @@ from .actions import ACTION_SETS, ActionSet
 from .base import Agent
 
 
-def make_agent(algo: str, agent_cfg: dict, n_beams: int, beam_angles, cutoff: float, seed: int):
-    """Build the agent named `algo` from the [agent] section of a resolved config."""
+def make_agent(algo: str, agent_cfg: dict, n_beams: int, beam_angles, cutoff: float, seed: int,
+               inputs=None, actions=None):
+    """Build the agent named `algo` from the [agent] section of a resolved config.
+
+    inputs: what the agent reads of an observation instead of the robot's sensed state (for
+    another environment): a feature map (callable, with n_features) for the ELM learners, a
+    discretiser (callable, with n_states) for td; None for the robot task.  actions:
+    another action set (len() and command(i)); None for the robot's [agent] actions."""
     if algo == "td":
         from .td import TDAgent
 
-        return TDAgent(agent_cfg, beam_angles, cutoff, seed)
+        return TDAgent(agent_cfg, beam_angles, cutoff, seed, inputs, actions)
     if algo == "q-oselm":
         from .q_oselm import QOSELMAgent
 
-        return QOSELMAgent(agent_cfg, beam_angles, cutoff, seed)
+        return QOSELMAgent(agent_cfg, beam_angles, cutoff, seed, inputs, actions)
     if algo == "pso-elm":
         from .pso_elm import PSOELMAgent
 
-        return PSOELMAgent(agent_cfg, beam_angles, cutoff, seed)
+        return PSOELMAgent(agent_cfg, beam_angles, cutoff, seed, inputs, actions)
     if algo == "pso-elm-batch":
         from .pso_elm import PSOELMBatchAgent
 
-        return PSOELMBatchAgent(agent_cfg, beam_angles, cutoff, seed)
+        return PSOELMBatchAgent(agent_cfg, beam_angles, cutoff, seed, inputs, actions)
     raise ValueError(f"unknown algorithm {algo!r}")
 
 

@@ -51,9 +51,11 @@ class Agent:
 
     algo = "base"
 
-    def __init__(self, cfg: dict, seed: int):
+    def __init__(self, cfg: dict, seed: int, actions=None):
         self.cfg = dict(cfg)
-        self.actions = ActionSet(cfg["actions"])
+        # actions: another action set (len() and command(i)) for another environment,
+        # e.g. the learners' DiscreteActions; default the robot's ActionSet.
+        self.actions = actions if actions is not None else ActionSet(cfg["actions"])
         self.n_actions = len(self.actions)
         self.gamma = float(cfg["gamma"])
         self.kappa = float(cfg["kappa"])

@@ -114,3 +114,139 @@ class Discretizer:
             m = float(r[g].min())
             code = code * 3 + (0 if m < near else 1 if m < mid else 2)
         return sector * 27 + code
+
+
+# ------------------------------------------------------------------------------ other envs
+#
+# What the learners see of another environment's observation (a Gymnasium Box): see
+# qoselm_mj.learners.
+
+BOUND_LIMIT = 1e6  # a Box bound at or beyond this magnitude counts as unbounded
+STANDARD_SPAN = 5.0  # unbounded inputs: standard deviations that map to +-1
+
+
+class BoxScaler:
+    """A Box observation -> a flat input vector in [-1, 1].
+
+    Each dimension with finite bounds (of magnitude < BOUND_LIMIT; Gymnasium's CartPole
+    writes float32's maximum for "unbounded") is mapped linearly from [low, high] to
+    [-1, 1]; every other one is standardised with running statistics (mean and variance
+    of the observations passed to `observe`, i.e. those of training steps) and divided by
+    STANDARD_SPAN, so +-5 standard deviations span [-1, 1].  All are clipped to [-1, 1].
+    `observe` only collects; `refresh` (after each training episode) adds what was
+    collected to the statistics (Chan et al.'s pairwise update) and takes the new scaling,
+    so one episode's inputs are scaled alike and calling the scaler never moves anything
+    (predict and greedy episodes see frozen statistics).  The statistics and anything
+    collected are part of get_state().
+    """
+
+    def __init__(self, low, high):
+        low = np.asarray(low, np.float64).reshape(-1)
+        high = np.asarray(high, np.float64).reshape(-1)
+        self.bounded = (np.isfinite(low) & np.isfinite(high) & (np.abs(low) < BOUND_LIMIT)
+                        & (np.abs(high) < BOUND_LIMIT) & (high > low))
+        self.n_features = len(low)
+        # x' = x * scale + shift; for the unbounded dims scale and shift follow the statistics
+        self.scale = np.where(self.bounded, 2.0 / np.where(self.bounded, high - low, 1.0), 1.0)
+        self.shift = np.where(self.bounded, -1.0 - low * self.scale, 0.0)
+        self._free = np.flatnonzero(~self.bounded)
+        self.count = 0
+        self.mean = np.zeros(len(self._free))
+        self.m2 = np.zeros(len(self._free))
+        self._pending = []
+        self._take_scaling()
+
+    def _take_scaling(self):
+        if len(self._free):
+            var = self.m2 / self.count if self.count > 1 else np.ones(len(self._free))
+            s = 1.0 / (STANDARD_SPAN * np.maximum(np.sqrt(var), 1e-8))
+            self.scale[self._free] = s
+            self.shift[self._free] = -self.mean * s
+
+    def observe(self, x) -> None:
+        """Collect one training observation for the running statistics."""
+        if len(self._free):
+            self._pending.append(np.array(x, np.float64).reshape(-1)[self._free])
+
+    def refresh(self) -> None:
+        """Add the collected observations to the statistics and rescale."""
+        if not self._pending:
+            return
+        batch = np.array(self._pending)
+        self._pending = []
+        n, mean = len(batch), batch.mean(0)
+        m2 = ((batch - mean) ** 2).sum(0)
+        total = self.count + n
+        delta = mean - self.mean
+        self.mean = self.mean + delta * (n / total)
+        self.m2 = self.m2 + m2 + delta ** 2 * (self.count * n / total)
+        self.count = total
+        self._take_scaling()
+
+    def __call__(self, x) -> np.ndarray:
+        out = np.multiply(np.asarray(x, np.float64).reshape(-1), self.scale)
+        out += self.shift
+        np.minimum(out, 1.0, out=out)
+        np.maximum(out, -1.0, out=out)
+        return out
+
+    def get_state(self) -> dict:
+        return {"count": int(self.count), "mean": self.mean.copy(), "m2": self.m2.copy(),
+                "pending": np.array(self._pending, np.float64).reshape(-1, len(self._free))}
+
+    def set_state(self, state: dict) -> None:
+        """Restore get_state() output (ValueError if it does not fit)."""
+        from .base import check_rows, check_state
+
+        template = self.get_state()
+        template["pending"] = None
+        check_state(template, state, "scaler")
+        check_rows(state["pending"], (len(self._free),), "scaler.pending")
+        arrays = (state["mean"], state["m2"], state["pending"])
+        if int(state["count"]) < 0 or not all(np.all(np.isfinite(a)) for a in arrays) \
+                or np.any(state["m2"] < 0):
+            raise ValueError("scaler: statistics out of range")
+        self.count = int(state["count"])
+        self.mean = state["mean"].astype(np.float64, copy=True)
+        self.m2 = state["m2"].astype(np.float64, copy=True)
+        self._pending = list(state["pending"].astype(np.float64))
+        self._take_scaling()
+
+
+class BoxDiscretizer:
+    """A Box observation -> one tabular state: the BoxScaler's inputs, each cut into `bins`
+    equal bins over [-1, 1], combined (bins ** n_features states)."""
+
+    MAX_STATES = 10_000_000
+
+    def __init__(self, scaler: BoxScaler, bins: int):
+        self.scaler = scaler
+        self.bins = int(bins)
+        n = scaler.n_features
+        if self.bins ** n > self.MAX_STATES:
+            raise ValueError(f"{self.bins} bins in each of {n} dimensions make "
+                             f"{self.bins ** n} states, more than {self.MAX_STATES}; "
+                             f"use fewer bins (agent.bearing_bins)")
+        self.n_states = self.bins ** n
+        self._radix = self.bins ** np.arange(n - 1, -1, -1)
+
+    def __call__(self, x) -> int:
+        u = self.scaler(x)
+        k = np.minimum(((u + 1.0) * (self.bins / 2.0)).astype(np.int64), self.bins - 1)
+        return int(k @ self._radix)
+
+
+class FlatRobotInputs:
+    """The robot's feature map or discretiser on the flat observation of its Gymnasium
+    face (qoselm_mj.gym: the n_beams ranges, then goal distance, sin, cos)."""
+
+    def __init__(self, inner, n_beams: int):
+        self.inner = inner
+        self.n_beams = int(n_beams)
+        for k in ("n_features", "n_states"):
+            if hasattr(inner, k):
+                setattr(self, k, getattr(inner, k))
+
+    def __call__(self, x):
+        o = np.asarray(x, np.float64)
+        return self.inner({"ranges": o[:self.n_beams], "goal": o[self.n_beams:]})

@@ -61,8 +61,9 @@ class PSOELMAgent(QOSELMAgent):
 
     algo = "pso-elm"
 
-    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
-        super().__init__(cfg, beam_angles, cutoff, seed)
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int, features=None,
+                 actions=None):
+        super().__init__(cfg, beam_angles, cutoff, seed, features, actions)
         self.d = self.features.n_features
         self.swarm_positions = None  # personal bests carried to the next search
         self.searches = 0
@@ -139,10 +140,12 @@ class PSOELMBatchAgent(Agent):
 
     algo = "pso-elm-batch"
 
-    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
-        super().__init__(cfg, seed)
-        self.features = FeatureMap(cfg["features"], beam_angles, cutoff, cfg["n_sectors"],
-                                   cfg["sector_span"], cfg["near"])
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int, features=None,
+                 actions=None):
+        super().__init__(cfg, seed, actions)
+        self.features = features if features is not None else FeatureMap(
+            cfg["features"], beam_angles, cutoff, cfg["n_sectors"], cfg["sector_span"],
+            cfg["near"])
         self.d = self.features.n_features
         self.L = int(cfg["n_hidden"])
         self.alpha = float(cfg["alpha"])

@@ -40,10 +40,14 @@ from .memory import TransitionStore
 class QOSELMAgent(Agent):
     algo = "q-oselm"
 
-    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
-        super().__init__(cfg, seed)
-        self.features = FeatureMap(cfg["features"], beam_angles, cutoff, cfg["n_sectors"],
-                                   cfg["sector_span"], cfg["near"])
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int, features=None,
+                 actions=None):
+        super().__init__(cfg, seed, actions)
+        # features: another observation -> input map (with n_features), e.g. the learners'
+        # InputScaler for a generic environment; default the robot's FeatureMap.
+        self.features = features if features is not None else FeatureMap(
+            cfg["features"], beam_angles, cutoff, cfg["n_sectors"], cfg["sector_span"],
+            cfg["near"])
         d = self.features.n_features
         L = int(cfg["n_hidden"])
         self.n_hidden = L

@@ -16,10 +16,13 @@ from .features import Discretizer
 class TDAgent(Agent):
     algo = "td"
 
-    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
-        super().__init__(cfg, seed)
-        self.disc = Discretizer(beam_angles, cutoff, cfg["bearing_bins"], cfg["range_near"],
-                                cfg["range_mid"])
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int, discretizer=None,
+                 actions=None):
+        super().__init__(cfg, seed, actions)
+        # discretizer: another observation -> state index map (with n_states), e.g. the
+        # learners' BoxDiscretizer for a generic environment; default the robot's.
+        self.disc = discretizer if discretizer is not None else Discretizer(
+            beam_angles, cutoff, cfg["bearing_bins"], cfg["range_near"], cfg["range_mid"])
         self.q = self.rng.uniform(0.0, cfg["q_init"], (self.disc.n_states, self.n_actions))
         self.sarsa = cfg["target"] == "sarsa"
 
