@@ -2,6 +2,9 @@
 
     import qoselm_mj
     env = qoselm_mj.load("paper_fig7")      # a dm_control rl.control.Environment
+
+    from qoselm_mj import QOSELM, PSOELM, TabularTD   # SB3-shaped learners (qoselm_mj.learners)
+    model = QOSELM(gymnasium.make("CartPole-v1"), seed=0).learn(total_timesteps=50_000)
 """
 
 import os as _os
@@ -22,4 +25,17 @@ def load(scenario="paper_fig7", **kwargs):
     return _load(scenario, **kwargs)
 
 
-__all__ = ["load", "__version__"]
+_LEARNERS = ("QOSELM", "PSOELM", "PSOELMBatch", "TabularTD")
+
+
+def __getattr__(name):
+    # The learners are imported on first use, so `import qoselm_mj` stays light (and
+    # neither this nor the learners import torch or Stable-Baselines3).
+    if name in _LEARNERS:
+        from . import learners
+
+        return getattr(learners, name)
+    raise AttributeError(f"module 'qoselm_mj' has no attribute {name!r}")
+
+
+__all__ = ["load", "__version__", *_LEARNERS]

@@ -22,6 +22,7 @@ import numpy as np
 from . import argtypes
 from .agents import make_agent
 from .config import ConfigError, resolve
+from .learners import STRUCTURAL_AGENT, RobotDmEnv, from_config, one_blas_thread, play_episode
 from .robot import beam_angles
 from .rundir import RunDir, RunError
 from .scenario import load_scenario
@@ -54,6 +55,22 @@ class Rollout:
         self.qpos.append(d.qpos.copy())
         self.qvel.append(d.qvel.copy())
 
+    # -- the recorder of learners.play_episode -----------------------------------------------
+
+    def begin(self, env):
+        self.record_state(env.physics)
+
+    def step(self, env, action, reward):
+        self.action.append(action)
+        self.reward.append(float(reward))
+        self.record_state(env.physics)
+
+    def record_q(self, values):
+        self.q.append(np.array(values, np.float64))
+
+    def end(self, outcome):
+        self.outcome = outcome
+
     @property
     def steps(self) -> int:
         return len(self.action)
@@ -79,30 +96,10 @@ class Rollout:
 
 
 def run_episode(env, agent, learn: bool, greedy: bool) -> Rollout:
-    """One episode from the start.  learn: update the agent from each transition."""
-    ro = Rollout()
-    ts = env.reset()
-    physics = env.physics
-    ro.record_state(physics)
-    obs = ts.observation
-    action = agent.act(obs, greedy=greedy)
-    ro.q.append(np.array(agent.q_values(obs), np.float64))  # before learning from the step
-    while True:
-        ts = env.step(agent.actions.command(action))
-        ro.action.append(action)
-        ro.reward.append(float(ts.reward))
-        ro.record_state(physics)
-        terminal = ts.last() and ts.discount == 0.0
-        next_action = None if terminal else agent.act(ts.observation, greedy=greedy)
-        if not ts.last():
-            ro.q.append(np.array(agent.q_values(ts.observation), np.float64))
-        if learn:
-            agent.learn(obs, action, ts.reward, ts.observation, terminal, next_action)
-        if ts.last():
-            break
-        obs, action = ts.observation, next_action
-    ro.outcome = env.task.outcome or "timeout"
-    return ro
+    """One episode of the task's dm_env from the start, recorded (learners.play_episode).
+    learn: update the agent from each transition."""
+    return play_episode(RobotDmEnv(env), agent, learn=learn, greedy=greedy,
+                        recorder=Rollout()).record
 
 
 def episode_metrics(ro: Rollout, shortest: float, prefix: str = "") -> dict:
@@ -143,15 +140,6 @@ def build_agent(cfg: dict):
                       e["cutoff"], cfg["seed"])
 
 
-@contextlib.contextmanager
-def one_blas_thread():
-    """numpy's and scipy's OpenBLAS each default to all cores and fight; use one."""
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(1):
-        yield
-
-
 def default_out(cfg: dict) -> str:
     sc = Path(str(cfg["scenario"])).stem
     return f"runs/{cfg['algo']}_{sc}_s{cfg['seed']}"
@@ -184,8 +172,7 @@ def converged_at(rows: list[dict]) -> int | None:
 # another run's agent when these agree.
 _STRUCTURAL = {
     "env": ("n_beams", "fov", "cutoff"),
-    "agent": ("actions", "features", "n_sectors", "sector_span", "near", "n_hidden",
-              "activation", "max_samples", "bearing_bins", "range_near", "range_mid"),
+    "agent": STRUCTURAL_AGENT,
 }
 
 
@@ -281,16 +268,16 @@ class ArenaSequence:
         return self.run.load_arena(episode)
 
 
-def _episode(env, agent, cfg: dict, scenario, episode: int):
-    """One training episode and its greedy evaluation: (metrics row, rollouts)."""
+def _episode(learner, scenario, episode: int):
+    """One training episode and its greedy evaluation (learner.run_episode, the loop of
+    the Python API's learn()), recorded: (metrics row, rollouts)."""
     t0 = time.perf_counter()
     shortest = scenario.shortest.length
-    eps = agent.epsilon
-    train_ro = run_episode(env, agent, learn=True, greedy=False)
-    stats = agent.end_episode()
-    greedy_ro = (run_episode(env, agent, learn=False, greedy=True)
-                 if cfg["train"]["greedy_eval"] else None)
-    row = {"episode": episode, "shortest_length": shortest, "epsilon": eps,
+    info = learner.run_episode(recorder=Rollout)
+    train_ro = info.train.record
+    greedy_ro = info.greedy.record if info.greedy is not None else None
+    stats = info.stats
+    row = {"episode": episode, "shortest_length": shortest, "epsilon": info.epsilon,
            "td_error": stats.get("td_error"), "fit_r2": stats.get("fit_r2")}
     row.update(episode_metrics(train_ro, shortest))
     if greedy_ro is not None:
@@ -318,13 +305,13 @@ def _repair_episodes(run: RunDir, cfg: dict, rows: list, scenario, arenas, sourc
     if source is not None:
         agent.set_state(source)
         agent.apply_config(cfg["agent"])
-    env = make_env(cfg, scenario) if arenas is None else None
+    learner = from_config(cfg, make_env(cfg, scenario) if arenas is None else None, agent)
     for k in range(1, max(bad) + 1):
         sc = scenario
         if arenas is not None:
             sc = arenas.scenario(k)
-            env = make_env(cfg, sc)
-        row, rollouts = _episode(env, agent, cfg, sc, k)
+            learner.set_env(make_env(cfg, sc))
+        row, rollouts = _episode(learner, sc, k)
         if not _same_row(row, rows[k - 1]):
             print(f"qoselm-mj: warning: {run.episode_path(bad[0])} is damaged and a replay "
                   f"does not reproduce episode {k} (another machine or version?); left as "
@@ -442,6 +429,7 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         if state.get("task_random") is not None and env is not None:
             env.task.random.set_state(state["task_random"])
         start = len(rows)
+    learner = from_config(cfg, env, agent)
     total = cfg["episodes"]
     run.write_metrics(rows)
     run.write_status(len(rows), total)
@@ -458,7 +446,8 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
             if arenas is not None:
                 sc = arenas.scenario(episode + 1)
                 env = make_env(cfg, sc)
-            row, rollouts = _episode(env, agent, cfg, sc, episode + 1)
+                learner.set_env(env)
+            row, rollouts = _episode(learner, sc, episode + 1)
             rows.append(row)
             if tcfg["save_trajectories"]:
                 run.save_episode(episode + 1, rollouts)
