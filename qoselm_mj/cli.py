@@ -265,6 +265,14 @@ def cmd_bench(args):
     which = args.which
     if (args.engine != "local" or args.address) and which != "sweep":
         raise UsageError("bench: --engine and --address apply to bench sweep")
+    if args.seeds is not None and which != "cartpole":
+        raise UsageError("bench: --seeds applies to bench cartpole")
+    if which == "cartpole":  # the learner API beside SB3 DQN (qoselm_mj.bench_cartpole)
+        from .bench_cartpole import bench_cartpole, format_cartpole
+
+        res = bench_cartpole(seeds=args.seeds or (0, 1, 2), progress=not args.json)
+        print(json.dumps(res, indent=2) if args.json else format_cartpole(res))
+        return 0
     if which == "env":
         res = bench.bench_env_substeps(steps=args.steps, progress=True)
     elif which == "sweep":
@@ -381,10 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
-    s.add_argument("which", choices=["env", "learn", "render", "sweep", "all"],
-                   help="which benchmark: env, learn, render, sweep or all")
+    s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "all"],
+                   help="which benchmark: env, learn, render, sweep, cartpole (QOSELM vs SB3 "
+                        "DQN on CartPole-v1) or all")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--steps", type=_positive_int, default=2000, help="control steps (env)")
+    s.add_argument("--seeds", type=_nonneg_int, nargs="+", metavar="SEED",
+                   help="seeds of bench cartpole (default: 0 1 2)")
     from .executor import add_engine_args
 
     add_engine_args(s)  # bench sweep --engine ray: Ray beside local processes
