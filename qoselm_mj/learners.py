@@ -392,15 +392,15 @@ class Learner:
         self._explore_rng = np.random.default_rng([self.seed, 1])  # predict(deterministic=False)
 
     def _build_agent(self, spec: dict, cfg: dict, seed: int):
-        from .agents.features import BoxDiscretizer, BoxScaler, Discretizer, FeatureMap, \
-            FlatRobotInputs
+        from .agents.features import BoxDiscretizer, BoxScaler, FlatRobotInputs, discretizer, \
+            feature_map
         from .robot import beam_angles
 
         if spec["kind"] == "box":
             self.scaler = BoxScaler(spec["low"], spec["high"])
-            inputs = (BoxDiscretizer(self.scaler, cfg["bearing_bins"]) if self.algo == "td"
-                      else self.scaler)
             try:
+                inputs = (BoxDiscretizer(self.scaler, cfg["bearing_bins"]) if self.algo == "td"
+                          else self.scaler)
                 return make_agent(self.algo, cfg, 0, np.zeros(0), 1.0, seed, inputs,
                                   DiscreteActions(spec["n_actions"], spec["start"]))
             except ValueError as e:
@@ -409,10 +409,8 @@ class Learner:
         angles = beam_angles(n, fov)
         inputs = actions = None
         if spec["face"] == "gym":  # the flat observation: split into the dm_env's dict
-            inner = (Discretizer(angles, cutoff, cfg["bearing_bins"], cfg["range_near"],
-                                 cfg["range_mid"]) if self.algo == "td" else
-                     FeatureMap(cfg["features"], angles, cutoff, cfg["n_sectors"],
-                                cfg["sector_span"], cfg["near"]))
+            inner = (discretizer(cfg, angles, cutoff) if self.algo == "td" else
+                     feature_map(cfg, angles, cutoff))
             inputs = FlatRobotInputs(inner, n)
             actions = DiscreteActions(len(ActionSet(cfg["actions"])))  # the env takes indices
         return make_agent(self.algo, cfg, n, angles, cutoff, seed, inputs, actions)

@@ -81,6 +81,12 @@ class FeatureMap:
         return out
 
 
+def feature_map(cfg: dict, beam_angles, cutoff: float) -> FeatureMap:
+    """The FeatureMap of an [agent] configuration."""
+    return FeatureMap(cfg["features"], beam_angles, cutoff, cfg["n_sectors"],
+                      cfg["sector_span"], cfg["near"])
+
+
 class Discretizer:
     """Tabular state for the TD baseline.
 
@@ -114,6 +120,12 @@ class Discretizer:
             m = float(r[g].min())
             code = code * 3 + (0 if m < near else 1 if m < mid else 2)
         return sector * 27 + code
+
+
+def discretizer(cfg: dict, beam_angles, cutoff: float) -> Discretizer:
+    """The TD table's Discretizer of an [agent] configuration."""
+    return Discretizer(beam_angles, cutoff, cfg["bearing_bins"], cfg["range_near"],
+                       cfg["range_mid"])
 
 
 # ------------------------------------------------------------------------------ other envs

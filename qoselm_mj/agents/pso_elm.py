@@ -29,7 +29,7 @@ from ..elm import activation_function, hidden_layer, make_pso_elm_objective, \
     output_weights_per_output, pack_weights, unpack_weights
 from ..pso import ParticleSwarm
 from .base import Agent, check_rows
-from .features import FeatureMap
+from .features import feature_map
 from .memory import TransitionStore
 from .q_oselm import QOSELMAgent
 
@@ -143,9 +143,8 @@ class PSOELMBatchAgent(Agent):
     def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int, features=None,
                  actions=None):
         super().__init__(cfg, seed, actions)
-        self.features = features if features is not None else FeatureMap(
-            cfg["features"], beam_angles, cutoff, cfg["n_sectors"], cfg["sector_span"],
-            cfg["near"])
+        self.features = features if features is not None else feature_map(cfg, beam_angles,
+                                                                           cutoff)
         self.d = self.features.n_features
         self.L = int(cfg["n_hidden"])
         self.alpha = float(cfg["alpha"])

@@ -33,7 +33,7 @@ import numpy as np
 from ..elm import OSELMCore, gram_factor, hidden_layer, hidden_vector, init_hidden_weights, \
     one_sample_activation
 from .base import Agent, eq1_target
-from .features import FeatureMap
+from .features import feature_map
 from .memory import TransitionStore
 
 
@@ -44,10 +44,9 @@ class QOSELMAgent(Agent):
                  actions=None):
         super().__init__(cfg, seed, actions)
         # features: another observation -> input map (with n_features), e.g. the learners'
-        # InputScaler for a generic environment; default the robot's FeatureMap.
-        self.features = features if features is not None else FeatureMap(
-            cfg["features"], beam_angles, cutoff, cfg["n_sectors"], cfg["sector_span"],
-            cfg["near"])
+        # BoxScaler for a generic environment; default the robot's FeatureMap.
+        self.features = features if features is not None else feature_map(cfg, beam_angles,
+                                                                           cutoff)
         d = self.features.n_features
         L = int(cfg["n_hidden"])
         self.n_hidden = L

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import Agent, eq1_target
-from .features import Discretizer
+from .features import discretizer as make_discretizer
 
 
 class TDAgent(Agent):
@@ -21,8 +21,8 @@ class TDAgent(Agent):
         super().__init__(cfg, seed, actions)
         # discretizer: another observation -> state index map (with n_states), e.g. the
         # learners' BoxDiscretizer for a generic environment; default the robot's.
-        self.disc = discretizer if discretizer is not None else Discretizer(
-            beam_angles, cutoff, cfg["bearing_bins"], cfg["range_near"], cfg["range_mid"])
+        self.disc = discretizer if discretizer is not None else make_discretizer(
+            cfg, beam_angles, cutoff)
         self.q = self.rng.uniform(0.0, cfg["q_init"], (self.disc.n_states, self.n_actions))
         self.sarsa = cfg["target"] == "sarsa"
 
