@@ -157,15 +157,13 @@ def _feature_view(env, features: dict):
     that gives DQN exactly what Q-OSELM sees."""
     import gymnasium
 
-    from .agents.features import FeatureMap
+    from .agents.features import feature_map
     from .robot import beam_angles
 
     e = env.unwrapped
     n = e.observation_space.shape[0] - 3
     opts = e.env_options
-    fmap = FeatureMap(features["features"], beam_angles(opts["n_beams"], opts["fov"]),
-                      opts["cutoff"], features["n_sectors"], features["sector_span"],
-                      features["near"])
+    fmap = feature_map(features, beam_angles(opts["n_beams"], opts["fov"]), opts["cutoff"])
 
     class Features(gymnasium.ObservationWrapper):
         def __init__(self, inner):

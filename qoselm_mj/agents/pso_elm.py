@@ -31,7 +31,7 @@ from ..elm import activation_function, hidden_layer, make_pso_elm_objective, \
     output_weights_per_output, pack_weights, unpack_weights
 from ..pso import ParticleSwarm
 from .base import Agent, check_rows, next_q
-from .features import FeatureMap
+from .features import feature_map
 from .memory import TransitionStore
 from .q_oselm import QOSELMAgent
 
@@ -63,8 +63,9 @@ class PSOELMAgent(QOSELMAgent):
 
     algo = "pso-elm"
 
-    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
-        super().__init__(cfg, beam_angles, cutoff, seed)
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int, features=None,
+                 actions=None):
+        super().__init__(cfg, beam_angles, cutoff, seed, features, actions)
         self.d = self.features.n_features
         self.swarm_positions = None  # personal bests carried to the next search
         self.searches = 0
@@ -143,10 +144,11 @@ class PSOELMBatchAgent(Agent):
 
     algo = "pso-elm-batch"
 
-    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
-        super().__init__(cfg, seed)
-        self.features = FeatureMap(cfg["features"], beam_angles, cutoff, cfg["n_sectors"],
-                                   cfg["sector_span"], cfg["near"])
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int, features=None,
+                 actions=None):
+        super().__init__(cfg, seed, actions)
+        self.features = features if features is not None else feature_map(cfg, beam_angles,
+                                                                           cutoff)
         self.d = self.features.n_features
         self.L = int(cfg["n_hidden"])
         self.alpha = float(cfg["alpha"])

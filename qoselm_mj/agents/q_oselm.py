@@ -33,17 +33,20 @@ import numpy as np
 from ..elm import OSELMCore, gram_factor, hidden_layer, hidden_vector, init_hidden_weights, \
     one_sample_activation, oselm_initial_weights
 from .base import Agent, eq1_target, next_q
-from .features import FeatureMap
+from .features import feature_map
 from .memory import TransitionStore
 
 
 class QOSELMAgent(Agent):
     algo = "q-oselm"
 
-    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int):
-        super().__init__(cfg, seed)
-        self.features = FeatureMap(cfg["features"], beam_angles, cutoff, cfg["n_sectors"],
-                                   cfg["sector_span"], cfg["near"])
+    def __init__(self, cfg: dict, beam_angles, cutoff: float, seed: int, features=None,
+                 actions=None):
+        super().__init__(cfg, seed, actions)
+        # features: another observation -> input map (with n_features), e.g. the learners'
+        # BoxScaler for a generic environment; default the robot's FeatureMap.
+        self.features = features if features is not None else feature_map(cfg, beam_angles,
+                                                                           cutoff)
         d = self.features.n_features
         L = int(cfg["n_hidden"])
         self.n_hidden = L
