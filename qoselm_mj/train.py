@@ -22,6 +22,7 @@ import numpy as np
 from . import argtypes
 from .agents import make_agent
 from .config import ConfigError, resolve
+from .fileio import deferred_interrupt
 from .learners import STRUCTURAL_AGENT, RobotDmEnv, from_config, one_blas_thread, play_episode
 from .robot import beam_angles
 from .rundir import RunDir, RunError
@@ -449,13 +450,14 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
                 learner.set_env(env)
             row, rollouts = _episode(learner, sc, episode + 1)
             rows.append(row)
-            if tcfg["save_trajectories"]:
-                run.save_episode(episode + 1, rollouts)
-            run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
-                                 "task_random": env.task.random.get_state(legacy=False),
-                                 "config": cfg, "scenario_sha256": digest})
-            run.write_metrics(rows)
-            run.write_status(len(rows), total)
+            with deferred_interrupt():  # the episode's files land together or not at all
+                if tcfg["save_trajectories"]:
+                    run.save_episode(episode + 1, rollouts)
+                run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
+                                     "task_random": env.task.random.get_state(legacy=False),
+                                     "config": cfg, "scenario_sha256": digest})
+                run.write_metrics(rows)
+                run.write_status(len(rows), total)
             if log is not None:
                 log(row)
             if bar is not None:

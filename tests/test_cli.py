@@ -116,6 +116,21 @@ def test_ctrl_c_names_the_resume_command_and_it_works(tmp_path):
                                     "complete": True}
 
 
+def test_ctrl_c_inside_an_episodes_writes_waits_for_them():
+    """The writes of one episode (episode file, checkpoint, metrics, status) land
+    together: a SIGINT in the middle is raised only after the block."""
+    from qoselm_mj.fileio import deferred_interrupt
+
+    finished = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_interrupt():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # delivered by now; without the guard it is raised here
+            finished.append(True)
+    assert finished == [True]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
 def test_ctrl_c_before_a_run_exists_names_nothing(monkeypatch, capsys, tmp_path):
     import qoselm_mj.train as T
 
