@@ -3,7 +3,7 @@
     import qoselm_mj
     env = qoselm_mj.load("paper_fig7")      # a dm_control rl.control.Environment
 
-    from qoselm_mj import QOSELM, PSOELM, TabularTD   # SB3-shaped learners (qoselm_mj.learners)
+    from qoselm_mj import QOSELM, PSOELM, TabularTD   # SB3-shaped (qoselm_mj.learn.learners)
     model = QOSELM(gymnasium.make("CartPole-v1"), seed=0).learn(total_timesteps=50_000)
 """
 
@@ -19,8 +19,8 @@ __version__ = "0.1.0"
 
 
 def load(scenario="paper_fig7", **kwargs):
-    """The navigation task as a dm_control Environment; see `qoselm_mj.task.load`."""
-    from .task import load as _load
+    """The navigation task as a dm_control Environment; see `qoselm_mj.world.task.load`."""
+    from .world.task import load as _load
 
     return _load(scenario, **kwargs)
 
@@ -32,7 +32,7 @@ def __getattr__(name):
     # The learners are imported on first use, so `import qoselm_mj` stays light (and
     # neither this nor the learners import torch or Stable-Baselines3).
     if name in _LEARNERS:
-        from . import learners
+        from .learn import learners
 
         return getattr(learners, name)
     raise AttributeError(f"module 'qoselm_mj' has no attribute {name!r}")

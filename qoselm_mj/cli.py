@@ -69,24 +69,23 @@ def _version() -> str:
 
 def _user_errors():
     """Exception classes whose message is shown as the one-line error."""
-    from .editing import EditError
+    from .config import ConfigError
+    from .experiments.executor import ExecutorError
+    from .experiments.reproduce import ExperimentError
+    from .experiments.sweep import GridError
     from .fileio import OutputError
-    from .generator import GenerationError
-    from .render import RenderError
-    from .scenario import ScenarioError
+    from .media.render import RenderError
+    from .media.report import ReportError
+    from .training.rundir import RunError
+    from .training.trace import TraceError
+    from .training.train import TrainError
+    from .world.editing import EditError
+    from .world.generator import GenerationError
+    from .world.scenario import ScenarioError
 
-    errs = [UsageError, ScenarioError, EditError, GenerationError, OutputError, RenderError]
-    for mod, name in (("train", "TrainError"), ("config", "ConfigError"),
-                      ("rundir", "RunError"), ("report", "ReportError"),
-                      ("experiments", "ExperimentError"), ("sweep", "GridError"),
-                      ("executor", "ExecutorError"), ("trace", "TraceError")):
-        try:
-            m = __import__(f"qoselm_mj.{mod}", fromlist=[name])
-        except ModuleNotFoundError as e:
-            if e.name != f"qoselm_mj.{mod}":
-                raise
-            continue
-        errs.append(getattr(m, name))
+    errs = [UsageError, ScenarioError, EditError, GenerationError, OutputError, RenderError,
+            TrainError, ConfigError, RunError, ReportError, ExperimentError, GridError,
+            ExecutorError, TraceError]
     return tuple(errs)
 
 
@@ -99,7 +98,7 @@ _positive_int = argtypes.integer(1)
 # ------------------------------------------------------------------------------ commands
 
 def cmd_list(args):
-    from .scenario import load_scenario, shipped_scenarios
+    from .world.scenario import load_scenario, shipped_scenarios
 
     for name, path in shipped_scenarios().items():
         try:
@@ -110,7 +109,7 @@ def cmd_list(args):
 
 
 def cmd_scenario_check(args):
-    from .scenario import load_scenario
+    from .world.scenario import load_scenario
 
     print(load_scenario(args.file).summary())
     return 0
@@ -120,8 +119,8 @@ def cmd_scenario_new(args):
     from pathlib import Path
 
     from .fileio import check_writable, write_text
-    from .generator import generate
-    from .scenario import load_scenario
+    from .world.generator import generate
+    from .world.scenario import load_scenario
 
     out = Path(args.output)
     if out.exists() and not args.force:
@@ -137,8 +136,8 @@ def cmd_scenario_new(args):
 
 def cmd_scenario_preview(args):
     from .fileio import check_writable
-    from .render import parse_size, preview_scenario
-    from .scenario import load_scenario
+    from .media.render import parse_size, preview_scenario
+    from .world.scenario import load_scenario
 
     try:
         size = parse_size(args.size)
@@ -154,9 +153,9 @@ def cmd_scenario_preview(args):
 def cmd_scenario_export(args):
     from pathlib import Path
 
-    from .export import export_mjcf
     from .fileio import check_writable
-    from .scenario import load_scenario
+    from .world.export import export_mjcf
+    from .world.scenario import load_scenario
 
     out = Path(args.output)
     if out.exists() and not args.force:
@@ -174,7 +173,7 @@ def cmd_scenario_export(args):
 
 
 def cmd_scenario_edit(args):
-    from .editing import ScenarioEditor
+    from .world.editing import ScenarioEditor
 
     ed = ScenarioEditor(args.file)
     op = args.op
@@ -206,7 +205,7 @@ def cmd_demo(args):
     from pathlib import Path
 
     from .config import resolve
-    from .rundir import RunDir, RunError
+    from .training.rundir import RunDir, RunError
 
     cfg = resolve("q-oselm", None, None, scenario="paper_fig7", episodes=args.episodes,
                   seed=args.seed)
@@ -226,12 +225,12 @@ def cmd_demo(args):
 
 
 def _demo_locked(args, cfg, out, run):
-    from .render import RunRenderer
-    from .report import write_report
-    from .train import summarize, train
+    from .media.render import RunRenderer
+    from .media.report import write_report
+    from .training.train import summarize, train
 
     if run.is_run():
-        from .experiments import _toml_roundtrip
+        from .experiments.reproduce import _toml_roundtrip
 
         if run.load_config() != _toml_roundtrip(cfg):
             raise UsageError(f"{out}: holds a run with other settings; use --out elsewhere")
@@ -260,15 +259,15 @@ def _demo_locked(args, cfg, out, run):
 
 
 def cmd_bench(args):
-    from . import bench
+    from .experiments import bench
 
     which = args.which
     if (args.engine != "local" or args.address) and which != "sweep":
         raise UsageError("bench: --engine and --address apply to bench sweep")
     if args.seeds is not None and which != "cartpole":
         raise UsageError("bench: --seeds applies to bench cartpole")
-    if which == "cartpole":  # the learner API beside SB3 DQN (qoselm_mj.bench_cartpole)
-        from .bench_cartpole import bench_cartpole, format_cartpole
+    if which == "cartpole":  # the learner API beside SB3 DQN (qoselm_mj.experiments.bench_cartpole)
+        from .experiments.bench_cartpole import bench_cartpole, format_cartpole
 
         res = bench_cartpole(seeds=args.seeds or (0, 1, 2), progress=not args.json)
         print(json.dumps(res, indent=2) if args.json else format_cartpole(res))
@@ -396,7 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--steps", type=_positive_int, default=2000, help="control steps (env)")
     s.add_argument("--seeds", type=_nonneg_int, nargs="+", metavar="SEED",
                    help="seeds of bench cartpole (default: 0 1 2)")
-    from .executor import add_engine_args
+    from .experiments.executor import add_engine_args
 
     add_engine_args(s)  # bench sweep --engine ray: Ray beside local processes
     s.set_defaults(func=cmd_bench)
@@ -406,17 +405,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _register_extra(sub):
-    """Commands from later modules (training, rendering, experiments) register here."""
-    for mod in ("train", "render", "report", "experiments", "sweep", "viewer", "trace"):
-        try:
-            m = __import__(f"qoselm_mj.{mod}", fromlist=["register_cli"])
-        except ModuleNotFoundError as e:
-            if e.name != f"qoselm_mj.{mod}":
-                raise
-            continue
-        reg = getattr(m, "register_cli", None)
-        if reg is not None:
-            reg(sub, _Parser)
+    """The commands whose parsers live beside their code (training, rendering, reports,
+    experiments, sweeps, the viewer, traces)."""
+    from .experiments import reproduce, sweep
+    from .media import render, report, viewer
+    from .training import trace, train
+
+    for module in (train, render, report, reproduce, sweep, viewer, trace):
+        module.register_cli(sub, _Parser)
 
 
 def main(argv=None) -> int:
@@ -505,7 +501,7 @@ def _resume_hint(args, argv) -> str:
 
     command = getattr(args, "command", None)
     if command == "train" and getattr(args, "out", None):
-        from .rundir import RunDir
+        from .training.rundir import RunDir
 
         if not RunDir(args.out).is_run():
             return ""  # interrupted before the run directory existed: nothing to resume

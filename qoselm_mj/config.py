@@ -22,7 +22,7 @@ ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td")
 
 
 # A run's config.toml also records the machine and stack it ran on in this table
-# (qoselm_mj.provenance).  It is a record, not a setting: a config file that holds it (a
+# (qoselm_mj.training.provenance).  It is a record, not a setting: a config file that holds it (a
 # run's config.toml passed as --config) is read without it.
 PROVENANCE_TABLE = "provenance"
 
@@ -333,8 +333,8 @@ _CHOICES = {
 
 def validate(cfg: dict) -> None:
     """Every setting's type was checked on merge; here every value's range and choice."""
-    from .agents.actions import ACTION_SETS
-    from .elm import ACTIVATIONS
+    from .learn.elm import ACTIVATIONS
+    from .world.actions import ACTION_SETS
 
     a = cfg["agent"]
     if cfg["episodes"] < 1:
@@ -365,7 +365,7 @@ def validate(cfg: dict) -> None:
                           "I/alpha needs alpha > 0)")
     if cfg["algo"] == "td" and a["range_mid"] <= a["range_near"]:
         raise ConfigError("agent.range_mid must be larger than agent.range_near")
-    from .robot import robot_info
+    from .world.robot import robot_info
 
     dt = robot_info().timestep
     ratio = cfg["env"]["control_timestep"] / dt

@@ -1,7 +1,7 @@
 """Shared test helpers."""
 
 from qoselm_mj.config import resolve
-from qoselm_mj.train import train
+from qoselm_mj.training.train import train
 
 
 def make_run(path, episodes=3, seed=0, time_limit=8.0):

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from qoselm_mj.agents import ActionSet, make_agent
-from qoselm_mj.agents.base import eq1_target, linear_epsilon
-from qoselm_mj.agents.features import Discretizer, FeatureMap
 from qoselm_mj.config import defaults
-from qoselm_mj.robot import beam_angles, robot_info
+from qoselm_mj.learn.agents import ActionSet, make_agent
+from qoselm_mj.learn.agents.base import eq1_target, linear_epsilon
+from qoselm_mj.learn.agents.features import Discretizer, FeatureMap
+from qoselm_mj.world.robot import beam_angles, robot_info
 
 ANGLES = beam_angles(16, 360.0)
 
@@ -226,7 +226,7 @@ def _terminal_experience(ag, n=120, seed=2):
 
 
 def test_pso_elm_swarm_chooses_the_hidden_layer_of_q_oselms_learner():
-    from qoselm_mj.elm import hidden_layer, pack_weights, pso_elm_fitness
+    from qoselm_mj.learn.elm import hidden_layer, pack_weights, pso_elm_fitness
 
     def run():
         ag = _agent("pso-elm", n_particles=12, pso_iterations=4, n_hidden=8, refit_rounds=0)
@@ -269,7 +269,7 @@ def test_pso_elm_swarm_patience_stops_the_search():
 
 
 def test_lambda_returns_are_pengs_recursion_per_episode():
-    from qoselm_mj.agents.memory import lambda_returns
+    from qoselm_mj.learn.agents.memory import lambda_returns
 
     rng = np.random.default_rng(3)
     n = 40
@@ -299,7 +299,7 @@ def test_q_oselm_forgetting_and_repair_run_on_the_estimators_core():
     repair the estimator tests check are what training uses."""
     import warnings
 
-    from qoselm_mj.elm import OSELMCore
+    from qoselm_mj.learn.elm import OSELMCore
 
     ag = _agent("q-oselm", forgetting=0.9, episode_refit=False, n_hidden=8)
     assert all(isinstance(o, OSELMCore) for o in ag.outputs)

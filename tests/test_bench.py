@@ -3,7 +3,7 @@ the machines are shared and noisy)."""
 
 import pytest
 
-from qoselm_mj.bench import bench_env, bench_learn, bench_sweep
+from qoselm_mj.experiments.bench import bench_env, bench_learn, bench_sweep
 
 
 def test_bench_env_smoke():

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from qoselm_mj.cli import _Formatter, build_parser, main
-from qoselm_mj.rundir import RunDir
+from qoselm_mj.training.rundir import RunDir
 
 COMMANDS = ("list", "scenario", "demo", "bench", "train", "evaluate", "render", "report",
             "reproduce")
@@ -132,7 +132,7 @@ def test_ctrl_c_inside_an_episodes_writes_waits_for_them():
 
 
 def test_ctrl_c_before_a_run_exists_names_nothing(monkeypatch, capsys, tmp_path):
-    import qoselm_mj.train as T
+    import qoselm_mj.training.train as T
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
@@ -143,8 +143,8 @@ def test_ctrl_c_before_a_run_exists_names_nothing(monkeypatch, capsys, tmp_path)
 
 
 def test_demo_says_it_reused_the_finished_run(tmp_path, monkeypatch, capsys):
-    import qoselm_mj.render as R
-    import qoselm_mj.report as P
+    import qoselm_mj.media.render as R
+    import qoselm_mj.media.report as P
 
     class FakeRenderer:  # the video and the report are tested elsewhere
         def __init__(self, run):

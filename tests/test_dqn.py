@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from qoselm_mj import dqn
-from qoselm_mj.dqn import DQNUnavailable, run_dqn
+from qoselm_mj.experiments import dqn
+from qoselm_mj.experiments.dqn import DQNUnavailable, run_dqn
 
 KEYS = {"converged", "converged_at_episode", "env_steps_to_convergence",
         "env_steps_at_convergence_episode", "wall_s_to_convergence",
@@ -45,7 +45,7 @@ def test_bad_arguments():
 
 def test_smoke_run_keys_and_consistent_numbers():
     _needs_sb3()
-    from qoselm_mj.train import summarize
+    from qoselm_mj.training.train import summarize
 
     t0 = time.perf_counter()
     res = run_dqn("paper_fig7", seed=0, step_budget=2000, env_options={"time_limit": 30.0})
@@ -137,7 +137,7 @@ def test_import_is_lazy():
 def test_run_directory_is_one_render_and_report_accept(tmp_path, capsys):
     _needs_sb3()
     from qoselm_mj.cli import main
-    from qoselm_mj.rundir import RunDir
+    from qoselm_mj.training.rundir import RunDir
 
     out = tmp_path / "dqn_s0"
     res = run_dqn("paper_fig7", seed=0, step_budget=600, env_options={"time_limit": 10.0},

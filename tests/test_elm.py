@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from qoselm_mj import elm
-from qoselm_mj.elm import (
+from qoselm_mj.learn import elm
+from qoselm_mj.learn.elm import (
     ELMRegressor,
     NotFittedError,
     OSELMRegressor,
@@ -19,8 +19,8 @@ from qoselm_mj.elm import (
     make_pso_elm_objective,
     oselm_update_chunk,
     output_weights_ridge,
-    pso_elm_fitness,
     pack_weights,
+    pso_elm_fitness,
     ridge_fit_predict,
     unpack_weights,
 )
@@ -442,7 +442,7 @@ def test_works_without_sklearn():
         import sys, pickle
         sys.modules["sklearn"] = None  # make `import sklearn` fail
         import numpy as np
-        from qoselm_mj import elm
+        from qoselm_mj.learn import elm
         assert not elm.HAVE_SKLEARN
         rng = np.random.default_rng(0)
         X, y = rng.standard_normal((60, 3)), rng.standard_normal(60)

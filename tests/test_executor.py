@@ -1,4 +1,4 @@
-"""The executor seam (qoselm_mj.executor): local worker processes and Ray run the same
+"""The executor seam (qoselm_mj.experiments.executor): local worker processes and Ray run the same
 tasks, report a failing run per run and retry it once, stop cleanly on Ctrl-C, and the
 same reproduction gives the same numbers on both engines.
 
@@ -16,10 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from qoselm_mj import executor
 from qoselm_mj.cli import main
-from qoselm_mj.executor import ExecutorError, SweepError, session
-
+from qoselm_mj.experiments import executor
+from qoselm_mj.experiments.executor import ExecutorError, SweepError, session
 
 # ------------------------------------------------------------------------------ task helpers
 
@@ -192,10 +191,10 @@ def test_worker_without_shared_files(tmp_path):
     it starts from exist only as the copies sent along, and the run directory comes back
     recording the original paths, with the metrics of a run made in place."""
     from qoselm_mj.config import resolve
-    from qoselm_mj.experiments import _inputs, _run_one, _spec_config
-    from qoselm_mj.rundir import RunDir
-    from qoselm_mj.scenario import shipped_scenarios
-    from qoselm_mj.train import train
+    from qoselm_mj.experiments.reproduce import _inputs, _run_one, _spec_config
+    from qoselm_mj.training.rundir import RunDir
+    from qoselm_mj.training.train import train
+    from qoselm_mj.world.scenario import shipped_scenarios
 
     here = tmp_path / "here"
     here.mkdir()
@@ -256,9 +255,9 @@ def test_reproduce_table1_same_on_both_engines(ray_local, tmp_path):
     convergence episodes and path errors, run by run; a run begun by the local engine
     and interrupted is finished by Ray with the same metrics."""
     from qoselm_mj.config import resolve
-    from qoselm_mj.experiments import reproduce, settings
-    from qoselm_mj.rundir import RunDir
-    from qoselm_mj.train import train
+    from qoselm_mj.experiments.reproduce import reproduce, settings
+    from qoselm_mj.training.rundir import RunDir
+    from qoselm_mj.training.train import train
 
     loc = reproduce("table1", tmp_path / "local", runs=3, jobs=2, quick=True, progress=False)
     st = settings(True, 3)
@@ -284,7 +283,7 @@ def test_reproduce_table1_same_on_both_engines(ray_local, tmp_path):
 
 
 def test_bench_sweep_ray_smoke(ray_local):
-    from qoselm_mj.bench import bench_sweep
+    from qoselm_mj.experiments.bench import bench_sweep
 
     r = bench_sweep(runs=2, episodes=1, engine="ray", repeats=1)
     assert r["ray_cpus"] == 2 and r["wall_s_ray_warm"] > 0

@@ -6,7 +6,7 @@ import json
 import pytest
 
 from qoselm_mj.cli import main
-from qoselm_mj.experiments import classify, reproduce
+from qoselm_mj.experiments.reproduce import classify, reproduce
 
 
 @pytest.fixture(scope="module")

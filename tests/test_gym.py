@@ -11,9 +11,9 @@ import pytest
 gymnasium = pytest.importorskip("gymnasium")
 
 import qoselm_mj  # noqa: E402
-from qoselm_mj.agents.actions import ActionSet  # noqa: E402
-from qoselm_mj.gym import ENV_ID, QoselmEnv, flatten_observation, register  # noqa: E402
-from qoselm_mj.scenario import load_scenario, scenario_xml  # noqa: E402
+from qoselm_mj.world.actions import ActionSet  # noqa: E402
+from qoselm_mj.world.gym import ENV_ID, QoselmEnv, flatten_observation, register  # noqa: E402
+from qoselm_mj.world.scenario import load_scenario, scenario_xml  # noqa: E402
 
 
 def _scenario(tmp_path, name, obstacles=(), start=(1.0, 5.0, 0.0), goal=(9.0, 5.0)):
@@ -172,7 +172,7 @@ def test_registered_id_with_gymnasium_make():
 
 
 def test_core_package_does_not_import_gymnasium_or_torch():
-    code = ("import sys, qoselm_mj, qoselm_mj.task, qoselm_mj.train, qoselm_mj.dqn; "
+    code = ("import sys, qoselm_mj, qoselm_mj.world.task, qoselm_mj.training.train, qoselm_mj.experiments.dqn; "
             "env = qoselm_mj.load('paper_fig7'); env.reset(); "
             "bad = [m for m in ('gymnasium', 'torch', 'stable_baselines3') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
@@ -183,7 +183,7 @@ def test_core_package_does_not_import_gymnasium_or_torch():
 def test_env_options_mean_what_train_make_env_makes():
     """The [env] options give the same environment as the training loop's make_env."""
     from qoselm_mj.config import resolve
-    from qoselm_mj.train import make_env
+    from qoselm_mj.training.train import make_env
 
     cfg = resolve("q-oselm", sets=["env.time_limit=6.0", "env.n_beams=10",
                                    "env.start_noise=0.2", "env.heading_noise=20.0"])
@@ -226,11 +226,11 @@ def test_plugin_entry_point_registers_with_the_spec():
 
     eps = [e for e in metadata.entry_points(group="gymnasium.envs")
            if e.value.startswith("qoselm_mj")]
-    assert [(e.name, e.value) for e in eps] == [("__root__", "qoselm_mj.registration:register")]
+    assert [(e.name, e.value) for e in eps] == [("__root__", "qoselm_mj.world.registration:register")]
     code = ("import sys, gymnasium; from importlib import metadata; "
             "ep = [e for e in metadata.entry_points(group='gymnasium.envs') "
             "if e.value.startswith('qoselm_mj')][0]; ep.load()(); "
-            "heavy = [m for m in ('mujoco', 'dm_control', 'qoselm_mj.gym') if m in sys.modules]; "
+            "heavy = [m for m in ('mujoco', 'dm_control', 'qoselm_mj.world.gym') if m in sys.modules]; "
             "s = gymnasium.spec('QoselmMJ-v0'); print(s.max_episode_steps, s.kwargs, heavy)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120)

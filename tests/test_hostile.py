@@ -31,11 +31,11 @@ from typing import Callable
 
 import numpy as np
 import pytest
+from conftest import make_run
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl)
 from qoselm_mj.cli import main
 from qoselm_mj.config import resolve
-from conftest import make_run
 
 CLASSES = ("handled", "traceback", "silent wrong result", "data loss", "code execution")
 PAPER = Path(qoselm_mj.__file__).parent.parent / "models" / "scenarios" / "paper_fig7.xml"
@@ -199,13 +199,13 @@ def _statefile(tree) -> bytes:
 
 
 def _base_state(ctx) -> dict:
-    from qoselm_mj.rundir import RunDir
+    from qoselm_mj.training.rundir import RunDir
 
     return RunDir(ctx.base).load_checkpoint()
 
 
 def _agent_state(algo, sets=()):
-    from qoselm_mj.train import build_agent
+    from qoselm_mj.training.train import build_agent
 
     return build_agent(resolve(algo, None, list(sets))).get_state()
 
@@ -478,7 +478,7 @@ def _load(p):
 
 
 def _readable_after_resume(ctx):
-    from qoselm_mj.rundir import RunDir
+    from qoselm_mj.training.rundir import RunDir
 
     r = RunDir(ctx.tmp / "run")
     try:
@@ -569,7 +569,7 @@ def _force_extras(ctx):
 
 
 def _only_new_run(ctx):
-    from qoselm_mj.rundir import RunDir
+    from qoselm_mj.training.rundir import RunDir
 
     r = RunDir(ctx.tmp / "run")
     names = sorted(p.name for p in r.path.iterdir())
@@ -894,7 +894,7 @@ def _edit_o_existing(force):
 
 
 def _o_replaced(ctx):
-    from qoselm_mj.scenario import load_scenario
+    from qoselm_mj.world.scenario import load_scenario
 
     if len(load_scenario(ctx.tmp / "other.xml").obstacles) != 3:
         return "silent wrong result", "not written"
@@ -992,7 +992,7 @@ def api_cases():
 
 
 def _td_agent():
-    from qoselm_mj.train import build_agent
+    from qoselm_mj.training.train import build_agent
 
     return build_agent(resolve("td"))
 
@@ -1005,7 +1005,7 @@ def _resume_new(ctx):
 
 
 def _one_row(ctx):
-    from qoselm_mj.rundir import RunDir
+    from qoselm_mj.training.rundir import RunDir
 
     return None if len(RunDir(ctx.tmp / "fresh").read_metrics()) == 1 else (
         "silent wrong result", "not started")
@@ -1016,7 +1016,7 @@ def _noise_case(ctx):
 
 
 def _check_noise(ctx):
-    from qoselm_mj.train import evaluate
+    from qoselm_mj.training.train import evaluate
 
     res = evaluate(str(ctx.base), episodes=8, start_noise=3.0)
     bad = [r for r in res["results"] if r["collision"] and r["steps"] <= 2]

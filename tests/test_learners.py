@@ -1,4 +1,4 @@
-"""The learner API (qoselm_mj.learners): SB3's shape on a Gymnasium env and on the robot
+"""The learner API (qoselm_mj.learn.learners): SB3's shape on a Gymnasium env and on the robot
 task, save/load, and the CLI's train running the same loop.  Short runs only: CartPole's
 learning goal is a benchmark (qoselm-mj bench cartpole), not a test."""
 
@@ -12,12 +12,12 @@ gymnasium = pytest.importorskip("gymnasium")
 
 import qoselm_mj  # noqa: E402
 from qoselm_mj import PSOELM, QOSELM, TabularTD  # noqa: E402
-from qoselm_mj.agents.actions import ActionSet  # noqa: E402
-from qoselm_mj.agents.features import BoxDiscretizer, BoxScaler  # noqa: E402
 from qoselm_mj.config import ConfigError, resolve  # noqa: E402
-from qoselm_mj.learners import LearnerError  # noqa: E402
+from qoselm_mj.learn.agents.features import BoxDiscretizer, BoxScaler  # noqa: E402
+from qoselm_mj.learn.learners import LearnerError  # noqa: E402
 from qoselm_mj.statefile import equal, load, save  # noqa: E402
-from qoselm_mj.train import train  # noqa: E402
+from qoselm_mj.training.train import train  # noqa: E402
+from qoselm_mj.world.actions import ActionSet  # noqa: E402
 
 
 def _cartpole():
@@ -289,7 +289,7 @@ def test_cli_train_equals_the_api_learning(tmp_path, algo, cls, sets):
 
 def test_bench_cartpole_reports_side_by_side():
     """The benchmark's bookkeeping on tiny budgets (its figures are not asserted)."""
-    from qoselm_mj.bench_cartpole import bench_cartpole, format_cartpole
+    from qoselm_mj.experiments.bench_cartpole import bench_cartpole, format_cartpole
 
     res = bench_cartpole(seeds=(7,), budget=300, dqn_steps=300, eval_every=150)
     q = res["seeds"][0]["qoselm"]

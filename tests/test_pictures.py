@@ -5,10 +5,10 @@ import imageio.v3 as iio
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import make_run
-from qoselm_mj.render import OBSTACLE_RGBA, RunRenderer, preview_scenario
-from qoselm_mj.scenario import load_scenario
+
+from qoselm_mj.media.render import OBSTACLE_RGBA, RunRenderer, preview_scenario
+from qoselm_mj.world.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def test_heading_arrow_points_along_the_robot_yaw(run):
 
 
 def test_beams_stand_out_from_the_floor(run):
-    from qoselm_mj.render import beam_segments
+    from qoselm_mj.media.render import beam_segments
 
     with RunRenderer(run, (640, 480)) as rr:
         ep = rr.episode("first", "train")

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from qoselm_mj.geometry import BoxSet
-from qoselm_mj.planner import plan, shortest_path
-from qoselm_mj.scenario import load_scenario
+from qoselm_mj.world.geometry import BoxSet
+from qoselm_mj.world.planner import plan, shortest_path
+from qoselm_mj.world.scenario import load_scenario
 
 BIG = (-20.0, -20.0, 20.0, 20.0)
 
@@ -118,7 +118,7 @@ def test_goal_disc_entered_from_its_near_side():
 
 
 def test_goal_distance_field_is_the_shortest_path_length():
-    from qoselm_mj.planner import DistanceField, shortest_path
+    from qoselm_mj.world.planner import DistanceField, shortest_path
 
     sc = load_scenario("hand_u_trap")
     field = DistanceField(sc)

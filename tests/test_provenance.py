@@ -7,11 +7,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from qoselm_mj import provenance
 from qoselm_mj.cli import main
 from qoselm_mj.config import ConfigError, resolve, to_toml
-from qoselm_mj.rundir import RunDir
-from qoselm_mj.train import train
+from qoselm_mj.training import provenance
+from qoselm_mj.training.rundir import RunDir
+from qoselm_mj.training.train import train
 
 FAST = ["env.time_limit=5.0"]
 
@@ -72,7 +72,7 @@ def test_runs_made_before_provenance_are_read(tmp_path):
 
 
 def test_results_json_and_report_md_carry_it(tmp_path):
-    from qoselm_mj.experiments import _write, settings
+    from qoselm_mj.experiments.reproduce import _write, settings
 
     out = tmp_path / "repro"
     train(_cfg(), out / "runs" / "a", quiet=True)

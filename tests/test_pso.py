@@ -5,7 +5,7 @@ import pickle
 import numpy as np
 import pytest
 
-from qoselm_mj.pso import (
+from qoselm_mj.learn.pso import (
     ParticleSwarm,
     apply_bounds,
     per_particle,

@@ -7,15 +7,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import mujoco  # noqa: E402
 import numpy as np
 import pytest
+from conftest import make_run
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl before mujoco is imported)
-import mujoco  # noqa: E402
-from qoselm_mj import render as R
 from qoselm_mj.cli import main
-from conftest import make_run
-from qoselm_mj.video import probe
+from qoselm_mj.media import render as R
+from qoselm_mj.media.video import probe
 
 SMALL = "160x128"
 
@@ -332,7 +332,7 @@ def test_unusable_backend_at_import_is_one_line(tmp_path, backend):
 
 
 def test_bench_render_smoke():
-    from qoselm_mj.bench import bench_render
+    from qoselm_mj.experiments.bench import bench_render
 
     res = bench_render(frames=12, sizes=((160, 128),), repeats=1)
     r = res["160x128"]

@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import make_run
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl before mujoco is imported)
 from qoselm_mj.cli import main
-from conftest import make_run
-from qoselm_mj.report import write_report
-from qoselm_mj.video import probe
+from qoselm_mj.media.report import write_report
+from qoselm_mj.media.video import probe
 
 CHROMIUM = "/usr/bin/chromium"
 SIZE = (320, 240)
@@ -164,9 +164,9 @@ def test_browser_opens_the_report_and_plays_the_video(report, tmp_path):
 # ------------------------------------------------------------------------------ comparisons
 
 def test_runs_of_one_configuration_are_grouped_with_medians(runs, tmp_path, monkeypatch):
-    from qoselm_mj import report as R
     from qoselm_mj.config import resolve
-    from qoselm_mj.train import train
+    from qoselm_mj.media import report as R
+    from qoselm_mj.training.train import train
 
     other = train(resolve("td", None, ["env.time_limit=8.0", "agent.gamma=0.9"],
                           scenario="paper_fig7", episodes=3, seed=0), tmp_path / "g09",
@@ -192,7 +192,7 @@ def test_runs_of_one_configuration_are_grouped_with_medians(runs, tmp_path, monk
 
 
 def test_grid_is_the_last_finished_episode():
-    from qoselm_mj.report import _on_grid
+    from qoselm_mj.media.report import _on_grid
 
     x = np.array([10.0, 25.0, 40.0])
     y = np.array([1.0, 2.0, 3.0])

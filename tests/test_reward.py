@@ -1,11 +1,11 @@
 """Every case of the paper's two reward tables (sec. 4.1)."""
 
 import math
-import numpy as np
 
+import numpy as np
 import pytest
 
-from qoselm_mj import reward as rw
+from qoselm_mj.world import reward as rw
 
 INF = rw.DEFAULT_INFLUENCE
 EPS = rw.DEFAULT_DEAD_BAND
@@ -82,7 +82,7 @@ def test_cone_90_is_the_sign_of_the_change():
 
 
 def test_progress_reading_of_r_goal_keeps_the_papers_values():
-    from qoselm_mj.reward import paper_reward, progress_goal_reward
+    from qoselm_mj.world.reward import paper_reward, progress_goal_reward
 
     assert progress_goal_reward(5.0, 4.875) == pytest.approx(0.5)  # a full step straight at it
     assert progress_goal_reward(5.0, 5.125) == pytest.approx(-0.5)

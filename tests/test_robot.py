@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from qoselm_mj.robot import beam_angles, robot_info, robot_spec
+from qoselm_mj.world.robot import beam_angles, robot_info, robot_spec
 
 ROBOT = robot_info()
 
@@ -134,7 +134,7 @@ def test_fan_options_are_validated():
 def test_robot_file_names_every_element_and_uses_classes():
     import xml.etree.ElementTree as ET
 
-    from qoselm_mj.robot import robot_xml
+    from qoselm_mj.world.robot import robot_xml
 
     root = ET.parse(robot_xml()).getroot()
     sections = [root.find(s) for s in ("worldbody", "actuator", "sensor")]

@@ -8,9 +8,14 @@ import time
 import pytest
 
 from qoselm_mj.cli import main
-from qoselm_mj.editing import EditError, ScenarioEditor
-from qoselm_mj.generator import GenerationError, generate
-from qoselm_mj.scenario import ScenarioError, load_scenario, scenario_xml, shipped_scenarios
+from qoselm_mj.world.editing import EditError, ScenarioEditor
+from qoselm_mj.world.generator import GenerationError, generate
+from qoselm_mj.world.scenario import (
+    ScenarioError,
+    load_scenario,
+    scenario_xml,
+    shipped_scenarios,
+)
 
 BASE = scenario_xml("base", (0, 0, 10, 10),
                     [("box_a", (5.0, 5.0), (0.5, 0.5), 0.0),

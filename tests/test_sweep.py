@@ -5,7 +5,13 @@ import json
 import pytest
 
 from qoselm_mj.cli import main
-from qoselm_mj.sweep import GridError, grid_cells, parse_grid, parse_seeds, sweep
+from qoselm_mj.experiments.sweep import (
+    GridError,
+    grid_cells,
+    parse_grid,
+    parse_seeds,
+    sweep,
+)
 
 
 def test_seeds_and_grid_parsing():

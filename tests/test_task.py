@@ -9,8 +9,8 @@ import pytest
 from dm_env import test_utils
 
 import qoselm_mj
-from qoselm_mj.scenario import load_scenario, scenario_xml
-from qoselm_mj.task import Physics
+from qoselm_mj.world.scenario import load_scenario, scenario_xml
+from qoselm_mj.world.task import Physics
 
 
 def _scenario(tmp_path, name, obstacles=(), start=(1.0, 5.0, 0.0), goal=(9.0, 5.0),

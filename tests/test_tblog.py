@@ -5,8 +5,8 @@ import pytest
 
 from qoselm_mj.cli import main
 from qoselm_mj.config import resolve
-from qoselm_mj.rundir import RunDir
-from qoselm_mj.train import train
+from qoselm_mj.training.rundir import RunDir
+from qoselm_mj.training.train import train
 
 pytest.importorskip("tensorboardX")
 event_accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")

@@ -11,11 +11,11 @@ import time
 import numpy as np
 import pytest
 
-from qoselm_mj import trace
 from qoselm_mj.cli import main
 from qoselm_mj.config import resolve
-from qoselm_mj.rundir import RunDir
-from qoselm_mj.train import train
+from qoselm_mj.training import trace
+from qoselm_mj.training.rundir import RunDir
+from qoselm_mj.training.train import train
 
 FAST = ["env.time_limit=15.0"]
 SMALL = {"q-oselm": [], "td": [],

@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import make_run
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl)
 from qoselm_mj.cli import main
 from qoselm_mj.config import resolve, to_toml
-from qoselm_mj.rundir import RunDir
-from qoselm_mj.train import train
-from conftest import make_run
+from qoselm_mj.training.rundir import RunDir
+from qoselm_mj.training.train import train
 
 PAPER = Path(qoselm_mj.__file__).parent.parent / "models" / "scenarios" / "paper_fig7.xml"
 FAST = ["--set", "env.time_limit=5.0"]
@@ -119,7 +119,7 @@ def test_defect1_checkpoints_are_arrays_and_json_and_round_trip_bit_exactly(base
     run = RunDir(base.path)
     assert not run.legacy_checkpoint_path.exists() and run.checkpoint_path.is_file()
     state = run.load_checkpoint()
-    from qoselm_mj.train import build_agent
+    from qoselm_mj.training.train import build_agent
 
     agent = build_agent(run.load_config())
     agent.set_state(state["agent"])
@@ -240,8 +240,8 @@ def test_defect4_force_deletes_exactly_what_the_project_wrote(base, tmp_path):
 # ------------------------------------------------------------------------------ defect 5
 
 def test_defect5_a_run_keeps_its_scenario(tmp_path, capsys):
-    from qoselm_mj.render import RunRenderer
-    from qoselm_mj.scenario import load_scenario
+    from qoselm_mj.media.render import RunRenderer
+    from qoselm_mj.world.scenario import load_scenario
 
     scen = tmp_path / "mine.xml"
     shutil.copy(PAPER, scen)
@@ -271,7 +271,7 @@ def test_defect5_a_run_keeps_its_scenario(tmp_path, capsys):
 
 
 def test_defect5_random_arena_runs_keep_and_replay_their_arenas(tmp_path, capsys):
-    from qoselm_mj.render import RunRenderer
+    from qoselm_mj.media.render import RunRenderer
 
     cfg = resolve("td", None, ["env.time_limit=5.0", "train.random_obstacles=6"], episodes=2)
     run = train(cfg, tmp_path / "arenas", quiet=True)
@@ -359,7 +359,7 @@ SCENARIOS = {
 @pytest.mark.parametrize("kind", list(SCENARIOS))
 def test_defect7_hostile_scenario_files_are_refused_with_one_line(base, tmp_path, capsys,
                                                                   monkeypatch, kind):
-    from qoselm_mj.scenario import ScenarioError
+    from qoselm_mj.world.scenario import ScenarioError
 
     monkeypatch.chdir(tmp_path)
     with open(tmp_path / "big.xml", "wb") as f:
@@ -385,7 +385,7 @@ def test_defect7_hostile_scenario_files_are_refused_with_one_line(base, tmp_path
 # ------------------------------------------------------------------------------ defect 8
 
 def test_defect8_scenario_edit_names_links_and_overwrites(tmp_path, capsys):
-    from qoselm_mj.scenario import load_scenario
+    from qoselm_mj.world.scenario import load_scenario
 
     p = tmp_path / "a.xml"
     shutil.copy(PAPER, p)
@@ -437,7 +437,7 @@ def test_defect9_the_api_checks_actions_and_options():
 # ------------------------------------------------------------------------------ defect 10
 
 def test_defect10_start_noise_never_spawns_inside_a_box(base):
-    from qoselm_mj.train import evaluate
+    from qoselm_mj.training.train import evaluate
 
     res = evaluate(str(base.path), episodes=12, start_noise=3.0)
     assert all(not (r["collision"] and r["steps"] <= 2) for r in res["results"])

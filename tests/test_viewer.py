@@ -12,11 +12,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-
 from conftest import make_run
+
 from qoselm_mj.cli import main
-from qoselm_mj.scenario import load_scenario
-from qoselm_mj.task import build_model
+from qoselm_mj.world.scenario import load_scenario
+from qoselm_mj.world.task import build_model
 
 XVFB = "/usr/bin/Xvfb"
 

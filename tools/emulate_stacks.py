@@ -111,9 +111,9 @@ def _same(r: dict, ref: dict) -> bool:
 
 
 def cmd_report(a) -> int:
-    from qoselm_mj import trace
-    from qoselm_mj.rundir import RunDir
-    from qoselm_mj.train import summarize
+    from qoselm_mj.training import trace
+    from qoselm_mj.training.rundir import RunDir
+    from qoselm_mj.training.train import summarize
 
     out = Path(a.out)
     rows = []

@@ -1,0 +1,530 @@
+"""Benchmarks, printed as ratios of things measured side by side in one run.
+
+Absolute times drift between (shared, noisy) machines; the ratios are the targets:
+env.step / raw physics <= 1.25 (`bench env`).
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+
+def _one_blas_thread():
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(1)
+
+
+def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5,
+              seed: int = 0, control_timestep: float | None = None,
+              progress: bool = False) -> dict:
+    """Raw mj_step throughput vs dm_control env.step for the same physics substeps.
+
+    The environment runs a random wheel-command policy (new command every 5 control
+    steps); the raw loop replays exactly the same commands and resets at exactly the
+    same steps, on the same model, so both integrate the same trajectories.  Repeats are
+    interleaved (raw, env, raw, env, ...) and medians are reported.
+
+    Where env.step's time goes is measured in a third, instrumented run of each repeat:
+    the time inside physics.step, inside the task's hooks, and the rest of env.step
+    (dm_control's own code and the timers), each a part of that run's measured total, so
+    none can be negative.  (The difference of the two separate medians env - raw is not
+    reported: on a noisy machine it can come out below zero.)  progress: a bar on stderr.
+    """
+    import mujoco
+
+    from ..world.task import load
+
+    with _one_blas_thread():
+        env = load(scenario) if control_timestep is None else load(
+            scenario, control_timestep=control_timestep)
+        physics = env.physics
+        task = env.task
+        m, d = physics.model.ptr, physics.data.ptr
+        nsub = int(round(env.control_timestep() / m.opt.timestep))
+        lim = task.action_spec(physics).maximum
+        rng = np.random.default_rng(seed)
+        actions = np.repeat(rng.uniform(-1, 1, (steps // 5 + 1, 2)) * lim, 5, axis=0)[:steps]
+        # Bias toward driving forward so the robot meets walls and obstacles.
+        actions = 0.5 * actions + 0.5 * lim
+
+        # Record where the environment ends episodes.
+        env.reset()
+        resets = []
+        for i, a in enumerate(actions):
+            ts = env.step(a)
+            if ts.last():
+                resets.append(i)
+        reset_set = set(resets)
+        start = task.scenario.start
+
+        def run_raw():
+            mujoco.mj_resetData(m, d)
+            physics.set_robot_pose(*start)
+            mujoco.mj_forward(m, d)
+            t0 = time.perf_counter()
+            ctrl = d.ctrl
+            for i in range(steps):
+                ctrl[:] = actions[i]
+                mujoco.mj_step(m, d, nsub)
+                if i in reset_set:
+                    mujoco.mj_resetData(m, d)
+                    physics.set_robot_pose(*start)
+                    mujoco.mj_forward(m, d)
+            return time.perf_counter() - t0
+
+        def run_env():
+            env.reset()
+            t0 = time.perf_counter()
+            step = env.step
+            for i in range(steps):
+                ts = step(actions[i])
+                if ts.last():
+                    env.reset()
+            return time.perf_counter() - t0
+
+        spent = {"task": 0.0, "physics": 0.0}
+        names = ("before_step", "after_step", "get_reward", "get_observation", "get_termination")
+        originals = {n: getattr(task, n) for n in names}
+
+        def timed(fn, part):
+            def wrapper(*args):
+                t0 = time.perf_counter()
+                out = fn(*args)
+                spent[part] += time.perf_counter() - t0
+                return out
+            return wrapper
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=2 + 3 * repeats, desc=f"bench env, {nsub} substeps", unit="run",
+                   leave=False, dynamic_ncols=True, disable=not progress)
+        raw_t, env_t, inst_t, task_t, phys_t = [], [], [], [], []
+        try:
+            for fn in (run_raw, run_env):  # warm-up
+                fn()
+                bar.update(1)
+            for _ in range(repeats):
+                raw_t.append(run_raw())
+                bar.update(1)
+                env_t.append(run_env())
+                bar.update(1)
+                for n in names:
+                    setattr(task, n, timed(originals[n], "task"))
+                physics.step = timed(physics.step, "physics")  # an instance attribute
+                spent.update(task=0.0, physics=0.0)
+                inst_t.append(run_env())
+                task_t.append(spent["task"])
+                phys_t.append(spent["physics"])
+                for n in names:
+                    setattr(task, n, originals[n])
+                del physics.step  # the class's method again
+                bar.update(1)
+        finally:
+            bar.close()
+        raw = statistics.median(raw_t) / steps
+        envs = statistics.median(env_t) / steps
+        inst = statistics.median(inst_t) / steps
+        tsk = statistics.median(task_t) / steps
+        phys = statistics.median(phys_t) / steps
+        rest = statistics.median(t - a - b for t, a, b in zip(inst_t, task_t, phys_t)) / steps
+        return {
+            "benchmark": "env",
+            "scenario": scenario,
+            "n_beams": int(physics._ix().n_beams),
+            "substeps_per_control_step": nsub,
+            "control_steps": steps,
+            "episodes_ended": len(resets),
+            "raw_physics_us_per_control_step": raw * 1e6,
+            "env_step_us_per_control_step": envs * 1e6,
+            "raw_steps_per_s": 1.0 / raw,
+            "env_steps_per_s": 1.0 / envs,
+            "ratio_env_over_raw": envs / raw,
+            "target_ratio_env_over_raw": 1.25,
+            "task_code_us_per_step": tsk * 1e6,
+            "task_code_share_of_env_step": tsk / inst,
+            "task_code_over_raw_physics": tsk / raw,
+            "instrumented": {  # one run with timers around physics.step and the task hooks
+                "env_step_us_per_step": inst * 1e6,
+                "physics_step_us": phys * 1e6,
+                "task_code_us": tsk * 1e6,
+                "dm_control_and_timers_us": rest * 1e6,
+                "physics_share": phys / inst,
+                "task_code_share": tsk / inst,
+                "dm_control_and_timers_share": rest / inst,
+            },
+        }
+
+
+def format_result(res: dict) -> str:
+    """Human-readable lines for a benchmark result dict."""
+    lines = []
+    for k, v in res.items():
+        if isinstance(v, float):
+            lines.append(f"{k:40s} {v:12.4g}")
+        elif isinstance(v, dict):
+            lines.append(f"{k}:")
+            lines += ["  " + ln for ln in format_result(v).splitlines()]
+        else:
+            lines.append(f"{k:40s} {v!s:>12}")
+    return "\n".join(lines)
+
+
+def bench_render(scenario: str = "paper_fig7", frames: int = 200,
+                 sizes=((320, 240), (640, 480)), repeats: int = 3) -> dict:
+    """Episode replay speed: frames per second for render only and for render + H.264
+    encode (the `qoselm-mj render` path: stored states set, mj_forward, overlays drawn,
+    text line, frames streamed to ffmpeg), at each size, in one run.
+
+    The episode is simulated once here (a steer-to-goal controller, `frames` - 1 control
+    steps), then replayed; repeats are interleaved (render, render + encode, ...) and
+    medians reported.  Multisampling is the video default (render.VIDEO_SAMPLES).
+    """
+    import os
+    import tempfile
+
+    from ..media import render as R
+    from ..media.video import write_video
+    from ..world.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    cfg = {"scenario": scenario, "env": {"n_beams": 16, "fov": 360.0, "cutoff": 4.0,
+                                         "control_timestep": 0.1}}
+    ep = _steer_episode(sc, frames - 1)
+    out = {"benchmark": "render", "scenario": scenario, "frames": frames,
+           "msaa_samples": R.VIDEO_SAMPLES, "overlays": "shortest path, trail, start, goal, text",
+           "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count()}
+    with tempfile.TemporaryDirectory() as tmp:
+        for w, h in sizes:
+            with R.RunRenderer(None, (w, h), cfg=cfg, scenario=sc) as rr:
+                cpu = []
+
+                def render_only():
+                    c0, t0 = time.process_time(), time.perf_counter()
+                    n = sum(1 for _ in rr.frames(ep))
+                    cpu.append((time.process_time() - c0) / n)
+                    return n / (time.perf_counter() - t0)
+
+                def render_encode():
+                    t0 = time.perf_counter()
+                    n = write_video(os.path.join(tmp, "b.mp4"), rr.frames(ep), 10.0)
+                    return n / (time.perf_counter() - t0)
+
+                render_only()  # warm-up (GL context, shader compilation)
+                cpu.clear()
+                ro, re = [], []
+                for _ in range(repeats):
+                    ro.append(render_only())
+                    re.append(render_encode())
+                pre = list(rr.frames(ep))
+                t0 = time.perf_counter()
+                write_video(os.path.join(tmp, "e.mp4"), pre, 10.0)
+                enc = len(pre) / (time.perf_counter() - t0)
+            key = f"{w}x{h}"
+            out[key] = {
+                "render_fps": statistics.median(ro),
+                # CPU time of this process (all llvmpipe threads) per frame: less
+                # sensitive than fps to other jobs sharing the machine
+                "render_cpu_ms_per_frame": 1e3 * statistics.median(cpu),
+                "render_encode_fps": statistics.median(re),
+                "encode_only_fps": enc,
+                "end_to_end_over_render_only": statistics.median(re) / statistics.median(ro),
+            }
+    out["target_end_to_end_fps_640x480"] = 50.0
+    big = out.get("640x480")
+    if big:
+        out["meets_target"] = big["render_encode_fps"] >= 50.0
+    return out
+
+
+def _steer_episode(sc, steps: int):
+    """An episode simulated with raw MuJoCo: drive toward the goal, turning away from
+    nothing (it may brush obstacles); returns a render.Episode of its states."""
+    import math
+
+    import mujoco
+
+    from ..media.render import Episode
+    from ..world.task import build_model
+
+    m = build_model(sc)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    adr = int(m.jnt_qposadr[m.joint("robot/root").id])
+    nsub = int(round(0.1 / m.opt.timestep))
+    gx, gy = sc.goal
+
+    def pose():
+        x, y, _, w, qx, qy, qz = d.qpos[adr:adr + 7]
+        return x, y, math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+
+    poses, qpos, qvel = [pose()], [d.qpos.copy()], [d.qvel.copy()]
+    for k in range(steps):
+        x, y, yaw = poses[-1]
+        err = math.atan2(gy - y, gx - x) - yaw + 0.6 * math.sin(k / 15)
+        err = math.atan2(math.sin(err), math.cos(err))
+        turn = max(-1.0, min(1.0, 2.0 * err))
+        d.ctrl[:2] = [10.0 * (1 - turn), 10.0 * (1 + turn)]
+        mujoco.mj_step(m, d, nsub)
+        poses.append(pose())
+        qpos.append(d.qpos.copy())
+        qvel.append(d.qvel.copy())
+    return Episode(label="bench", number=1, kind="train", pose=np.array(poses),
+                   qpos=np.array(qpos), qvel=np.array(qvel), reward=np.zeros(steps),
+                   outcome="timeout")
+
+
+def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5,
+                       progress: bool = False) -> dict:
+    """bench_env at the default control step and at 10 substeps (the NOTES' setting)."""
+    from ..world.task import DEFAULT_CONTROL_TIMESTEP
+
+    out = {"default": bench_env(scenario, steps, repeats, progress=progress)}
+    if abs(DEFAULT_CONTROL_TIMESTEP - 0.05) > 1e-12:
+        out["10_substeps"] = bench_env(scenario, steps, repeats, control_timestep=0.05,
+                                       progress=progress)
+    return out
+
+
+def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repeats: int = 2000,
+                pso_episodes: int = 10, pso_particles: int = 80) -> dict:
+    """(a) OS-ELM one-sample update + predict vs an in-place rank-1 BLAS update;
+    (b) full Q-OSELM training throughput vs raw physics for the same substeps;
+    (c) a PSO-ELM training episode against a Q-OSELM one on the same steps, and the swarm
+    search time (bench_psoelm_episode)."""
+    import mujoco
+
+    from ..config import resolve
+    from ..training.train import build_agent, make_env, run_episode
+    from .bench_kernels import oselm_kernel_benchmark
+
+    with _one_blas_thread():
+        kernels = oselm_kernel_benchmark(hidden_sizes=(64, 128, 256), repeats=kernel_repeats)
+
+        # (b) training steps (env + agent, learning) against raw mj_step on the same model.
+        cfg = resolve("q-oselm", None, None, scenario="paper_fig7", seed=seed)
+        env = make_env(cfg)
+        physics = env.physics
+        m, d = physics.model.ptr, physics.data.ptr
+        nsub = int(round(env.control_timestep() / m.opt.timestep))
+
+        episodes = []  # wheel commands of each training episode, for the raw replay
+
+        def run_train():
+            """A fresh agent (the same seed: every repeat is the same work) for `steps`
+            training steps, episode by episode with the end-of-episode refit."""
+            agent = build_agent(cfg)
+            n, t = 0, 0.0
+            episodes.clear()
+            while n < steps:
+                t0 = time.perf_counter()
+                ro = run_episode(env, agent, learn=True, greedy=False)
+                agent.end_episode()
+                t += time.perf_counter() - t0
+                n += ro.steps
+                episodes.append([agent.actions.command(a) for a in ro.action])
+            return t / n
+
+        def run_raw():
+            """The same wheel commands, episode by episode, on the same model: raw mj_step."""
+            start = env.task.scenario.start
+            n, t = 0, 0.0
+            for cmds in episodes:
+                mujoco.mj_resetData(m, d)
+                physics.set_robot_pose(*start)
+                mujoco.mj_forward(m, d)
+                t0 = time.perf_counter()
+                for c in cmds:
+                    d.ctrl[:] = c
+                    mujoco.mj_step(m, d, nsub)
+                t += time.perf_counter() - t0
+                n += len(cmds)
+            return t / n
+
+        tr, rw = [], []
+        for _ in range(repeats):
+            tr.append(run_train())
+            rw.append(run_raw())  # replays the episodes just trained
+        train_s, raw_s = statistics.median(tr), statistics.median(rw)
+
+        # (c) PSO-ELM against Q-OSELM on the same training steps, and the swarm search.
+        pso = bench_psoelm_episode(episodes=pso_episodes, particles=pso_particles,
+                                   repeats=repeats, seed=seed)
+    return {
+        "benchmark": "learn",
+        "oselm_kernels": kernels,
+        "training": {
+            "substeps_per_control_step": nsub,
+            "train_us_per_control_step": train_s * 1e6,
+            "raw_physics_us_per_control_step": raw_s * 1e6,
+            "train_steps_per_s": 1 / train_s,
+            "raw_steps_per_s": 1 / raw_s,
+            "ratio_train_over_raw_throughput": raw_s / train_s,
+            "target_ratio": 0.85,
+            "note": "a fresh agent's first training episodes (environment, agent choice and "
+                    "per-step update, the end-of-episode refit) against raw mj_step "
+                    "replaying the same wheel "
+                    "commands episode by episode on the same model",
+        },
+        **pso,
+    }
+
+
+def _replay(env, agent, episodes) -> float:
+    """Train `agent` on exactly these episodes (lists of action indices): it acts (its choice
+    is timed, then the logged action is taken), learns every step and ends every episode.
+    Returns the wall time."""
+    t0 = time.perf_counter()
+    for acts in episodes:
+        ts = env.reset()
+        obs = ts.observation
+        for i, a in enumerate(acts):
+            agent.act(obs)
+            ts = env.step(agent.actions.command(a))
+            terminal = ts.last() and ts.discount == 0.0
+            nxt = None if terminal else int(acts[i + 1]) if i + 1 < len(acts) else None
+            agent.learn(obs, int(a), ts.reward, ts.observation, terminal, nxt)
+            obs = ts.observation
+        agent.end_episode()
+    return time.perf_counter() - t0
+
+
+def bench_psoelm_episode(scenario: str = "paper_pso14", episodes: int = 10, particles: int = 80,
+                         repeats: int = 3, seed: int = 0) -> dict:
+    """PSO-ELM training episodes (swarm search included) against Q-OSELM's on the same steps.
+
+    The training episodes of a Q-OSELM run (`episodes` of them on `scenario`) are replayed
+    for a fresh Q-OSELM agent and a fresh PSO-ELM agent (`particles` particles): both see
+    exactly the same transitions, act, learn every step and end every episode (refit; for
+    PSO-ELM also the swarm search).  Repeats are interleaved; medians.  Also the time of one
+    swarm search on the replayed transitions (PSO-ELM default and the batch variant's refit).
+    """
+    from ..config import resolve
+    from ..training.train import build_agent, make_env, run_episode
+
+    qcfg = resolve("q-oselm", None, None, scenario=scenario, seed=seed)
+    env = make_env(qcfg)
+    rec = build_agent(qcfg)
+    logged = []
+    for _ in range(episodes):
+        ro = run_episode(env, rec, learn=True, greedy=False)
+        rec.end_episode()
+        logged.append(list(ro.action))
+    steps = sum(len(e) for e in logged)
+    pcfg = resolve("pso-elm", None, [f"agent.n_particles={particles}"], scenario=scenario,
+                   seed=seed)
+    bcfg = resolve("pso-elm-batch", None, [f"agent.n_particles={particles}"], scenario=scenario,
+                   seed=seed)
+    tq, tp = [], []
+    pa = None
+    for _ in range(repeats):
+        tq.append(_replay(env, build_agent(qcfg), logged))
+        pa = build_agent(pcfg)
+        tp.append(_replay(env, pa, logged))
+    q_s, p_s = statistics.median(tq), statistics.median(tp)
+    # One swarm search on the replayed transitions (the agent as it ended), and the batch
+    # variant's refit (two searches on a held-out split) on the same transitions.
+    searches = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        pa.search()
+        searches.append(time.perf_counter() - t0)
+    ba = build_agent(bcfg)
+    ba.memory.set_state(pa.memory.get_state())
+    ba.is_val[:ba.memory.n] = np.random.default_rng(seed).random(ba.memory.n) < 0.3
+    t0 = time.perf_counter()
+    ba.refit()
+    batch_s = time.perf_counter() - t0
+    return {
+        "psoelm_vs_qoselm": {
+            "scenario": scenario, "episodes": episodes, "env_steps": steps,
+            "particles": particles, "pso_iterations": pcfg["agent"]["pso_iterations"],
+            "qoselm_episode_s": q_s / episodes, "psoelm_episode_s": p_s / episodes,
+            "note": "the same training episodes replayed for both agents (environment "
+                    "steps, acting, learning, end-of-episode refit and, for PSO-ELM, the "
+                    "swarm search)",
+        },
+        "ratio_psoelm_over_qoselm_episode": p_s / q_s,
+        "target_ratio_psoelm_over_qoselm_episode": 3.0,
+        "swarm_search": {
+            "particles": particles, "transitions": int(pa.memory.n),
+            "n_hidden": pcfg["agent"]["n_hidden"], "iterations": pcfg["agent"]["pso_iterations"],
+            "seconds": statistics.median(searches), "target_seconds": 0.15,
+            "batch_variant_refit_seconds": batch_s,
+            "batch_variant": {k: bcfg["agent"][k] for k in ("n_hidden", "pso_rounds",
+                                                              "pso_iterations")},
+        },
+    }
+
+
+def _sweep_spec(i, out, episodes):
+    return {"name": f"s{i}", "algo": "q-oselm", "scenario": "paper_fig7", "episodes": episodes,
+            "seed": i, "sets": [], "path": str(out / f"s{i}")}
+
+
+def bench_sweep(runs: int = 20, episodes: int = 8, engine: str = "local",
+                address: str | None = None, repeats: int = 2) -> dict:
+    """The same `runs` short training runs on 1 process and on 2: speed-up (target >= 1.8).
+
+    engine="ray" adds the same runs on Ray (a local Ray with 2 CPUs, or the cluster at
+    `address`): its start-up and shut-down, the first sweep (the workers import the
+    package), then `repeats` sweeps alternating with the 2-process ones (medians), as
+    ratios of Ray's wall time over the 2 processes'.
+    """
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from .executor import session
+    from .reproduce import run_many
+
+    def sweep(jobs, eng="local"):
+        d = Path(tempfile.mkdtemp(prefix="qoselm_sweep_"))
+        try:
+            t0 = time.perf_counter()
+            run_many([_sweep_spec(i, d, episodes) for i in range(runs)], jobs, progress=False,
+                     engine=eng, address=address if eng == "ray" else None)
+            return time.perf_counter() - t0
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
+
+    one = sweep(1)
+    if engine != "ray":
+        two = sweep(2)
+        return {"benchmark": "sweep", "runs": runs, "episodes_per_run": episodes,
+                "wall_s_1_process": one, "wall_s_2_processes": two, "speedup": one / two,
+                "target_speedup": 1.8}
+    local2, warm = [], []
+    t0 = time.perf_counter()
+    with session("ray", 2, address) as ex:
+        ex.start()
+        up = time.perf_counter() - t0
+        cold = sweep(2, "ray")
+        for _ in range(max(1, repeats)):  # alternate: the shared machine's load drifts
+            local2.append(sweep(2))
+            warm.append(sweep(2, "ray"))
+        t1 = time.perf_counter()
+    down = time.perf_counter() - t1
+    two, ray_warm = statistics.median(local2), statistics.median(warm)
+    return {
+        "benchmark": "sweep", "runs": runs, "episodes_per_run": episodes,
+        "wall_s_1_process": one, "wall_s_2_processes": two, "speedup": one / two,
+        "target_speedup": 1.8,
+        "ray_cluster": address or "a local Ray started here", "ray_cpus": ex.cpus,
+        "ray_startup_s": up, "ray_shutdown_s": down,
+        "wall_s_ray_first_sweep": cold, "wall_s_ray_warm": ray_warm,
+        "wall_s_ray_with_startup": up + cold + down,
+        "ratio_ray_warm_over_2_processes": ray_warm / two,
+        "ratio_ray_first_sweep_over_2_processes": cold / two,
+        "ratio_ray_with_startup_over_2_processes": (up + cold + down) / two,
+        "wall_s_2_processes_each": local2, "wall_s_ray_warm_each": warm,
+    }
+
+
+def bench_all() -> dict:
+    """env, learn, render and sweep scaling, in one JSON."""
+    return {"env": bench_env_substeps(), "learn": bench_learn(), "render": bench_render(),
+            "sweep": bench_sweep()}

@@ -1,0 +1,791 @@
+"""The run directory: what a training run leaves behind, written so a kill never corrupts it.
+
+    RUN/config.toml         the resolved configuration (TOML), and in its [provenance] table
+                            the machine and software stack the run ran on
+    RUN/scenario.xml        the run's own copy of its scenario (MJCF; includes inlined)
+    RUN/scenario.json       the scenario's name, source and the sha256 of the copy (JSON)
+    RUN/metrics.csv         one row per finished episode (CSV, rewritten whole, atomically)
+    RUN/episodes/NNNNNN.npz trajectories of episode N: training and greedy rollouts
+                            (pose, MuJoCo qpos/qvel per control step, actions, the
+                            agent's Q values at each decision, rewards)
+    RUN/arenas/NNNNNN.xml   the arena of episode N ([train] random_obstacles > 0)
+    RUN/checkpoint.npz      agent state, random state, counters, metrics rows, config
+                            (qoselm_mj.statefile: arrays + JSON, no pickle)
+    RUN/status.json         episodes done / planned, complete or not (JSON)
+    RUN/.lock               held (fcntl.flock) by the one process writing the run
+
+Order of writes after each episode: trajectories, checkpoint, metrics, status.  Each is a
+temporary file renamed into place, so after a kill (even -9) every file is whole, and the
+checkpoint is the truth: resuming rewrites metrics.csv from it and redoes anything after.
+
+Nothing read from a run directory can run code: no pickle (an old checkpoint.pkl is read
+only with QOSELM_MJ_ALLOW_PICKLE=1, and even then only arrays, numbers and strings are
+unpickled), every file is checked (type, size, structure) and refused with a one-line
+RunError naming it, and links inside a run are not followed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import errno
+import hashlib
+import io
+import json
+import os
+import pickle
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..config import PROVENANCE_TABLE, ConfigError, read_toml, to_toml
+from ..fileio import atomic_path, write_text
+
+METRIC_FIELDS = (
+    "episode", "steps", "return", "success", "collision", "timeout", "path_length",
+    "shortest_length", "path_error", "greedy_steps", "greedy_return", "greedy_success",
+    "greedy_collision", "greedy_path_length", "greedy_path_error", "epsilon", "td_error",
+    "fit_r2", "wall_s",
+)
+CHECKPOINT_VERSION = 2
+LEGACY_PICKLE_ENV = "QOSELM_MJ_ALLOW_PICKLE"
+MAX_TEXT_BYTES = 256 * 2**20  # metrics.csv, config.toml, status.json, scenario.json
+MAX_EPISODE_BYTES = 2**30
+OUTCOMES = ("success", "collision", "timeout")
+
+# Exact names of what the project writes into a run (--force deletes these and only these).
+_TOP_FILES = {"config.toml", "metrics.csv", "checkpoint.npz", "checkpoint.pkl", "status.json",
+              "scenario.xml", "scenario.json", "report.html", ".lock"}
+_TOP_PATTERNS = (
+    re.compile(r"video_(first|last|best|greedy|\d+)(_(greedy|train))?\.(mp4|gif)"),
+    re.compile(r"paths(_(greedy|train))?\.png"),
+)
+_SUBDIRS = {"episodes": re.compile(r"\d{6,}\.npz"), "arenas": re.compile(r"\d{6,}\.xml")}
+# atomic_path's temporary files: ".<name>.<8 random characters>.part<suffix>"
+_PART = re.compile(r"\.(?P<name>.+)\.[A-Za-z0-9_]{8}\.part(\.[a-z0-9]+)?")
+
+
+class RunError(ValueError):
+    """A run directory problem (one-line message)."""
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split())
+
+
+class RunDir:
+    def __init__(self, path):
+        self.path = Path(path)
+
+    # -- layout ------------------------------------------------------------------------------
+
+    @property
+    def config_path(self):
+        return self.path / "config.toml"
+
+    @property
+    def metrics_path(self):
+        return self.path / "metrics.csv"
+
+    @property
+    def checkpoint_path(self):
+        return self.path / "checkpoint.npz"
+
+    @property
+    def legacy_checkpoint_path(self):
+        return self.path / "checkpoint.pkl"
+
+    @property
+    def status_path(self):
+        return self.path / "status.json"
+
+    @property
+    def scenario_path(self):
+        return self.path / "scenario.xml"
+
+    @property
+    def scenario_info_path(self):
+        return self.path / "scenario.json"
+
+    @property
+    def lock_path(self):
+        return self.path / ".lock"
+
+    @property
+    def episodes_dir(self):
+        return self.path / "episodes"
+
+    @property
+    def arenas_dir(self):
+        return self.path / "arenas"
+
+    def episode_path(self, episode: int) -> Path:
+        return self.episodes_dir / f"{episode:06d}.npz"
+
+    def arena_path(self, episode: int) -> Path:
+        return self.arenas_dir / f"{episode:06d}.xml"
+
+    def _is_project_name(self, name: str, sub: str | None = None) -> bool:
+        """Is `name` (in RUN, or in RUN/<sub>) a file the project writes?"""
+        m = _PART.fullmatch(name)
+        if m:  # a temporary file of one of our names
+            name = m.group("name")
+        if sub is not None:
+            return bool(_SUBDIRS[sub].fullmatch(name))
+        if name in _TOP_FILES or any(p.fullmatch(name) for p in _TOP_PATTERNS):
+            return True
+        # report.py writes a video too large to embed beside the page: report_<run>.mp4
+        return bool(re.fullmatch(r"report_" + re.escape(self.path.resolve().name)
+                                 + r"(_\d+)?\.mp4", name))
+
+    def is_run(self) -> bool:
+        """A directory whose config.toml is a run configuration (not any config.toml)."""
+        try:
+            cfg = self._read_config()
+        except (RunError, ConfigError):
+            return False
+        return isinstance(cfg, dict)
+
+    # -- reading files safely ------------------------------------------------------------------
+
+    def _regular(self, p: Path, what: str, max_bytes: int) -> int:
+        """Raise RunError unless p is a regular file (not a link) of at most max_bytes."""
+        try:
+            st = os.lstat(p)
+        except FileNotFoundError:
+            raise RunError(f"{p}: no {what}") from None
+        except OSError as e:
+            raise RunError(f"{p}: cannot read: {e.strerror or e}") from None
+        import stat
+
+        if stat.S_ISLNK(st.st_mode):
+            raise RunError(f"{p}: is a symbolic link; a run directory's files are read only "
+                           f"as regular files")
+        if not stat.S_ISREG(st.st_mode):
+            raise RunError(f"{p}: not a regular file")
+        if st.st_size > max_bytes:
+            raise RunError(f"{p}: {st.st_size / 1e6:.0f} MB, more than a {what} can be")
+        return st.st_size
+
+    def _read_text(self, p: Path, what: str, max_bytes: int = MAX_TEXT_BYTES) -> str:
+        self._regular(p, what, max_bytes)
+        try:
+            raw = p.read_bytes()
+        except OSError as e:
+            raise RunError(f"{p}: cannot read: {e.strerror or e}") from None
+        try:
+            return raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise RunError(f"{p}: damaged {what}: not UTF-8 text (byte {e.start})") from None
+
+    def _read_config(self) -> dict:
+        """config.toml, checked to be a run configuration (RunError naming the problem)."""
+        from ..config import ALGOS
+
+        p = self.config_path
+        if not p.exists() and not p.is_symlink():
+            raise RunError(f"{self.path}: not a run directory (no config.toml)")
+        self._regular(p, "config file", 16 * 2**20)
+        try:
+            cfg = read_toml(p)
+        except ConfigError as e:
+            raise RunError(_one_line(e)) from None
+        # "dqn": the SB3 baseline's runs (dqn.run_dqn), for render and report.
+        if cfg.get("algo") not in ALGOS + ("dqn",) or not all(isinstance(cfg.get(k), dict)
+                                                   for k in ("env", "agent", "train")):
+            raise RunError(f"{p}: not a run configuration (needs algo = one of "
+                           f"{', '.join(ALGOS + ('dqn',))} and tables [env], [agent], [train])")
+        return cfg
+
+    # -- creation ------------------------------------------------------------------------------
+
+    def create(self, cfg: dict, force: bool = False) -> None:
+        """Make a fresh run directory, or with force empty an existing run of every file
+        the project wrote (anything else makes it refuse).  The caller holds lock()."""
+        p = self.path
+        if not self.lock_held():
+            raise RuntimeError("RunDir.create needs the run's lock")
+        entries = [e for e in p.iterdir() if e.name != ".lock"]
+        if entries:
+            if not force:
+                raise RunError(f"{p}: already exists (use --resume to continue it or --force "
+                               f"to start over)")
+            if not self.is_run():
+                try:
+                    self._read_config()
+                except RunError as e:
+                    raise RunError(f"{p}: is not a run directory ({_one_line(e)}); refusing "
+                                   f"to delete it") from None
+            self._delete_project_files()
+        try:
+            # config.toml first: a directory killed right here is still a (resumable) run.
+            write_text(self.config_path, to_toml({**cfg, PROVENANCE_TABLE: _provenance()}))
+            self.episodes_dir.mkdir(exist_ok=True)
+        except OSError as e:
+            raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
+
+    def foreign_files(self) -> list[str]:
+        """Paths (relative to the run) of everything the project did not write."""
+        import stat
+
+        foreign = []
+        for e in sorted(self.path.iterdir()):
+            st = os.lstat(e)
+            if e.name in _SUBDIRS and stat.S_ISDIR(st.st_mode):
+                for f in sorted(e.iterdir()):
+                    if not (os.path.isfile(f) and not os.path.islink(f)
+                            and self._is_project_name(f.name, e.name)):
+                        foreign.append(f"{e.name}/{f.name}")
+            elif not (stat.S_ISREG(st.st_mode) and self._is_project_name(e.name)):
+                foreign.append(e.name)
+        return foreign
+
+    def _delete_project_files(self) -> None:
+        foreign = self.foreign_files()
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more"
+                                              if len(foreign) > 5 else "")
+            raise RunError(f"{self.path}: holds files a run does not write ({shown}); "
+                           f"refusing to delete it (move them out, or train elsewhere)")
+        for e in sorted(self.path.iterdir()):
+            if e.name == ".lock":
+                continue
+            if e.is_dir():
+                for f in e.iterdir():
+                    f.unlink()
+                e.rmdir()
+            else:
+                e.unlink()
+
+    def remove_stale_parts(self) -> list[str]:
+        """Delete temporary files of ours that a killed writer left behind (lock held)."""
+        removed = []
+        for d, sub in ((self.path, None), (self.episodes_dir, "episodes"),
+                       (self.arenas_dir, "arenas")):
+            if not d.is_dir() or d.is_symlink():
+                continue
+            for f in d.iterdir():
+                if _PART.fullmatch(f.name) and os.path.isfile(f) and not os.path.islink(f) \
+                        and self._is_project_name(f.name, sub):
+                    with contextlib.suppress(OSError):
+                        f.unlink()
+                        removed.append(str(f.relative_to(self.path)))
+        return removed
+
+    # -- the writer's lock ---------------------------------------------------------------------
+
+    _held: dict = {}  # (realpath of a run, pid) -> [fd, depth]: this process's locks
+
+    def _lock_key(self) -> tuple:
+        return os.path.realpath(self.path), os.getpid()  # a forked child holds nothing
+
+    def lock_held(self) -> bool:
+        return self._lock_key() in RunDir._held
+
+    @contextlib.contextmanager
+    def lock(self, command: str = "qoselm-mj"):
+        """Hold the run's exclusive writer lock (RUN/.lock, fcntl.flock) for the block.
+
+        A second process asking for it gets a RunError naming the holder's pid and
+        command.  The lock dies with its process (also on kill -9).  Re-entrant within a
+        process (demo trains, renders and reports under one lock).
+        """
+        import fcntl
+
+        key = self._lock_key()
+        if key in RunDir._held:
+            RunDir._held[key][1] += 1
+            try:
+                yield self
+            finally:
+                RunDir._held[key][1] -= 1
+            return
+        try:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
+                         0o644)
+        except OSError as e:
+            what = "is a symbolic link" if e.errno == errno.ELOOP else (e.strerror or str(e))
+            raise RunError(f"{self.path}: cannot take the run's lock {self.lock_path.name}: "
+                           f"{what}") from None
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 512, 0).decode("utf-8", "replace").strip()
+                pid, _, cmd = holder.partition(" ")
+                who = f"pid {pid}" + (f", {cmd}" if cmd else "") if pid else "another process"
+                raise RunError(f"{self.path}: being written by another process ({who}); "
+                               f"one run directory is written by one process at a time") \
+                    from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()} {command}\n".encode(), 0)
+            RunDir._held[key] = [fd, 1]
+            try:
+                self.remove_stale_parts()
+                yield self
+            finally:
+                del RunDir._held[key]
+                with contextlib.suppress(OSError):
+                    os.ftruncate(fd, 0)
+        finally:
+            os.close(fd)  # releases the flock
+
+    # -- configuration ------------------------------------------------------------------------
+
+    def load_provenance(self) -> dict:
+        """The machine and stack recorded at creation ({} for runs made before it was)."""
+        p = self._read_config().get(PROVENANCE_TABLE)
+        return dict(p) if isinstance(p, dict) else {}
+
+    def note_provenance(self, key: str, value: str) -> None:
+        """Add one line to the [provenance] record (e.g. a resume on another stack)."""
+        doc = self._read_config()
+        prov = doc.setdefault(PROVENANCE_TABLE, {})
+        if isinstance(prov, dict):
+            prov[key] = str(value)
+            write_text(self.config_path, to_toml(doc))
+
+    def load_config(self) -> dict:
+        """The run's configuration (without the [provenance] record), completed with
+        today's defaults and validated."""
+        from ..config import merge, resolve, validate
+
+        if not self.path.is_dir():
+            raise RunError(f"{self.path}: no such run directory")
+        saved = self._read_config()
+        saved.pop(PROVENANCE_TABLE, None)
+        if saved["algo"] == "dqn":  # the SB3 baseline's record (dqn.run_dqn): as written
+            if self.checkpoint_path.exists() or self.checkpoint_path.is_symlink():
+                raise RunError(f"{self.config_path}: says algo dqn, but the run holds a "
+                               f"checkpoint (DQN records have none): not a consistent run")
+            return saved
+        try:
+            cfg = merge(resolve(saved["algo"]), {k: v for k, v in saved.items() if k != "algo"},
+                        str(self.config_path))
+            validate(cfg)
+        except ConfigError as e:
+            msg = _one_line(e)
+            if not msg.startswith(str(self.config_path)):
+                msg = f"{self.config_path}: {msg}"
+            raise RunError(msg) from None
+        return cfg
+
+    # -- the scenario copy ----------------------------------------------------------------------
+
+    def keep_scenario(self, source):
+        """Copy the scenario `source` (a shipped name or a file) into the run, with its
+        sha256; return the copy, loaded.  The copy must load to the same arena."""
+        from ..world.scenario import ScenarioError, load_scenario, self_contained_text
+
+        original = load_scenario(source)
+        data = self_contained_text(source)
+        name = original.name
+        try:
+            with atomic_path(self.scenario_path) as tmp:
+                Path(tmp).write_bytes(data)
+            info = {"name": name, "source": str(source),
+                    "source_sha256": hashlib.sha256(original.path.read_bytes()).hexdigest(),
+                    "sha256": hashlib.sha256(data).hexdigest(), "arenas": {}}
+            write_text(self.scenario_info_path, json.dumps(info, indent=2) + "\n")
+        except OSError as e:
+            raise RunError(f"{self.path}: cannot keep a copy of the scenario: "
+                           f"{e.strerror or e}") from None
+        try:
+            copy = load_scenario(self.scenario_path, name=name)
+        except ScenarioError as e:
+            raise RunError(f"{source}: cannot keep a self-contained copy in the run: "
+                           f"{_one_line(e)}") from None
+        if (copy.boxes, copy.bounds, copy.start, copy.goal, copy.goal_radius) != \
+                (original.boxes, original.bounds, original.start, original.goal,
+                 original.goal_radius):
+            raise RunError(f"{source}: its self-contained copy loads to another arena; "
+                           f"inline its <include>s by hand")
+        return copy
+
+    def scenario_info(self) -> dict | None:
+        """scenario.json (None for a run made before runs kept their scenario)."""
+        p = self.scenario_info_path
+        if not p.exists() and not p.is_symlink():
+            return None
+        text = self._read_text(p, "scenario record", 16 * 2**20)
+        try:
+            info = json.loads(text)
+        except (ValueError, RecursionError) as e:
+            raise RunError(f"{p}: damaged: not valid JSON ({_one_line(e)[:80]})") from None
+        ok = (isinstance(info, dict) and isinstance(info.get("name"), str)
+              and isinstance(info.get("sha256"), str) and isinstance(info.get("arenas", {}), dict)
+              and all(isinstance(k, str) and isinstance(v, str)
+                      for k, v in info.get("arenas", {}).items()))
+        if not ok:
+            raise RunError(f"{p}: damaged: expected name, sha256 and arenas")
+        return info
+
+    def load_scenario(self, fallback=None):
+        """The run's copy of its scenario, after checking its sha256.  A run from before
+        runs kept their scenario loads `fallback` (its config's scenario) instead."""
+        from ..world.scenario import ScenarioError, load_scenario
+
+        info = self.scenario_info()
+        if info is None:
+            if fallback is None:
+                raise RunError(f"{self.path}: no scenario.xml")
+            return load_scenario(fallback)
+        self._check_digest(self.scenario_path, info["sha256"], "scenario copy")
+        try:
+            return load_scenario(self.scenario_path, name=info["name"])
+        except ScenarioError as e:
+            raise RunError(f"{self.scenario_path}: the run's scenario copy is unusable: "
+                           f"{_one_line(e)}") from None
+
+    def _check_digest(self, p: Path, want: str, what: str) -> None:
+        self._regular(p, what, 64 * 2**20)
+        try:
+            got = hashlib.sha256(p.read_bytes()).hexdigest()
+        except OSError as e:
+            raise RunError(f"{p}: cannot read: {e.strerror or e}") from None
+        if got != want:
+            raise RunError(f"{p}: changed since the run wrote it (sha256 {got[:12]}..., "
+                           f"recorded {want[:12]}...); the run's files are not to be edited")
+
+    def record_arena(self, episode: int, text: str) -> None:
+        """Write RUN/arenas/NNNNNN.xml and record its sha256 in scenario.json."""
+        p = self.arena_path(episode)
+        self.arenas_dir.mkdir(exist_ok=True)
+        write_text(p, text)
+        info = self.scenario_info() or {"name": None, "sha256": "", "arenas": {}}
+        info.setdefault("arenas", {})[p.name] = hashlib.sha256(text.encode()).hexdigest()
+        write_text(self.scenario_info_path, json.dumps(info, indent=2) + "\n")
+
+    def arena_digest(self, episode: int) -> str | None:
+        info = self.scenario_info()
+        return None if info is None else info.get("arenas", {}).get(f"{episode:06d}.xml")
+
+    def load_arena(self, episode: int):
+        """The arena of a random-arena run's episode (checked against its sha256)."""
+        from ..world.scenario import ScenarioError, load_scenario
+
+        p = self.arena_path(episode)
+        want = self.arena_digest(episode)
+        if want is not None:
+            self._check_digest(p, want, "arena")
+        else:
+            self._regular(p, "arena", 64 * 2**20)
+        try:
+            return load_scenario(p)
+        except ScenarioError as e:
+            raise RunError(f"{p}: unusable arena: {_one_line(e)}") from None
+
+    # -- per-episode outputs -----------------------------------------------------------------------
+
+    def save_episode(self, episode: int, rollouts: dict) -> None:
+        """rollouts: {'train': Rollout, 'greedy': Rollout or None}."""
+        arrays = {}
+        for kind, r in rollouts.items():
+            if r is None:
+                continue
+            for k, v in r.arrays().items():
+                arrays[f"{kind}_{k}"] = v
+        self.episodes_dir.mkdir(exist_ok=True)
+        with atomic_path(self.episode_path(episode), suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **arrays)
+                f.flush()
+                os.fsync(f.fileno())
+
+    def load_episode(self, episode: int) -> dict:
+        """The arrays of a stored episode, checked (RunError naming the file if damaged)."""
+        from ..statefile import StateFileError, read_arrays
+
+        p = self.episode_path(episode)
+        if not p.exists() and not p.is_symlink():
+            raise RunError(f"{self.path}: no trajectory for episode {episode}")
+        self._regular(p, "trajectory file", MAX_EPISODE_BYTES)
+        try:
+            z = read_arrays(p, max_bytes=4 * MAX_EPISODE_BYTES)
+        except StateFileError as e:
+            raise RunError(f"{_one_line(e)} (a damaged trajectory; --resume rewrites it)") \
+                from None
+        problem = _episode_problem(z)
+        if problem:
+            raise RunError(f"{p}: damaged trajectory: {problem}")
+        return z
+
+    def damaged_episodes(self, upto: int) -> list[int]:
+        """Stored episodes 1..upto whose file exists but cannot be read back whole."""
+        bad = []
+        for n in range(1, upto + 1):
+            p = self.episode_path(n)
+            if p.exists() or p.is_symlink():
+                try:
+                    self.load_episode(n)
+                except RunError:
+                    bad.append(n)
+        return bad
+
+    # -- checkpoint ---------------------------------------------------------------------------
+
+    def save_checkpoint(self, state: dict) -> None:
+        from ..statefile import StateFileError, save
+
+        state = dict(state, version=CHECKPOINT_VERSION)
+        state["rows"] = [{k: _plain(v) for k, v in row.items()} for row in state["rows"]]
+        try:
+            save(self.checkpoint_path, state)
+        except StateFileError as e:
+            raise RuntimeError(f"internal error: checkpoint not storable: {e}") from None
+        with contextlib.suppress(FileNotFoundError):  # an old pickle is now outdated
+            if self.legacy_checkpoint_path.is_file():
+                self.legacy_checkpoint_path.unlink()
+
+    def has_checkpoint(self) -> bool:
+        return any(p.exists() or p.is_symlink()
+                   for p in (self.checkpoint_path, self.legacy_checkpoint_path))
+
+    def load_checkpoint(self) -> dict | None:
+        """The checkpoint {agent, rows, task_random, config, ...}, checked for structure
+        (None if the run has none yet).  Whether it fits the run: train.restore_agent."""
+        from ..statefile import StateFileError, load
+
+        p = self.checkpoint_path
+        if p.exists() or p.is_symlink():
+            try:
+                self._regular(p, "checkpoint", 64 * 2**30)
+                state = load(p)
+            except StateFileError as e:
+                raise RunError(f"{_one_line(e)} (a damaged or foreign checkpoint)") from None
+        elif self.legacy_checkpoint_path.exists() or self.legacy_checkpoint_path.is_symlink():
+            state = self._load_legacy()
+        else:
+            return None
+        return self._check_checkpoint(state, p if p.exists() else self.legacy_checkpoint_path)
+
+    def _load_legacy(self):
+        p = self.legacy_checkpoint_path
+        if os.environ.get(LEGACY_PICKLE_ENV) != "1":
+            raise RunError(f"{p}: an old pickle checkpoint, which could run code when read; "
+                           f"if you trust where it came from, set {LEGACY_PICKLE_ENV}=1 to "
+                           f"read it (arrays, numbers and strings only)")
+        self._regular(p, "checkpoint", 64 * 2**30)
+        try:
+            with open(p, "rb") as f:
+                return _PlainUnpickler(f).load()
+        except RunError as e:
+            raise RunError(f"{p}: {e}") from None
+        except Exception as e:  # noqa: BLE001 - any failure of a damaged pickle
+            raise RunError(f"{p}: unreadable checkpoint: {type(e).__name__}: "
+                           f"{_one_line(e)[:160]}") from None
+
+    def _check_checkpoint(self, state, p: Path) -> dict:
+        if not isinstance(state, dict):
+            raise RunError(f"{p}: not a checkpoint (a {type(state).__name__}, not a table)")
+        version = state.get("version")
+        if version not in (1, CHECKPOINT_VERSION):
+            raise RunError(f"{p}: checkpoint version {version!r} is not {CHECKPOINT_VERSION}")
+        missing = [k for k in ("agent", "rows", "task_random", "config") if k not in state]
+        if missing:
+            raise RunError(f"{p}: not a checkpoint (missing {', '.join(missing)})")
+        if not isinstance(state["agent"], dict) or not isinstance(state["config"], dict):
+            raise RunError(f"{p}: not a checkpoint (agent and config must be tables)")
+        rows = state["rows"]
+        if not isinstance(rows, list):
+            raise RunError(f"{p}: damaged checkpoint: rows is not a list")
+        for i, row in enumerate(rows):
+            problem = _row_problem(row, i + 1)
+            if problem:
+                raise RunError(f"{p}: damaged checkpoint: metrics row {i + 1}: {problem}")
+        tr = state["task_random"]
+        if tr is not None:
+            try:
+                np.random.RandomState().set_state(tr)
+            except (TypeError, ValueError, KeyError, IndexError) as e:
+                raise RunError(f"{p}: damaged checkpoint: task_random: {_one_line(e)}") \
+                    from None
+        return state
+
+    # -- metrics and status ----------------------------------------------------------------------
+
+    def write_metrics(self, rows: list[dict]) -> None:
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, lineterminator="\n")
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: _fmt(row.get(k)) for k in METRIC_FIELDS})
+        write_text(self.metrics_path, buf.getvalue())
+
+    def read_metrics(self) -> list[dict]:
+        p = self.metrics_path
+        if not p.exists() and not p.is_symlink():
+            raise RunError(f"{self.path}: no metrics.csv (the run has not finished an episode)")
+        text = self._read_text(p, "metrics file")
+        try:
+            reader = csv.reader(io.StringIO(text, newline=""))
+            header = next(reader, None)
+            if header is None:
+                raise RunError(f"{p}: damaged: empty file (no header)")
+            unknown = [h for h in header if h not in METRIC_FIELDS]
+            if unknown or "episode" not in header or len(set(header)) != len(header):
+                raise RunError(f"{p}: damaged: the header is not metrics.csv's "
+                               f"({', '.join(header[:4])[:80]}...)")
+            rows = []
+            for cells in reader:
+                n = reader.line_num
+                if len(cells) != len(header):
+                    raise RunError(f"{p}:{n}: damaged: {len(cells)} fields, expected "
+                                   f"{len(header)} (a truncated or edited file)")
+                row = {k: _parse(v) for k, v in zip(header, cells)}
+                problem = _row_problem(row, len(rows) + 1)
+                if problem:
+                    raise RunError(f"{p}:{n}: damaged: {problem}")
+                rows.append(row)
+        except csv.Error as e:
+            raise RunError(f"{p}: damaged: {_one_line(e)}") from None
+        return rows
+
+    def write_status(self, done: int, planned: int) -> None:
+        write_text(self.status_path, json.dumps(
+            {"episodes_done": done, "episodes_planned": planned, "complete": done >= planned},
+            indent=2) + "\n")
+
+    def status(self) -> dict:
+        p = self.status_path
+        if not p.exists() and not p.is_symlink():
+            return {"episodes_done": 0, "episodes_planned": None, "complete": False}
+        text = self._read_text(p, "status file", 2**20)
+        try:
+            st = json.loads(text)
+        except (ValueError, RecursionError) as e:
+            raise RunError(f"{p}: damaged: not valid JSON ({_one_line(e)[:80]})") from None
+
+        def count(v, none_ok=False):
+            return (v is None and none_ok) or (isinstance(v, int) and not isinstance(v, bool)
+                                               and v >= 0)
+
+        if not (isinstance(st, dict) and count(st.get("episodes_done"))
+                and count(st.get("episodes_planned"), True)
+                and isinstance(st.get("complete"), bool)):
+            raise RunError(f"{p}: damaged: expected episodes_done, episodes_planned and "
+                           f"complete")
+        return st
+
+
+# ------------------------------------------------------------------------------ checks
+
+_INT_FIELDS = {"episode", "steps", "greedy_steps"}
+_BOOL_FIELDS = {"success", "collision", "timeout", "greedy_success", "greedy_collision"}
+
+
+def _row_problem(row, episode: int) -> str | None:
+    """Why a metrics row is not one (None if it is)."""
+    if not isinstance(row, dict):
+        return f"not a table ({type(row).__name__})"
+    for k, v in row.items():
+        if k not in METRIC_FIELDS:
+            return f"unknown column {str(k)[:40]!r}"
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            if not (k in _BOOL_FIELDS and isinstance(v, bool)):
+                return f"{k} = {str(v)[:40]!r} is not a number"
+        if k in _INT_FIELDS and (not isinstance(v, int) or v < 0):
+            return f"{k} = {v!r} is not a count"
+        if k in _BOOL_FIELDS and v not in (0, 1):
+            return f"{k} = {v!r} is not 0 or 1"
+    if row.get("episode") != episode:
+        return f"episode {row.get('episode')!r} where {episode} was expected"
+    return None
+
+
+def _episode_problem(z: dict) -> str | None:
+    """Why the arrays of an episode file are not a stored episode (None if they are)."""
+    kinds = sorted({k.split("_", 1)[0] for k in z})
+    if not kinds or any(k not in ("train", "greedy") for k in kinds):
+        return "unexpected arrays " + ", ".join(sorted(z))[:80]
+    for kind in kinds:
+        a = {f: z.get(f"{kind}_{f}") for f in ("pose", "qpos", "qvel", "action", "reward",
+                                               "outcome")}
+        missing = [f for f, v in a.items() if v is None]
+        if missing:
+            return f"{kind} rollout lacks {', '.join(missing)}"
+        if a["reward"].ndim != 1 or a["reward"].dtype.kind != "f":
+            return f"{kind}_reward is not a float vector"
+        T = len(a["reward"])
+        for f, cols in (("pose", 3), ("qpos", None), ("qvel", None)):
+            v = a[f]
+            if v.ndim != 2 or v.shape[0] != T + 1 or (cols and v.shape[1] != cols) \
+                    or v.dtype.kind != "f":
+                return f"{kind}_{f} has shape {v.shape} {v.dtype}, expected ({T + 1}, ...)"
+            if not np.all(np.isfinite(v)):
+                return f"{kind}_{f} holds values that are not finite"
+        if a["action"].shape != (T,) or a["action"].dtype.kind not in "iu":
+            return f"{kind}_action has shape {a['action'].shape}, expected ({T},)"
+        if a["outcome"].ndim != 0 or a["outcome"].dtype.kind != "U" \
+                or str(a["outcome"]) not in OUTCOMES:
+            return f"{kind}_outcome is not one of {', '.join(OUTCOMES)}"
+    return None
+
+
+class _PlainUnpickler(pickle.Unpickler):
+    """Unpickles numpy arrays, dtypes and scalars, and builtin containers -- nothing else
+    (an explicit opt-in for old checkpoint.pkl files; even then no code runs)."""
+
+    ALLOWED = {
+        ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+        ("numpy", "ndarray"), ("numpy", "dtype"), ("collections", "OrderedDict"),
+    }
+
+    def find_class(self, module, name):
+        if (module, name) in self.ALLOWED or (module == "numpy" and re.fullmatch(
+                r"dtypes\.\w+DType", name)):
+            return super().find_class(module, name)
+        raise RunError(f"holds a {module}.{name} object; only arrays, numbers and strings "
+                       f"are read from an old checkpoint (this one was written by an older "
+                       f"qoselm-mj whose agent states this version cannot restore: train "
+                       f"again)")
+
+
+def _plain(v):
+    """A metrics value as a plain Python scalar (numpy scalars are not stored as such)."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v)
+    return v
+
+
+def _provenance() -> dict:
+    from .provenance import collect
+
+    return collect()
+
+
+def _fmt(v):
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if v != v:
+            return ""
+        return repr(v)
+    return v
+
+
+def _parse(v: str):
+    if v == "":
+        return None
+    try:
+        i = int(v)
+        return i
+    except ValueError:
+        pass
+    try:
+        return float(v)
+    except ValueError:
+        return v

@@ -1,0 +1,658 @@
+"""Training and evaluation: the episode loop, run directories, resume, the CLI commands.
+
+    qoselm-mj train --algo q-oselm --scenario paper_fig7 --episodes 60 --seed 0
+    qoselm-mj evaluate runs/q-oselm_paper_fig7_s0 --scenario paper_pso10
+
+Each training episode is followed by a greedy evaluation episode from the start (no
+exploration, no learning): that is what convergence and accuracy are measured on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import argtypes
+from ..config import ConfigError, resolve
+from ..fileio import deferred_interrupt
+from ..learn.agents import make_agent
+from ..learn.learners import (
+    STRUCTURAL_AGENT,
+    RobotDmEnv,
+    from_config,
+    one_blas_thread,
+    play_episode,
+)
+from ..world.robot import beam_angles
+from ..world.scenario import load_scenario
+from .rundir import RunDir, RunError
+from .tblog import episode_logger
+
+
+class TrainError(RuntimeError):
+    """A training request that cannot be carried out (one-line message)."""
+
+
+# ------------------------------------------------------------------------------ rollouts
+
+@dataclass
+class Rollout:
+    """One episode: per control step poses, MuJoCo states, actions, rewards, and the
+    agent's Q values of all actions at each decision (what chose the action; for TD the
+    table row), so two runs can be compared step by step (qoselm_mj.training.trace)."""
+
+    pose: list = field(default_factory=list)
+    qpos: list = field(default_factory=list)
+    qvel: list = field(default_factory=list)
+    action: list = field(default_factory=list)
+    q: list = field(default_factory=list)
+    reward: list = field(default_factory=list)
+    outcome: str = "timeout"
+
+    def record_state(self, physics):
+        d = physics.data.ptr
+        self.pose.append(physics._pose())
+        self.qpos.append(d.qpos.copy())
+        self.qvel.append(d.qvel.copy())
+
+    # -- the recorder of learners.play_episode -----------------------------------------------
+
+    def begin(self, env):
+        self.record_state(env.physics)
+
+    def step(self, env, action, reward):
+        self.action.append(action)
+        self.reward.append(float(reward))
+        self.record_state(env.physics)
+
+    def record_q(self, values):
+        self.q.append(np.array(values, np.float64))
+
+    def end(self, outcome):
+        self.outcome = outcome
+
+    @property
+    def steps(self) -> int:
+        return len(self.action)
+
+    @property
+    def total_reward(self) -> float:
+        return float(sum(self.reward))
+
+    def path_length(self) -> float:
+        p = np.asarray(self.pose)[:, :2]
+        return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
+
+    def arrays(self) -> dict:
+        return {
+            "pose": np.asarray(self.pose, np.float64),
+            "qpos": np.asarray(self.qpos, np.float64),
+            "qvel": np.asarray(self.qvel, np.float64),
+            "action": np.asarray(self.action, np.int16),
+            "q": np.asarray(self.q, np.float64),
+            "reward": np.asarray(self.reward, np.float64),
+            "outcome": np.array(self.outcome),
+        }
+
+
+def run_episode(env, agent, learn: bool, greedy: bool) -> Rollout:
+    """One episode of the task's dm_env from the start, recorded (learners.play_episode).
+    learn: update the agent from each transition."""
+    return play_episode(RobotDmEnv(env), agent, learn=learn, greedy=greedy,
+                        recorder=Rollout()).record
+
+
+def episode_metrics(ro: Rollout, shortest: float, prefix: str = "") -> dict:
+    length = ro.path_length()
+    success = ro.outcome == "success"
+    out = {
+        f"{prefix}steps": ro.steps,
+        f"{prefix}return": ro.total_reward,
+        f"{prefix}success": success,
+        f"{prefix}collision": ro.outcome == "collision",
+        f"{prefix}path_length": length,
+        f"{prefix}path_error": (length / shortest - 1.0) if success and shortest > 0 else None,
+    }
+    if not prefix:
+        out["timeout"] = ro.outcome == "timeout"
+    return out
+
+
+# ------------------------------------------------------------------------------ setup
+
+def make_env(cfg: dict, scenario=None):
+    from ..world.task import load
+
+    e = cfg["env"]
+    sc = scenario if scenario is not None else load_scenario(cfg["scenario"])
+    return load(sc, seed=cfg["seed"], time_limit=e["time_limit"],
+                control_timestep=e["control_timestep"], n_beams=e["n_beams"], fov=e["fov"],
+                cutoff=e["cutoff"], influence=e["influence"], dead_band=e["dead_band"],
+                goal_cone=e["goal_cone"], obstacle_cone=e["obstacle_cone"],
+                start_noise=e["start_noise"], heading_noise=math.radians(e["heading_noise"]),
+                goal_bonus=e["goal_bonus"], goal_reward=e["goal_reward"],
+                progress_step=e["progress_step"])
+
+
+def build_agent(cfg: dict):
+    e = cfg["env"]
+    return make_agent(cfg["algo"], cfg["agent"], e["n_beams"], beam_angles(e["n_beams"], e["fov"]),
+                      e["cutoff"], cfg["seed"])
+
+
+def default_out(cfg: dict) -> str:
+    sc = Path(str(cfg["scenario"])).stem
+    return f"runs/{cfg['algo']}_{sc}_s{cfg['seed']}"
+
+
+def _progress(total, initial, quiet, desc):
+    if quiet:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit="ep", file=sys.stderr,
+                dynamic_ncols=True, leave=True)
+
+
+# ------------------------------------------------------------------------------ training
+
+CONVERGENCE_RUN = 5  # greedy successes in a row that make a run "converged"
+
+
+def converged_at(rows: list[dict]) -> int | None:
+    """Index of the first episode whose greedy evaluation succeeds, as do the next 4."""
+    g = [bool(r.get("greedy_success")) for r in rows]
+    for k in range(len(g) - CONVERGENCE_RUN + 1):
+        if all(g[k:k + CONVERGENCE_RUN]):
+            return k
+    return None
+
+
+# Settings that fix the shape of an agent's learned state: an agent can only start from
+# another run's agent when these agree.
+_STRUCTURAL = {
+    "env": ("n_beams", "fov", "cutoff"),
+    "agent": STRUCTURAL_AGENT,
+}
+
+
+def restore_agent(cfg: dict, state: dict, where):
+    """A fresh agent for `cfg` holding a checkpoint's agent state (RunError if it does not
+    fit: another algorithm, other structural settings or array shapes)."""
+    agent = build_agent(cfg)
+    try:
+        agent.set_state(state["agent"])
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError) as e:
+        raise RunError(f"{where}: its agent does not fit this run's configuration: "
+                       f"{' '.join(str(e).split())[:240]}") from None
+    return agent
+
+
+def check_checkpoint(run: RunDir, cfg: dict, state: dict) -> None:
+    """Refuse a checkpoint that was not written by this run (its configuration and
+    scenario must be the run's; the agent's shapes are checked by restore_agent)."""
+    where = run.checkpoint_path if run.checkpoint_path.exists() else run.legacy_checkpoint_path
+    saved = state["config"]
+    if saved.get("algo") != cfg["algo"]:
+        raise RunError(f"{where}: holds a {saved.get('algo')!r} run's state, this run trains "
+                       f"{cfg['algo']}")
+    for key, value in cfg.items():
+        if key == "episodes" or key not in saved:
+            continue
+        if isinstance(value, dict):
+            other = saved[key] if isinstance(saved[key], dict) else {}
+            for k, v in value.items():
+                if k in other and other[k] != v:
+                    raise RunError(f"{where}: written by a run with {key}.{k} = {other[k]!r}, "
+                                   f"this run has {v!r}; it is not this run's checkpoint")
+        elif saved[key] != value:
+            raise RunError(f"{where}: written by a run with {key} = {saved[key]!r}, this run "
+                           f"has {value!r}; it is not this run's checkpoint")
+    info = run.scenario_info()
+    digest = state.get("scenario_sha256")
+    if info is not None and digest is not None and digest != info["sha256"]:
+        raise RunError(f"{where}: written for another scenario file than the run's "
+                       f"{run.scenario_path.name}")
+
+
+def _init_source(cfg: dict) -> dict:
+    """The agent state of [train] init_from, after checking it fits this configuration."""
+    src = RunDir(cfg["train"]["init_from"])
+    src_cfg = src.load_config()
+    state = src.load_checkpoint()
+    if state is None:
+        raise RunError(f"{src.path}: no checkpoint to start from")
+    check_checkpoint(src, src_cfg, state)
+    if src_cfg.get("algo") != cfg["algo"]:
+        raise RunError(f"{src.path}: its agent is {src_cfg.get('algo')}, this run trains "
+                       f"{cfg['algo']}")
+    for sec, keys in _STRUCTURAL.items():
+        for k in keys:
+            if k in cfg[sec] and src_cfg.get(sec, {}).get(k) != cfg[sec][k]:
+                raise RunError(f"{src.path}: its agent has {sec}.{k} = "
+                               f"{src_cfg.get(sec, {}).get(k)!r}, this run {cfg[sec][k]!r}")
+    restore_agent(cfg, state, src.checkpoint_path)  # the shapes fit this run's agent
+    return state["agent"]
+
+
+class ArenaSequence:
+    """Training on a new random arena every episode ([train] random_obstacles > 0).
+
+    Episode k (1-based) uses generator.generate(random_obstacles, arena_seed + k); the
+    files are kept in RUN/arenas/ (their sha256 in RUN/scenario.json) so every episode
+    can be replayed and rendered.  A file that differs from the generated arena (damaged
+    or edited) is written again.
+    """
+
+    def __init__(self, cfg: dict, run: RunDir):
+        self.n = int(cfg["train"]["random_obstacles"])
+        self.base = int(cfg["train"]["arena_seed"])
+        self.run = run
+
+    def text(self, episode: int) -> str:
+        from ..world.generator import generate
+
+        return generate(self.n, self.base + episode, name=f"arena_{episode:06d}")
+
+    def scenario(self, episode: int):
+        text = self.text(episode)
+        p = self.run.arena_path(episode)
+        current = None
+        if p.is_file() and not p.is_symlink():
+            with contextlib.suppress(OSError, UnicodeDecodeError):
+                current = p.read_text(encoding="utf-8")
+        if current != text or self.run.arena_digest(episode) is None:
+            if p.is_symlink():
+                p.unlink()
+            self.run.record_arena(episode, text)
+        return self.run.load_arena(episode)
+
+
+def _episode(learner, scenario, episode: int):
+    """One training episode and its greedy evaluation (learner.run_episode, the loop of
+    the Python API's learn()), recorded: (metrics row, rollouts)."""
+    t0 = time.perf_counter()
+    shortest = scenario.shortest.length
+    info = learner.run_episode(recorder=Rollout)
+    train_ro = info.train.record
+    greedy_ro = info.greedy.record if info.greedy is not None else None
+    stats = info.stats
+    row = {"episode": episode, "shortest_length": shortest, "epsilon": info.epsilon,
+           "td_error": stats.get("td_error"), "fit_r2": stats.get("fit_r2")}
+    row.update(episode_metrics(train_ro, shortest))
+    if greedy_ro is not None:
+        row.update(episode_metrics(greedy_ro, shortest, "greedy_"))
+    row["wall_s"] = time.perf_counter() - t0
+    return row, {"train": train_ro, "greedy": greedy_ro}
+
+
+def _same_row(a: dict, b: dict) -> bool:
+    from .rundir import _fmt
+
+    return all(_fmt(a.get(k)) == _fmt(b.get(k)) for k in a if k != "wall_s")
+
+
+def _repair_episodes(run: RunDir, cfg: dict, rows: list, scenario, arenas, source) -> None:
+    """Rewrite damaged episode files of a resumed run by replaying it from the start (the
+    same seed and configuration give the same episodes; every replayed row must equal the
+    saved one, or nothing is written)."""
+    if not cfg["train"]["save_trajectories"]:
+        return
+    bad = run.damaged_episodes(len(rows))
+    if not bad:
+        return
+    agent = build_agent(cfg)
+    if source is not None:
+        agent.set_state(source)
+        agent.apply_config(cfg["agent"])
+    learner = from_config(cfg, make_env(cfg, scenario) if arenas is None else None, agent)
+    for k in range(1, max(bad) + 1):
+        sc = scenario
+        if arenas is not None:
+            sc = arenas.scenario(k)
+            learner.set_env(make_env(cfg, sc))
+        row, rollouts = _episode(learner, sc, k)
+        if not _same_row(row, rows[k - 1]):
+            print(f"qoselm-mj: warning: {run.episode_path(bad[0])} is damaged and a replay "
+                  f"does not reproduce episode {k} (another machine or version?); left as "
+                  f"it is", file=sys.stderr)
+            return
+        if k in bad:
+            run.save_episode(k, rollouts)
+    print(f"qoselm-mj: rewrote damaged episode file(s) {', '.join(map(str, bad))} of "
+          f"{run.path} from a replay", file=sys.stderr)
+
+
+def _prepare_dir(run: RunDir, resume: bool, force: bool) -> bool:
+    """Make the run's directory if it is not there; True if this call made it."""
+    p = run.path
+    if p.is_dir():
+        if not resume and not force and any(e.name != ".lock" for e in p.iterdir()):
+            raise RunError(f"{p}: already exists (use --resume to continue it or --force "
+                           f"to start over)")
+        return False
+    if p.exists() or p.is_symlink():
+        raise RunError(f"{p}: exists and is not a directory")
+    try:
+        p.mkdir(parents=True)
+    except FileExistsError:
+        raise RunError(f"{p}: already exists (made by another process just now)") from None
+    except OSError as e:
+        raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
+    return True
+
+
+def _fresh(run: RunDir) -> bool:
+    """A directory that does not exist yet, or holds nothing of a run (not even config)."""
+    return not run.path.is_dir() or not any(e.name != ".lock" for e in run.path.iterdir())
+
+
+def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
+          quiet: bool = False, stop_after: int | None = None) -> RunDir:
+    """Train per `cfg` into run directory `out` (or continue it with resume=True; a
+    directory that does not exist yet is started instead).
+
+    [train] init_from = RUN starts from another run's trained agent (e.g. to adapt it to a
+    changed arena); stop_on_convergence ends the run once it has converged; random_obstacles
+    > 0 draws a new arena every episode.  stop_after: return after this many episodes of
+    this call (used by tests).  The run directory is locked while training (RunDir.lock).
+    """
+    run = RunDir(out)
+    tcfg = cfg["train"]
+    arenas = ArenaSequence(cfg, run) if tcfg["random_obstacles"] > 0 else None
+    if resume and _fresh(run):
+        resume = False
+    checked = None if resume else load_scenario(cfg["scenario"])
+    source = _init_source(cfg) if tcfg["init_from"] else None
+
+    with one_blas_thread():
+        # Everything that can reject the settings happens before the run directory exists.
+        try:
+            make_env(cfg, checked if checked is not None else load_scenario("paper_fig7"))
+            build_agent(cfg)
+            if arenas is not None and not resume:
+                arenas.text(1)
+            if tcfg.get("tensorboard"):
+                from .tblog import _summary_writer
+
+                _summary_writer()  # a missing extra fails before anything is written
+        except ValueError as e:
+            raise ConfigError(f"settings rejected: {' '.join(str(e).split())}") from None
+        made = _prepare_dir(run, resume, force)
+        created = []
+        try:
+            with run.lock("train --resume" if resume else "train"):
+                return _train_locked(run, cfg, resume, force, quiet, stop_after, arenas,
+                                     source, created)
+        except BaseException:
+            if made and not created:  # no half-written run directory
+                for p in sorted(run.path.rglob("*"), reverse=True):
+                    with contextlib.suppress(OSError):
+                        p.rmdir() if p.is_dir() and not p.is_symlink() else p.unlink()
+                with contextlib.suppress(OSError):
+                    run.path.rmdir()
+            raise
+
+
+def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
+                  created: list) -> RunDir:
+    tcfg = cfg["train"]
+    state = None
+    if not resume:
+        run.create(cfg, force=force)
+        scenario = run.keep_scenario(cfg["scenario"])
+        created.append(True)  # from here on the directory is a (resumable) run
+    else:
+        state = run.load_checkpoint()
+        if state is not None:  # checked whole before anything is written
+            check_checkpoint(run, cfg, state)
+            restored = restore_agent(cfg, state, run.checkpoint_path)
+        if run.scenario_info() is None:  # a run from before runs kept their scenario
+            run.keep_scenario(cfg["scenario"])
+        scenario = run.load_scenario()
+        from .provenance import note_resume
+
+        warning = note_resume(run, len(state["rows"]) if state else 0)
+        if warning:  # resumed on another machine or stack: said, and recorded
+            print(warning, file=sys.stderr)
+    env = make_env(cfg, scenario) if arenas is None else None
+    agent = build_agent(cfg)
+    if state is None and source is not None:
+        agent.set_state(source)  # a trained agent from another run...
+        agent.apply_config(cfg["agent"])  # ...with this run's hyper-parameters
+    rows: list[dict] = []
+    start = 0
+    if state is not None:
+        agent = restored
+        rows = state["rows"]
+        _repair_episodes(run, cfg, rows, scenario, arenas, source)
+        if state.get("task_random") is not None and env is not None:
+            env.task.random.set_state(state["task_random"])
+        start = len(rows)
+    learner = from_config(cfg, env, agent)
+    total = cfg["episodes"]
+    run.write_metrics(rows)
+    run.write_status(len(rows), total)
+    log = episode_logger(cfg, run.path, rows)  # TensorBoard; None unless configured
+    name = f"random arenas ({arenas.n} boxes)" if arenas else scenario.name
+    bar = _progress(total, start, quiet, f"{cfg['algo']} {name}")
+    digest = run.scenario_info()["sha256"]
+    done_now = 0
+    try:
+        for episode in range(start, total):
+            if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
+                break
+            sc = scenario
+            if arenas is not None:
+                sc = arenas.scenario(episode + 1)
+                env = make_env(cfg, sc)
+                learner.set_env(env)
+            row, rollouts = _episode(learner, sc, episode + 1)
+            rows.append(row)
+            with deferred_interrupt():  # the episode's files land together or not at all
+                if tcfg["save_trajectories"]:
+                    run.save_episode(episode + 1, rollouts)
+                run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
+                                     "task_random": env.task.random.get_state(legacy=False),
+                                     "config": cfg, "scenario_sha256": digest})
+                run.write_metrics(rows)
+                run.write_status(len(rows), total)
+            if log is not None:
+                log(row)
+            if bar is not None:
+                recent = rows[-10:]
+                ok = sum(bool(r.get("greedy_success")) for r in recent)
+                bar.set_postfix(greedy_ok=f"{ok}/{len(recent)}", ret=f"{row['return']:+.1f}",
+                                out=rollouts["train"].outcome[:4])
+                bar.update(1)
+            done_now += 1
+            if stop_after is not None and done_now >= stop_after:
+                break
+        if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
+            run.write_status(len(rows), len(rows))
+    finally:
+        if bar is not None:
+            bar.close()
+        if log is not None:
+            log.close()
+    return run
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Convergence (first of 5 consecutive greedy successes), success counts, path error."""
+    g = [bool(r.get("greedy_success")) for r in rows]
+    conv = converged_at(rows)
+    out = {
+        "episodes": len(rows),
+        "greedy_successes": int(sum(g)),
+        "train_successes": int(sum(bool(r.get("success")) for r in rows)),
+        "converged_at": None if conv is None else rows[conv]["episode"],
+        "path_error_at_convergence": None if conv is None else rows[conv]["greedy_path_error"],
+        "first_greedy_success": next((r["episode"] for r in rows if r.get("greedy_success")), None),
+        "final_greedy_path_error": rows[-1].get("greedy_path_error") if rows else None,
+        "wall_s": float(sum(r.get("wall_s") or 0 for r in rows)),
+    }
+    return out
+
+
+# ------------------------------------------------------------------------------ evaluation
+
+def evaluate(run_path: str, scenario: str | None = None, episodes: int = 1,
+             start_noise: float = 0.0, heading_noise: float = 0.0) -> dict:
+    """Greedy episodes with a run's saved agent, possibly in another scenario."""
+    run = RunDir(run_path)
+    cfg = run.load_config()
+    state = run.load_checkpoint()
+    if state is None:
+        raise RunError(f"{run.path}: no checkpoint (the run has not finished an episode)")
+    check_checkpoint(run, cfg, state)
+    sc = load_scenario(scenario) if scenario else run.load_scenario(fallback=cfg["scenario"])
+    cfg = dict(cfg, env=dict(cfg["env"], start_noise=start_noise, heading_noise=heading_noise))
+    with one_blas_thread():
+        try:
+            env = make_env(cfg, sc)
+        except ValueError as e:
+            raise TrainError(f"evaluate: {' '.join(str(e).split())}") from None
+        agent = restore_agent(cfg, state, run.checkpoint_path)
+        results = []
+        for _ in range(episodes):
+            ro = run_episode(env, agent, learn=False, greedy=True)
+            m = episode_metrics(ro, sc.shortest.length)
+            results.append({k: m[k] for k in ("steps", "return", "success", "collision",
+                                              "path_length", "path_error")})
+    errs = [r["path_error"] for r in results if r["path_error"] is not None]
+    return {
+        "run": str(run.path),
+        "scenario": sc.name,
+        "episodes": episodes,
+        "trained_episodes": len(state["rows"]),
+        "success_rate": sum(r["success"] for r in results) / episodes,
+        "collision_rate": sum(r["collision"] for r in results) / episodes,
+        "mean_path_error": float(np.mean(errs)) if errs else None,
+        "shortest_length": sc.shortest.length,
+        "results": results,
+    }
+
+
+# ------------------------------------------------------------------------------ CLI
+
+def _cmd_train(args):
+    run = RunDir(args.out) if args.out else None
+    if args.resume and run is None:
+        raise TrainError("--resume needs --out RUN (the run directory to continue)")
+    if args.resume and _fresh(run):  # "train --resume until complete" loops start here
+        print(f"qoselm-mj: {run.path} holds no run yet: starting it", file=sys.stderr)
+        args.resume = False
+    if args.resume:
+        saved = run.load_config()
+        cfg = resolve(saved.get("algo"), None, args.set, episodes=args.episodes)
+        cfg = _merge_saved(saved, cfg, args)
+    else:
+        scenario = args.scenario
+        if scenario is not None and Path(scenario).is_file():
+            scenario = str(Path(scenario).resolve())  # the run must not depend on the cwd
+        cfg = resolve(args.algo, args.config, args.set, scenario=scenario,
+                      episodes=args.episodes, seed=args.seed)
+        load_scenario(cfg["scenario"])  # a bad scenario fails before anything is written
+    if args.tensorboard is not None:
+        cfg["train"]["tensorboard"] = args.tensorboard
+    if cfg["train"]["tensorboard"]:  # the run must not depend on the cwd
+        cfg["train"]["tensorboard"] = str(Path(cfg["train"]["tensorboard"]).resolve())
+    out = args.out = args.out or default_out(cfg)  # (cli names it in the Ctrl-C hint)
+    run = train(cfg, out, resume=args.resume, force=args.force, quiet=args.quiet)
+    rows = run.read_metrics()
+    s = summarize(rows)
+    if args.json:
+        print(json.dumps({"run": str(run.path), **s}, indent=2))
+    else:
+        conv = s["converged_at"]
+        err = s["path_error_at_convergence"]
+        print(f"{run.path}: {s['episodes']} episodes, greedy successes {s['greedy_successes']}, "
+              f"converged at episode {conv if conv is not None else '-'}"
+              + (f", path error {100 * err:.1f}%" if err is not None else ""))
+    return 0
+
+
+def _merge_saved(saved: dict, cfg: dict, args) -> dict:
+    """On --resume the saved configuration rules; only the episode budget may change."""
+    from ..config import merge, validate
+
+    base = resolve(saved.get("algo"))
+    out = merge(base, {k: v for k, v in saved.items() if k != "algo"}, "config.toml")
+    for flag, key in (("algo", "algo"), ("scenario", "scenario"), ("seed", "seed")):
+        v = getattr(args, flag)
+        if v is not None and v != out[key]:
+            raise TrainError(f"--{flag} {v} conflicts with the run's saved {key} {out[key]!r}")
+    if args.config or args.set:
+        raise TrainError("--config/--set cannot change a run being resumed")
+    if args.episodes is not None:
+        out["episodes"] = args.episodes
+    validate(out)
+    return out
+
+
+def _cmd_evaluate(args):
+    res = evaluate(args.run, args.scenario, args.episodes, args.start_noise, args.heading_noise)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        err = res["mean_path_error"]
+        print(f"{res['run']} on {res['scenario']}: success {res['success_rate']:.0%} of "
+              f"{res['episodes']}, collisions {res['collision_rate']:.0%}, mean path error "
+              + (f"{100 * err:.1f}%" if err is not None else "-"))
+    return 0
+
+
+def register_cli(sub, parser_class):
+    from ..config import ALGOS
+
+    pos_int = argtypes.integer(1)
+    nonneg_int = argtypes.integer(0)
+    nonneg_float = argtypes.number(0.0)
+
+    p = sub.add_parser("train", help="train an agent; writes a run directory")
+    p.add_argument("--algo", choices=ALGOS,
+                   help="td, q-oselm or pso-elm (default: the config file's, else q-oselm)")
+    p.add_argument("--scenario", help="shipped scenario name or MJCF file (default: the "
+                                      "config file's, else paper_fig7)")
+    p.add_argument("--episodes", type=pos_int,
+                   help="training episodes (default: the config file's, else 60)")
+    p.add_argument("--seed", type=nonneg_int,
+                   help="random seed (default: the config file's, else 0)")
+    p.add_argument("--out", help="run directory (default runs/ALGO_SCENARIO_sSEED)")
+    p.add_argument("--config", help="TOML file with settings ([env], [agent], [train]; "
+                                    "default: none)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one setting, e.g. --set agent.n_hidden=64 (repeatable; "
+                        "default: none)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    p.add_argument("--force", action="store_true", help="replace an existing run directory")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--tensorboard", metavar="DIR",
+                   help="write TensorBoard event files to DIR/<run name> ([train] "
+                        "tensorboard; default: none); needs the 'tensorboard' extra")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("evaluate", help="greedy episodes with a trained run's agent")
+    p.add_argument("run", help="run directory (from qoselm-mj train)")
+    p.add_argument("--scenario", help="evaluate in another scenario (default: the run's)")
+    p.add_argument("--episodes", type=pos_int, default=10,
+                   help="greedy episodes, as SB3's evaluate_policy; without start or heading "
+                        "noise they are identical (deterministic start and policy)")
+    p.add_argument("--start-noise", type=nonneg_float, default=0.0,
+                   help="uniform start position jitter (m), for varied greedy episodes")
+    p.add_argument("--heading-noise", type=nonneg_float, default=0.0,
+                   help="uniform start heading jitter (degrees)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=_cmd_evaluate)
+
+
+__all__ = ["ConfigError", "RunError", "TrainError", "evaluate", "summarize", "train"]

@@ -1,0 +1,409 @@
+"""The navigation task in the dm_control suite style: a Physics with named accessors and a
+base.Task, assembled by `load` from a scenario file and models/robot.xml.
+
+Episode protocol (paper sec. 2.5, Step 5): every episode starts at the scenario's start
+pose; a collision (any MuJoCo contact between a robot geom and an obstacle or wall, or the
+robot's centre leaving the floor) ends it with discount 0, and the next episode starts at
+the start again; entering the goal disc ends it with discount 0 and counts as success; the
+time limit cuts it with discount 1.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import mujoco as mj
+import numpy as np
+from dm_control import mujoco
+from dm_control.mujoco.wrapper import core as mjcore
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+
+from . import reward as rw
+from .geometry import ClearanceTracker
+from .robot import (
+    DEFAULT_BEAMS,
+    DEFAULT_CUTOFF,
+    DEFAULT_FOV,
+    PREFIX,
+    robot_info,
+    robot_spec,
+)
+from .scenario import Scenario, load_scenario
+
+DEFAULT_TIME_LIMIT = 60.0  # seconds
+DEFAULT_CONTROL_TIMESTEP = 0.25  # seconds (50 physics steps of 5 ms): one decision
+_CONTACT_CHECK_CLEARANCE = 0.05  # metres
+
+
+def build_model(scenario: Scenario, n_beams: int = DEFAULT_BEAMS, fov: float = DEFAULT_FOV,
+                cutoff: float = DEFAULT_CUTOFF) -> mj.MjModel:
+    """Compile the scenario with the robot attached at the start pose (prefix 'robot/')."""
+    return build_spec(scenario, n_beams, fov, cutoff).compile()
+
+
+def build_spec(scenario: Scenario, n_beams: int = DEFAULT_BEAMS, fov: float = DEFAULT_FOV,
+               cutoff: float = DEFAULT_CUTOFF) -> mj.MjSpec:
+    """The MjSpec that `build_model` compiles: the arena with the robot attached."""
+    arena = mj.MjSpec.from_file(str(scenario.path))
+    robot = robot_spec(n_beams, fov, cutoff)
+    # Physics options are the robot's (they were tuned together); the arena's are ignored.
+    arena.option.timestep = robot.option.timestep
+    arena.option.integrator = robot.option.integrator
+    arena.option.cone = robot.option.cone
+    arena.option.impratio = robot.option.impratio
+    arena.compiler.autolimits = True
+    # Every non-floor geom of the arena is a solid obstacle for the robot.
+    for g in arena.geoms:
+        if g.type != mj.mjtGeom.mjGEOM_PLANE:
+            g.contype = 1
+            g.conaffinity = 1
+    x, y, yaw = scenario.start
+    frame = arena.worldbody.add_frame(pos=[x, y, 0.0],
+                                      quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)])
+    frame.attach_body(robot.body("chassis"), PREFIX, "")
+    # A camera for the top-down view and a chase camera behind the robot.
+    _add_cameras(arena, scenario)
+    return arena
+
+
+def _add_cameras(spec, scenario):
+    xmin, ymin, xmax, ymax = scenario.bounds
+    cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
+    if not any(c.name == "top" for c in spec.cameras):
+        # Height that frames the arena for a 45 degree vertical field of view, 4:3 frame.
+        span = max(xmax - xmin, (ymax - ymin) * 4 / 3) / 2 + 0.5
+        h = span / math.tan(math.radians(45 * 4 / 3 / 2))
+        h = max(h, (ymax - ymin) / 2 / math.tan(math.radians(22.5)) + 0.5)
+        spec.worldbody.add_camera(name="top", pos=[cx, cy, h], quat=[1, 0, 0, 0], fovy=45)
+    chassis = spec.body(PREFIX + "chassis")
+    chassis.add_camera(name="chase", pos=[-1.2, 0, 0.8], xyaxes=[0, -1, 0, 0.55, 0, 0.83],
+                       fovy=60, mode=mj.mjtCamLight.mjCAMLIGHT_TRACKCOM)
+
+
+class Physics(mujoco.Physics):
+    """Physics with named accessors for the robot and the arena."""
+
+    def _ix(self):
+        ix = self.__dict__.get("_index")
+        if ix is None:
+            ix = self.__dict__["_index"] = _Index(self.model.ptr)
+        return ix
+
+    def robot_pose(self) -> np.ndarray:
+        """(x, y, yaw) of the chassis on the floor."""
+        return np.array(self._pose())
+
+    def _pose(self) -> tuple[float, float, float]:
+        ix = self._ix()
+        x, y, _, w, qx, qy, z = self.data.ptr.qpos[ix.qpos:ix.qpos + 7].tolist()
+        return x, y, math.atan2(2 * (w * z + qx * qy), 1 - 2 * (qy * qy + z * z))
+
+    def ranges(self) -> np.ndarray:
+        """Raw rangefinder readings in metres, one per beam; -1 means no hit within cutoff."""
+        ix = self._ix()
+        return self.data.ptr.sensordata[ix.ranges].copy()
+
+    def goal_position(self) -> np.ndarray:
+        return self._ix().goal.copy()
+
+    def goal_vector(self) -> np.ndarray:
+        """Goal position relative to the robot, in the robot's frame (x forward, y left)."""
+        x, y, yaw = self.robot_pose()
+        gx, gy = self._ix().goal
+        dx, dy = gx - x, gy - y
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([c * dx + s * dy, -s * dx + c * dy])
+
+    def goal_distance(self) -> float:
+        return float(np.hypot(*self.goal_vector()))
+
+    def in_collision(self) -> bool:
+        """True if any robot geom touches an obstacle or wall geom (a MuJoCo contact)."""
+        ix = self._ix()
+        d = self.data.ptr
+        if d.ncon == 0:
+            return False
+        g = d.contact.geom
+        return bool(np.any(ix.pair[g[:, 0], g[:, 1]]))
+
+    def wheel_speeds(self) -> np.ndarray:
+        """Measured wheel angular velocities (left, right) in rad/s."""
+        return self.data.ptr.qvel[self._ix().wheels].copy()
+
+    def set_robot_pose(self, x: float, y: float, yaw: float) -> None:
+        """Place the robot on the floor at (x, y) facing yaw, at rest."""
+        ix = self._ix()
+        d = self.data.ptr
+        a = ix.qpos
+        d.qpos[a:a + 7] = [x, y, ix.rest_z, math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
+        d.qvel[:] = 0.0
+
+
+class _Index:
+    """Addresses into MjModel/MjData arrays, computed once per model."""
+
+    def __init__(self, m: mj.MjModel):
+        root = m.joint(PREFIX + "root")
+        self.qpos = int(m.jnt_qposadr[root.id])
+        chassis = m.body(PREFIX + "chassis").id
+        self.rest_z = float(m.body_pos[chassis][2]) if m.body_parentid[chassis] == 0 else 0.04
+        self.wheels = np.array([m.jnt_dofadr[m.joint(PREFIX + n).id]
+                                for n in ("wheel_left", "wheel_right")])
+        rf = [i for i in range(m.nsensor) if m.sensor_type[i] == mj.mjtSensor.mjSENS_RANGEFINDER]
+        self.ranges = np.array([m.sensor_adr[i] for i in rf], int)
+        if len(self.ranges) and np.all(np.diff(self.ranges) == 1):
+            self.ranges = slice(int(self.ranges[0]), int(self.ranges[-1]) + 1)
+        self.cutoff = float(m.sensor_cutoff[rf[0]]) if rf else DEFAULT_CUTOFF
+        self.n_beams = len(rf)
+        self.goal = np.array(m.site_pos[m.site("goal").id][:2], float)
+        robot_geom = m.body_rootid[m.geom_bodyid] == chassis
+        obstacle = ~robot_geom & (m.geom_type != mj.mjtGeom.mjGEOM_PLANE)
+        self.pair = (robot_geom[:, None] & obstacle[None, :]) | (obstacle[:, None] & robot_geom[None, :])
+
+
+class Navigation(base.Task):
+    """Drive from the start to the goal without touching an obstacle (paper sec. 4.1)."""
+
+    def __init__(self, scenario: Scenario, influence: float = rw.DEFAULT_INFLUENCE,
+                 dead_band: float = rw.DEFAULT_DEAD_BAND, goal_cone: float = rw.DEFAULT_GOAL_CONE,
+                 obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE, start_noise: float = 0.0,
+                 heading_noise: float = 0.0, goal_bonus: float = 0.0,
+                 goal_reward: str = "cone", progress_step: float = rw.DEFAULT_PROGRESS_STEP,
+                 random=None):
+        super().__init__(random=random)
+        if goal_reward not in rw.GOAL_REWARDS:
+            raise ValueError(f"goal_reward must be one of {', '.join(rw.GOAL_REWARDS)}, "
+                             f"got {goal_reward!r}")
+        self.goal_reward = goal_reward
+        self.progress_step = float(progress_step)
+        # goal_reward "geodesic": progress measured along the shortest path to the goal.
+        self._field = None
+        if goal_reward == "geodesic":
+            from .planner import DistanceField
+
+            self._field = DistanceField(scenario, arc_step=math.pi / 4)
+        self.goal_bonus = float(goal_bonus)
+        self.scenario = scenario
+        self.influence = float(influence)
+        self.dead_band = float(dead_band)
+        self.goal_cone = float(goal_cone)
+        self.obstacle_cone = float(obstacle_cone)
+        self.start_noise = float(start_noise)
+        self.heading_noise = float(heading_noise)
+        self._robot = robot_info()
+        self._tracker = ClearanceTracker(scenario.box_set(), horizon=self.influence
+                                         + self._robot.radius, slack=1.0)
+        self._xmin, self._ymin, self._xmax, self._ymax = scenario.bounds
+        self._gx, self._gy = scenario.goal
+        self.outcome = None  # None while running, then "success" or "collision"
+        self._state = None
+
+    # -- dm_control Task API ------------------------------------------------------------
+
+    def initialize_episode(self, physics: Physics):
+        x, y, yaw = self.scenario.start
+        if self.start_noise > 0:
+            x, y = self._noisy_start(x, y)
+        if self.heading_noise > 0:
+            yaw += self.random.uniform(-self.heading_noise, self.heading_noise)
+        physics.set_robot_pose(x, y, yaw)
+        self.outcome = None
+        self._reward = 0.0
+        self._state = self._measure(physics, x, y, yaw)
+        super().initialize_episode(physics)
+
+    START_TRIES = 1000
+
+    def _noisy_start(self, x0: float, y0: float) -> tuple[float, float]:
+        """A start position within start_noise of the scenario's: drawn again while it
+        would put the robot's disc (plus the planner's margin) into a box or over the
+        floor's edge, or the robot into the goal; after START_TRIES draws the exact start
+        (always valid: load_scenario checks it)."""
+        sc = self.scenario
+        need = sc.plan_radius
+        boxes = sc.box_set() if sc.boxes else None
+        for _ in range(self.START_TRIES):
+            x = x0 + self.random.uniform(-self.start_noise, self.start_noise)
+            y = y0 + self.random.uniform(-self.start_noise, self.start_noise)
+            if not (self._xmin + need <= x <= self._xmax - need
+                    and self._ymin + need <= y <= self._ymax - need):
+                continue
+            if math.hypot(x - self._gx, y - self._gy) <= sc.goal_radius:
+                continue
+            if boxes is not None and float(np.min(boxes.signed_distance((x, y)))) < need:
+                continue
+            return x, y
+        return x0, y0
+
+    def before_step(self, action, physics: Physics):
+        lim = self._robot.max_wheel_speed
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be two wheel speeds in rad/s (action_spec(): "
+                             f"shape (2,), [-{lim:g}, {lim:g}]), got {action!r}"[:300]) from None
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,) (left and right wheel speed, "
+                             f"rad/s), got shape {a.shape}")
+        left, right = a.tolist()
+        tol = lim * (1 + 1e-9)
+        if not (-tol <= left <= tol and -tol <= right <= tol):  # also refuses NaN
+            raise ValueError(f"action {[left, right]} is outside action_spec(): wheel speeds "
+                             f"must be finite and within [-{lim:g}, {lim:g}] rad/s")
+        ctrl = physics.data.ptr.ctrl
+        ctrl[0] = min(max(left, -lim), lim)
+        ctrl[1] = min(max(right, -lim), lim)
+
+    def after_step(self, physics: Physics):
+        x, y, yaw = physics._pose()
+        before = self._state
+        now = self._measure(physics, x, y, yaw)
+        collided = now[3]
+        step = math.hypot(x - before[0][0], y - before[0][1])
+        self._reward = rw.paper_reward(before[1], now[1], collided, before[4], now[4], step,
+                                       self.influence, self.dead_band, self.goal_cone,
+                                       self.obstacle_cone, self.goal_reward,
+                                       self.progress_step)
+        if collided:
+            self.outcome = "collision"
+        elif now[2] <= self.scenario.goal_radius:
+            self.outcome = "success"
+            self._reward += self.goal_bonus  # 0 in the paper
+        self._state = now
+
+    def _measure(self, physics, x, y, yaw):
+        clearance = self._tracker.query(x, y) - self._robot.radius
+        goal_dist = math.hypot(self._gx - x, self._gy - y)
+        off_floor = not (self._xmin < x < self._xmax and self._ymin < y < self._ymax)
+        # Contacts are only possible when the footprint is near a box: every robot geom lies
+        # inside its disc, so with 5 cm of clearance no contact can exist (saves the scan).
+        collided = off_floor or (clearance < _CONTACT_CHECK_CLEARANCE
+                                 and physics.in_collision())
+        # The distance the goal reward measures: straight, or along the shortest path.
+        reward_dist = goal_dist if self._field is None else self._field(x, y)
+        return (x, y, yaw), clearance, goal_dist, collided, reward_dist
+
+    def get_observation(self, physics: Physics):
+        ix = physics._ix()
+        r = physics.data.ptr.sensordata[ix.ranges]
+        ranges = r * (1.0 / ix.cutoff)  # a new array; readings are clamped to the cutoff
+        ranges[r < 0] = 1.0  # no hit within the cutoff
+        (x, y, yaw), _, dist, _, _ = self._state
+        bearing = math.atan2(self._gy - y, self._gx - x) - yaw
+        obs = collections.OrderedDict()
+        obs["ranges"] = ranges
+        obs["goal"] = np.array([dist, math.sin(bearing), math.cos(bearing)])
+        return obs
+
+    def observation_spec(self, physics: Physics):
+        n = physics._ix().n_beams
+        return collections.OrderedDict(
+            ranges=specs.BoundedArray((n,), np.float64, 0.0, 1.0, name="ranges"),
+            goal=specs.Array((3,), np.float64, name="goal"),
+        )
+
+    def action_spec(self, physics: Physics):
+        lim = self._robot.max_wheel_speed
+        return specs.BoundedArray((2,), np.float64, np.full(2, -lim), np.full(2, lim),
+                                  name="wheel_speeds")
+
+    def get_reward(self, physics: Physics) -> float:
+        return self._reward
+
+    def get_termination(self, physics: Physics):
+        if self.outcome is not None:
+            return 0.0
+        return None
+
+    # -- for training loops and renderers -------------------------------------------------
+
+    @property
+    def clearance(self) -> float:
+        return self._state[1]
+
+    @property
+    def goal_distance(self) -> float:
+        return self._state[2]
+
+
+def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_LIMIT,
+         control_timestep: float = DEFAULT_CONTROL_TIMESTEP, n_beams: int = DEFAULT_BEAMS,
+         fov: float = DEFAULT_FOV, cutoff: float = DEFAULT_CUTOFF,
+         influence: float = rw.DEFAULT_INFLUENCE, dead_band: float = rw.DEFAULT_DEAD_BAND,
+         goal_cone: float = rw.DEFAULT_GOAL_CONE,
+         obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE,
+         start_noise: float = 0.0, heading_noise: float = 0.0, goal_bonus: float = 0.0,
+         goal_reward: str = "cone", progress_step: float = rw.DEFAULT_PROGRESS_STEP,
+         legacy_step: bool = True) -> control.Environment:
+    """The navigation task as a dm_control `rl.control.Environment` (a `dm_env.Environment`).
+
+    scenario: a shipped scenario name (see `qoselm-mj list`) or a path to an MJCF file, or
+    an already loaded `Scenario`.  seed: seeds the task's RandomState (start noise only;
+    the default episode start is deterministic).  n_beams / fov / cutoff: the rangefinder
+    fan.  influence / dead_band / goal_cone / obstacle_cone: the reward's definition (see
+    qoselm_mj.world.reward).  goal_bonus: a reward added on reaching the goal (not in the paper,
+    whose reward stops at R_obs + R_goal; 0 by default).  goal_reward: "cone" (the paper's
+    table, default), "progress" (R_goal in proportion to the change of distance, +0.5 per
+    progress_step metres) or "geodesic" (the same along the shortest path around the
+    obstacles); see qoselm_mj.world.reward.
+    """
+    _check_options(time_limit=time_limit, control_timestep=control_timestep, n_beams=n_beams,
+                   fov=fov, cutoff=cutoff, influence=influence, dead_band=dead_band,
+                   goal_cone=goal_cone, obstacle_cone=obstacle_cone, start_noise=start_noise,
+                   heading_noise=heading_noise, goal_bonus=goal_bonus,
+                   progress_step=progress_step)
+    if goal_reward not in rw.GOAL_REWARDS:
+        raise ValueError(f"goal_reward must be one of {', '.join(rw.GOAL_REWARDS)}, "
+                         f"got {goal_reward!r}")
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    model = build_model(sc, n_beams, fov, cutoff)
+    physics = Physics.from_model(mjcore.MjModel(model))
+    task = Navigation(sc, influence=influence, dead_band=dead_band, goal_cone=goal_cone,
+                      obstacle_cone=obstacle_cone, start_noise=start_noise,
+                      heading_noise=heading_noise, goal_bonus=goal_bonus,
+                      goal_reward=goal_reward, progress_step=progress_step, random=seed)
+    return control.Environment(physics, task, time_limit=time_limit,
+                               control_timestep=control_timestep, legacy_step=legacy_step)
+
+
+# option: (low, high, low open, high open, inf allowed)
+_OPTIONS = {
+    "time_limit": (0, math.inf, True, False, True),  # inf: no time limit (dm_control's)
+    "control_timestep": (0, math.inf, True, False, False),
+    "fov": (0, 360, True, False, False),
+    "cutoff": (0, math.inf, True, False, False),
+    "influence": (0, math.inf, True, False, False),
+    "dead_band": (0, math.inf, False, False, False),
+    "goal_cone": (0, 90, False, False, False),
+    "obstacle_cone": (0, 90, False, False, False),
+    "start_noise": (0, math.inf, False, False, False),
+    "heading_noise": (0, math.pi, False, False, False),
+    "goal_bonus": (-math.inf, math.inf, False, False, False),
+    "progress_step": (0, math.inf, True, False, False),
+}
+
+
+def _check_options(**opts) -> None:
+    """ValueError naming the first load() option that is out of its range."""
+    n = opts.pop("n_beams")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 360:
+        raise ValueError(f"n_beams must be an integer in 1..360, got {n!r}")
+    for name, v in opts.items():
+        lo, hi, lo_open, hi_open, inf_ok = _OPTIONS[name]
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a number, got {v!r}") from None
+        if isinstance(v, bool) or math.isnan(f) or (math.isinf(f) and not inf_ok) \
+                or (f <= lo if lo_open else f < lo) or (f >= hi if hi_open else f > hi):
+            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+            raise ValueError(f"{name} must be a finite number in {rng}, got {v!r}"
+                             if not inf_ok else f"{name} must be in {rng}, got {v!r}")
+    dt = robot_info().timestep
+    ratio = float(opts["control_timestep"]) / dt
+    if abs(ratio - round(ratio)) > 1e-6:
+        raise ValueError(f"control_timestep must be a multiple of the {dt:g} s physics step, "
+                         f"got {opts['control_timestep']!r}")
