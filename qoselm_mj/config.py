@@ -31,16 +31,18 @@ class ConfigError(ValueError):
     """A configuration problem (one-line message)."""
 
 
+# The [env] settings: the keyword arguments of qoselm_mj.world.task.load.  This is their one
+# source: the world's modules (task, reward, robot) take their defaults from here.
 ENV_DEFAULTS = {
-    "time_limit": 60.0,
-    "control_timestep": 0.25,
-    "n_beams": 16,
-    "fov": 360.0,
-    "cutoff": 4.0,
-    "influence": 1.0,
-    "dead_band": 0.002,
-    "goal_cone": 45.0,
-    "obstacle_cone": 45.0,
+    "time_limit": 60.0,  # seconds
+    "control_timestep": 0.25,  # seconds (50 physics steps of 5 ms): one decision
+    "n_beams": 16,  # rangefinders in the fan
+    "fov": 360.0,  # degrees the fan spans
+    "cutoff": 4.0,  # metres: a beam's range
+    "influence": 1.0,  # metres of clearance within which obstacles shape the reward
+    "dead_band": 0.002,  # metres per control step (standing still is "another state")
+    "goal_cone": 45.0,  # degrees
+    "obstacle_cone": 45.0,  # degrees
     "start_noise": 0.0,
     "heading_noise": 0.0,
     "goal_bonus": 0.0,  # not in the paper: extra reward on reaching the goal

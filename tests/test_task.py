@@ -143,8 +143,8 @@ class NavigationConformanceTest(test_utils.EnvironmentTestMixin, unittest.TestCa
         return qoselm_mj.load("paper_fig7", time_limit=3.0)
 
     def make_action_sequence(self):
-        # Straight ahead at full speed, then spinning: the 3 s time limit (30 steps) ends
-        # the episode, and the sequence continues into the next one.
+        # Straight ahead at full speed, then spinning: the 3 s time limit (12 control steps
+        # of 0.25 s) or a collision ends an episode, and the sequence goes on into the next.
         for i in range(45):
             yield np.array([15.0, 15.0]) if i < 20 else np.array([-15.0, 15.0])
 

@@ -168,8 +168,3 @@ def point_in_rect(points, bounds, inset=0.0):
         & (p[:, 1] >= ymin + inset)
         & (p[:, 1] <= ymax - inset)
     )
-
-
-def wrap_angle(a):
-    """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi

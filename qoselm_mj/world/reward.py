@@ -30,17 +30,20 @@ from __future__ import annotations
 
 import math
 
+from ..config import ENV_DEFAULTS
+
 R_COLLISION = -1.0
 R_TOWARD_OBSTACLE = -0.4
 R_AWAY_FROM_OBSTACLE = 0.6
 R_CLOSER_TO_GOAL = 0.5
 R_FARTHER_FROM_GOAL = -0.5
 
-DEFAULT_INFLUENCE = 1.0  # metres of clearance within which obstacles shape the reward
-DEFAULT_DEAD_BAND = 0.002  # metres per control step (standing still is "another state")
-DEFAULT_GOAL_CONE = 45.0  # degrees
-DEFAULT_OBSTACLE_CONE = 45.0  # degrees
-DEFAULT_PROGRESS_STEP = 0.125  # metres: the forward action's step (0.5 m/s for 0.25 s)
+# The defaults are the [env] settings' (qoselm_mj.config.ENV_DEFAULTS, their one source).
+DEFAULT_INFLUENCE = ENV_DEFAULTS["influence"]  # metres of clearance that shape the reward
+DEFAULT_DEAD_BAND = ENV_DEFAULTS["dead_band"]  # metres per control step ("another state")
+DEFAULT_GOAL_CONE = ENV_DEFAULTS["goal_cone"]  # degrees
+DEFAULT_OBSTACLE_CONE = ENV_DEFAULTS["obstacle_cone"]  # degrees
+DEFAULT_PROGRESS_STEP = ENV_DEFAULTS["progress_step"]  # metres earning +0.5 ("progress")
 GOAL_REWARDS = ("cone", "progress", "geodesic")
 # Distance changes within this much of the threshold are "another movement state", not
 # toward / away.  A step exactly at the cone angle is a tie decided by the last bits of

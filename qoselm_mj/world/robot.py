@@ -15,10 +15,13 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from ..config import ENV_DEFAULTS
+
 PREFIX = "robot/"
-DEFAULT_BEAMS = 16
-DEFAULT_FOV = 360.0
-DEFAULT_CUTOFF = 4.0
+# The sensor fan's defaults are the [env] settings' (config.ENV_DEFAULTS, their one source).
+DEFAULT_BEAMS = ENV_DEFAULTS["n_beams"]
+DEFAULT_FOV = ENV_DEFAULTS["fov"]
+DEFAULT_CUTOFF = ENV_DEFAULTS["cutoff"]
 MAX_BEAMS = 360
 
 

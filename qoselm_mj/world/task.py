@@ -21,6 +21,7 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
+from ..config import ENV_DEFAULTS
 from . import reward as rw
 from .geometry import ClearanceTracker
 from .robot import (
@@ -33,8 +34,8 @@ from .robot import (
 )
 from .scenario import Scenario, load_scenario
 
-DEFAULT_TIME_LIMIT = 60.0  # seconds
-DEFAULT_CONTROL_TIMESTEP = 0.25  # seconds (50 physics steps of 5 ms): one decision
+DEFAULT_TIME_LIMIT = ENV_DEFAULTS["time_limit"]  # seconds
+DEFAULT_CONTROL_TIMESTEP = ENV_DEFAULTS["control_timestep"]  # seconds: one decision
 _CONTACT_CHECK_CLEARANCE = 0.05  # metres
 
 
@@ -106,9 +107,6 @@ class Physics(mujoco.Physics):
         ix = self._ix()
         return self.data.ptr.sensordata[ix.ranges].copy()
 
-    def goal_position(self) -> np.ndarray:
-        return self._ix().goal.copy()
-
     def goal_vector(self) -> np.ndarray:
         """Goal position relative to the robot, in the robot's frame (x forward, y left)."""
         x, y, yaw = self.robot_pose()
@@ -169,9 +167,12 @@ class Navigation(base.Task):
 
     def __init__(self, scenario: Scenario, influence: float = rw.DEFAULT_INFLUENCE,
                  dead_band: float = rw.DEFAULT_DEAD_BAND, goal_cone: float = rw.DEFAULT_GOAL_CONE,
-                 obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE, start_noise: float = 0.0,
-                 heading_noise: float = 0.0, goal_bonus: float = 0.0,
-                 goal_reward: str = "cone", progress_step: float = rw.DEFAULT_PROGRESS_STEP,
+                 obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE,
+                 start_noise: float = ENV_DEFAULTS["start_noise"],
+                 heading_noise: float = ENV_DEFAULTS["heading_noise"],
+                 goal_bonus: float = ENV_DEFAULTS["goal_bonus"],
+                 goal_reward: str = ENV_DEFAULTS["goal_reward"],
+                 progress_step: float = rw.DEFAULT_PROGRESS_STEP,
                  random=None):
         super().__init__(random=random)
         if goal_reward not in rw.GOAL_REWARDS:
@@ -335,8 +336,11 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
          influence: float = rw.DEFAULT_INFLUENCE, dead_band: float = rw.DEFAULT_DEAD_BAND,
          goal_cone: float = rw.DEFAULT_GOAL_CONE,
          obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE,
-         start_noise: float = 0.0, heading_noise: float = 0.0, goal_bonus: float = 0.0,
-         goal_reward: str = "cone", progress_step: float = rw.DEFAULT_PROGRESS_STEP,
+         start_noise: float = ENV_DEFAULTS["start_noise"],
+         heading_noise: float = ENV_DEFAULTS["heading_noise"],
+         goal_bonus: float = ENV_DEFAULTS["goal_bonus"],
+         goal_reward: str = ENV_DEFAULTS["goal_reward"],
+         progress_step: float = rw.DEFAULT_PROGRESS_STEP,
          legacy_step: bool = True) -> control.Environment:
     """The navigation task as a dm_control `rl.control.Environment` (a `dm_env.Environment`).
 
