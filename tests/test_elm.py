@@ -1,4 +1,4 @@
-"""Tests of qoselm_mj.elm: batch ELM (eq. 4-6) and OS-ELM (eq. 7-20)."""
+"""Tests of qoselm_mj.learn.elm and .estimators: batch ELM (eq. 4-6) and OS-ELM (eq. 7-20)."""
 
 import pickle
 import subprocess
@@ -12,9 +12,6 @@ import pytest
 
 from qoselm_mj.learn import elm
 from qoselm_mj.learn.elm import (
-    ELMRegressor,
-    NotFittedError,
-    OSELMRegressor,
     hidden_layer,
     make_pso_elm_objective,
     oselm_update_chunk,
@@ -24,6 +21,7 @@ from qoselm_mj.learn.elm import (
     ridge_fit_predict,
     unpack_weights,
 )
+from qoselm_mj.learn.estimators import ELMRegressor, NotFittedError, OSELMRegressor
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -442,11 +440,11 @@ def test_works_without_sklearn():
         import sys, pickle
         sys.modules["sklearn"] = None  # make `import sklearn` fail
         import numpy as np
-        from qoselm_mj.learn import elm
-        assert not elm.HAVE_SKLEARN
+        from qoselm_mj.learn import estimators
+        assert not estimators.HAVE_SKLEARN
         rng = np.random.default_rng(0)
         X, y = rng.standard_normal((60, 3)), rng.standard_normal(60)
-        for cls in (elm.ELMRegressor, elm.OSELMRegressor):
+        for cls in (estimators.ELMRegressor, estimators.OSELMRegressor):
             est = cls(n_hidden=8, random_state=0)
             assert est.get_params()["n_hidden"] == 8
             est.set_params(alpha=1e-2)
@@ -454,16 +452,16 @@ def test_works_without_sklearn():
             try:
                 est.predict(X)
                 raise AssertionError("expected NotFittedError")
-            except elm.NotFittedError:
+            except estimators.NotFittedError:
                 pass
             est.fit(X, y)
             assert est.predict(X).shape == (60,)
             assert -1.0 < est.score(X, y) <= 1.0
             again = pickle.loads(pickle.dumps(est))
             assert np.array_equal(again.predict(X), est.predict(X))
-        o = elm.OSELMRegressor(n_hidden=8, alpha=1e-2).fit(X[:10], y[:10])
+        o = estimators.OSELMRegressor(n_hidden=8, alpha=1e-2).fit(X[:10], y[:10])
         o.partial_fit(X[10:], y[10:])
-        b = elm.ELMRegressor(n_hidden=8, alpha=1e-2).fit_with_weights(X, y, o.W_, o.b_)
+        b = estimators.ELMRegressor(n_hidden=8, alpha=1e-2).fit_with_weights(X, y, o.W_, o.b_)
         assert np.linalg.norm(o.beta_ - b.beta_) < 1e-8 * np.linalg.norm(b.beta_)
         print("ok")
         """

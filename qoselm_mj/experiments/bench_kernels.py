@@ -19,7 +19,8 @@ import numpy as np
 from scipy.linalg import blas
 from threadpoolctl import threadpool_limits
 
-from ..learn.elm import OSELMRegressor, make_pso_elm_objective
+from ..learn.elm import make_pso_elm_objective
+from ..learn.estimators import OSELMRegressor
 from ..learn.pso import ParticleSwarm
 
 __all__ = ["oselm_kernel_benchmark", "pso_elm_refit_benchmark"]
