@@ -83,7 +83,7 @@ def test_feature_map():
 def _agent(algo, **overrides):
     cfg = defaults(algo)["agent"]
     cfg.update(overrides)
-    return make_agent(algo, cfg, 16, ANGLES, 4.0, seed=0)
+    return make_agent(algo, cfg, ANGLES, 4.0, seed=0)
 
 
 def test_td_update_is_eq1():

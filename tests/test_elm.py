@@ -18,7 +18,6 @@ from qoselm_mj.learn.elm import (
     output_weights_ridge,
     pack_weights,
     pso_elm_fitness,
-    ridge_fit_predict,
     unpack_weights,
 )
 from qoselm_mj.learn.estimators import ELMRegressor, NotFittedError, OSELMRegressor
@@ -89,7 +88,8 @@ def test_fit_with_weights_and_functional_helpers(data):
     rng = np.random.default_rng(5)
     W, b = rng.uniform(-1, 1, (5, 16)), rng.uniform(-1, 1, 16)
     est = ELMRegressor(n_hidden=16, alpha=1e-3).fit_with_weights(X[:300], Y[:300], W, b)
-    beta, pred = ridge_fit_predict(X[:300], Y[:300], X[300:], W, b, alpha=1e-3)
+    beta = output_weights_ridge(hidden_layer(X[:300], W, b), Y[:300], 1e-3)  # eq. 4-6
+    pred = hidden_layer(X[300:], W, b) @ beta
     np.testing.assert_allclose(beta, est.beta_, rtol=1e-12)
     np.testing.assert_allclose(pred, est.predict(X[300:]), rtol=1e-12)
     theta = pack_weights(W, b)

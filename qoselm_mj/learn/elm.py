@@ -47,7 +47,6 @@ __all__ = [
     "oselm_initial_state",
     "oselm_update_chunk",
     "oselm_update_one",
-    "ridge_fit_predict",
     "pack_weights",
     "unpack_weights",
     "make_pso_elm_objective",
@@ -227,18 +226,6 @@ def output_weights_ridge(H, T, alpha):
         Ta = np.vstack([T.reshape(len(T), -1), np.zeros((L, T.size // len(T)))])
         beta, *_ = scipy.linalg.lstsq(Ha, Ta, check_finite=False)
         return beta.reshape((L,) + T.shape[1:])
-
-
-def ridge_fit_predict(X_train, T_train, X_eval, W, b, alpha=1e-6, activation="sigmoid"):
-    """Functional ELM: hidden layer (eq. 4-5), ridge output weights (eq. 6), predict.
-
-    Returns ``(beta, H_eval @ beta)``.  No validation and no estimator overhead,
-    for use inside a PSO fitness loop (one call per particle).
-    """
-    S = activation if callable(activation) else activation_function(activation)
-    H = hidden_layer(X_train, W, b, S)
-    beta = output_weights_ridge(H, T_train, alpha)
-    return beta, hidden_layer(X_eval, W, b, S) @ beta
 
 
 def pack_weights(W, b):

@@ -406,7 +406,7 @@ class Learner:
             try:
                 inputs = (BoxDiscretizer(self.scaler, cfg["bearing_bins"]) if self.algo == "td"
                           else self.scaler)
-                return make_agent(self.algo, cfg, 0, np.zeros(0), 1.0, seed, inputs,
+                return make_agent(self.algo, cfg, np.zeros(0), 1.0, seed, inputs,
                                   DiscreteActions(spec["n_actions"], spec["start"]))
             except ValueError as e:
                 raise ConfigError(f"{type(self).__name__}: {e}") from None
@@ -418,7 +418,7 @@ class Learner:
                      feature_map(cfg, angles, cutoff))
             inputs = FlatRobotInputs(inner, n)
             actions = DiscreteActions(len(ActionSet(cfg["actions"])))  # the env takes indices
-        return make_agent(self.algo, cfg, n, angles, cutoff, seed, inputs, actions)
+        return make_agent(self.algo, cfg, angles, cutoff, seed, inputs, actions)
 
     @classmethod
     def _make(cls, spec, seed, agent_cfg, greedy_eval=None, env=None, agent=None):

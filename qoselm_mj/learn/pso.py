@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import copy
 import numbers
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -148,7 +148,6 @@ class PSOResult:
     n_evaluations: int
     reached_target: bool
     message: str = ""
-    mean_cost_history: np.ndarray = field(default=None, repr=False)
 
 
 class ParticleSwarm:
@@ -275,7 +274,6 @@ class ParticleSwarm:
             "iteration": 0,
             "n_evaluations": 0,
             "history": [],
-            "mean_history": [],
         }
         return self
 
@@ -316,8 +314,6 @@ class ParticleSwarm:
             st["pbest"], st["pbest_costs"], st["gbest"], st["gbest_cost"]
         )
         st["history"].append(st["gbest_cost"])
-        finite = costs[np.isfinite(costs)]
-        st["mean_history"].append(float(np.mean(finite)) if finite.size else np.inf)
         st["n_evaluations"] += len(X)
         u = st["iteration"]
         st["iteration"] = u + 1
@@ -362,8 +358,6 @@ class ParticleSwarm:
                 break
         return self.result()
 
-    optimize = minimize
-
     def result(self):
         """The current best as a :class:`PSOResult` (arrays are copies)."""
         st = self._require_state()
@@ -382,7 +376,6 @@ class ParticleSwarm:
             n_evaluations=int(st["n_evaluations"]),
             reached_target=bool(reached),
             message=msg,
-            mean_cost_history=np.array(st["mean_history"], dtype=np.float64),
         )
 
     # -- state ------------------------------------------------------------------------------

@@ -143,8 +143,8 @@ def make_env(cfg: dict, scenario=None):
 
 def build_agent(cfg: dict):
     e = cfg["env"]
-    return make_agent(cfg["algo"], cfg["agent"], e["n_beams"], beam_angles(e["n_beams"], e["fov"]),
-                      e["cutoff"], cfg["seed"])
+    return make_agent(cfg["algo"], cfg["agent"], beam_angles(e["n_beams"], e["fov"]), e["cutoff"],
+                      cfg["seed"])
 
 
 def default_out(cfg: dict) -> str:

@@ -10,8 +10,8 @@ from ...world.actions import ACTION_SETS, ActionSet
 from .base import Agent
 
 
-def make_agent(algo: str, agent_cfg: dict, n_beams: int, beam_angles, cutoff: float, seed: int,
-               inputs=None, actions=None):
+def make_agent(algo: str, agent_cfg: dict, beam_angles, cutoff: float, seed: int, inputs=None,
+               actions=None):
     """Build the agent named `algo` from the [agent] section of a resolved config.
 
     inputs: what the agent reads of an observation instead of the robot's sensed state (for
