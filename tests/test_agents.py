@@ -129,15 +129,25 @@ def test_q_oselm_target_network_is_frozen_between_syncs():
 
 
 def test_q_oselm_paper_init_collects_a_batch_first():
-    ag = _agent("q-oselm", init="paper", n_hidden=8, alpha=1e-6)
+    L = 8
+    ag = _agent("q-oselm", init="paper", n_hidden=L, alpha=1e-6)
     rng = np.random.default_rng(1)
-    k = 0
-    while ag._init_buffer is not None:
+    inputs = {a: [] for a in range(3)}
+    for k in range(3 * L):
+        # Step 1's random initial stage: nothing is learned before the batch is complete.
+        assert not ag.B.any() and not ag.beta_target.any()
         o = _obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3))
+        inputs[k % 3].append(ag.features(o))
         ag.learn(o, k % 3, 0.5, o, False)
-        k += 1
-    assert k >= 24  # N0 >= L samples for each of the three actions
-    assert ag._init_buffer is None
+    # N0 = L samples for each of the three actions: fitted once, by eq. 7 per action.
+    assert ag._init_buffer is None and ag.B.all()
+    assert np.array_equal(ag.beta_target, ag.B)
+    off = ag.q_offset
+    y = eq1_target(off, 0.5, off, ag.kappa, ag.gamma, False) - off  # Q = 0 before the fit
+    for a in range(3):
+        H = ag.hidden(np.array(inputs[a]))
+        ref = np.linalg.solve(H.T @ H + 1e-6 * np.eye(L), H.T @ np.full(L, y))
+        np.testing.assert_allclose(ag.B[:, a], ref, rtol=1e-6)
 
 
 def test_pso_elm_batch_refit_fits_the_experience_and_is_deterministic():

@@ -96,6 +96,26 @@ def test_result_history_and_target_stop():
     assert full.n_iter == 30 and not full.reached_target
 
 
+def test_best_fitness_never_increases_over_iterations():
+    # Rastrigin: the swarm's particles often get worse from one iteration to the next; its
+    # best fitness (g_best, Step 4) must not, and must be the best cost evaluated so far.
+    evaluated = []
+
+    def f(X):
+        costs = rastrigin(X)
+        evaluated.append(costs.min())
+        return costs
+
+    best = []
+    swarm = ParticleSwarm(n_particles=10, bounds=(-5.12, 5.12), max_iter=80, random_state=4)
+    r = swarm.minimize(f, 4, callback=lambda s: best.append(s.gbest_cost))
+    assert len(best) == len(evaluated) == 80
+    assert np.any(np.diff(evaluated) > 0)  # the swarm itself does get worse at times
+    assert np.all(np.diff(best) <= 0)
+    np.testing.assert_array_equal(best, np.minimum.accumulate(evaluated))
+    np.testing.assert_array_equal(r.history, best)
+
+
 def test_objective_shape_is_validated():
     swarm = ParticleSwarm(n_particles=10, max_iter=5, random_state=0)
     with pytest.raises(ValueError, match="per-particle"):
