@@ -23,13 +23,8 @@ from .. import argtypes
 from ..config import ConfigError, resolve
 from ..fileio import deferred_interrupt
 from ..learn.agents import make_agent
-from ..learn.learners import (
-    STRUCTURAL_AGENT,
-    RobotDmEnv,
-    from_config,
-    one_blas_thread,
-    play_episode,
-)
+from ..learn.envs import RobotDmEnv
+from ..learn.learners import STRUCTURAL_AGENT, from_config, one_blas_thread, play_episode
 from ..world.robot import beam_angles
 from ..world.scenario import load_scenario
 from .rundir import RunDir, RunError

@@ -1,0 +1,199 @@
+"""The environments as the learners see them: what a learner needs to know of one (its spec),
+whether a saved learner fits another, and the adapters the episode loop steps.
+
+* `env_spec(env)`: the kind and spaces of an environment -- the robot task (its dm_env from
+  `qoselm_mj.load`, its rangefinder fan read from the model, or its Gymnasium face
+  `qoselm_mj.gym.QoselmEnv`) or a Gymnasium env with a ``Box`` observation and ``Discrete``
+  actions; anything else is a one-line `LearnerError`.  `same_spec` says whether a learner
+  of one spec fits an environment of another, `describe` names a spec in such a message,
+  `saved_spec` reads one back from a saved learner.
+* `RobotDmEnv`, `GymEnv`: one environment as `learners.play_episode` steps it
+  (reset() -> obs; step(action) -> obs, reward, terminal, last; outcome()).
+* `DiscreteActions`: a Gymnasium ``Discrete`` space as the agents' action set.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class LearnerError(ValueError):
+    """A learner cannot be built, saved or loaded as asked (one-line message)."""
+
+
+# ------------------------------------------------------------------------------ actions
+
+class DiscreteActions:
+    """A Gymnasium Discrete(n, start) space as an action set: index i -> start + i."""
+
+    def __init__(self, n: int, start: int = 0):
+        self.n, self.start = int(n), int(start)
+        self.name = f"discrete{self.n}"
+        self.names = tuple(str(self.start + i) for i in range(self.n))
+
+    def __len__(self):
+        return self.n
+
+    def command(self, index: int) -> int:
+        return self.start + int(index)
+
+
+# ------------------------------------------------------------------------------ environments
+
+def _robot_fan(physics) -> tuple[int, float, float]:
+    """(n_beams, fov, cutoff) of the task's rangefinder fan, read from its model."""
+    import mujoco
+
+    from ..world.robot import beam_angles
+
+    m = physics.model.ptr if hasattr(physics.model, "ptr") else physics.model
+    rf = [i for i in range(m.nsensor) if m.sensor_type[i] == mujoco.mjtSensor.mjSENS_RANGEFINDER]
+    if not rf:
+        raise LearnerError("the dm_env environment has no rangefinders: not the qoselm-mj task")
+    angles = []
+    for i in rf:
+        z = np.zeros(3)
+        mujoco.mju_rotVecQuat(z, np.array([0.0, 0.0, 1.0]), m.site_quat[m.sensor_objid[i]])
+        angles.append(math.atan2(z[1], z[0]))
+    angles = np.array(angles)
+    n = len(rf)
+    cutoff = float(m.sensor_cutoff[rf[0]])
+    spread = math.degrees(float(angles.max() - angles.min())) if n > 1 else 90.0
+    for fov in (360.0, round(spread, 6)):  # the two ways robot.beam_angles lays out a fan
+        ref = beam_angles(n, fov)
+        if np.allclose(np.angle(np.exp(1j * (ref - angles))), 0.0, atol=1e-6):
+            return n, fov, cutoff
+    raise LearnerError("the task's rangefinder fan is not one robot.beam_angles lays out")
+
+
+def env_spec(env) -> dict:
+    """What a learner needs to know of an environment (and saves): its kind and spaces."""
+    if env is None:
+        raise LearnerError("no environment given")
+    if hasattr(env, "num_envs"):
+        raise LearnerError("a vectorised environment: pass one Gymnasium environment")
+    if hasattr(env, "observation_spec") and hasattr(env, "physics") and \
+            not hasattr(env, "observation_space"):
+        from ..world.task import Navigation
+
+        if not isinstance(getattr(env, "task", None), Navigation):
+            raise LearnerError("a dm_env environment must be the qoselm-mj task "
+                               "(qoselm_mj.load); wrap other tasks as a Gymnasium env with "
+                               "a Box observation and Discrete actions")
+        n, fov, cutoff = _robot_fan(env.physics)
+        return {"kind": "robot", "face": "dm_env", "n_beams": n, "fov": fov,
+                "cutoff": cutoff, "actions": None}
+    try:
+        from gymnasium import spaces
+    except ImportError:  # pragma: no cover - only without gymnasium
+        raise LearnerError("a Gymnasium environment needs gymnasium installed") from None
+    inner = getattr(env, "unwrapped", env)
+    obs, act = getattr(env, "observation_space", None), getattr(env, "action_space", None)
+    if not isinstance(act, spaces.Discrete):
+        raise LearnerError(f"the learners need Discrete actions, the environment has "
+                           f"{act!r}")
+    if type(inner).__name__ == "QoselmEnv" and type(inner).__module__ == "qoselm_mj.world.gym":
+        o = inner.env_options
+        return {"kind": "robot", "face": "gym", "n_beams": int(o["n_beams"]),
+                "fov": float(o["fov"]), "cutoff": float(o["cutoff"]),
+                "actions": inner.actions.name}
+    if not isinstance(obs, spaces.Box):
+        raise LearnerError(f"the learners need a Box observation, the environment has "
+                           f"{obs!r}")
+    return {"kind": "box", "shape": [int(s) for s in obs.shape],
+            "low": np.asarray(obs.low, np.float64).reshape(-1).copy(),
+            "high": np.asarray(obs.high, np.float64).reshape(-1).copy(),
+            "n_actions": int(act.n), "start": int(act.start)}
+
+
+def describe(spec: dict) -> str:
+    if spec["kind"] == "box":
+        return (f"Box observations of shape {tuple(spec['shape'])} and "
+                f"{spec['n_actions']} actions")
+    return (f"the robot task ({spec['face']}) with {spec['n_beams']} beams over "
+            f"{spec['fov']:g} degrees, cutoff {spec['cutoff']:g} m")
+
+
+def same_spec(a: dict, b: dict, any_face: bool = False) -> bool:
+    """Whether a learner for spec a fits an environment of spec b (any_face: the robot's
+    dm_env and Gymnasium faces count as one: the same inputs, other action encodings)."""
+    if a["kind"] != b["kind"]:
+        return False
+    if a["kind"] == "robot":
+        from ..world.robot import beam_angles
+
+        same_fan = a["n_beams"] == b["n_beams"] and np.allclose(
+            beam_angles(a["n_beams"], a["fov"]), beam_angles(b["n_beams"], b["fov"]), atol=1e-6)
+        return ((any_face or a["face"] == b["face"]) and same_fan and a["cutoff"] == b["cutoff"]
+                and (a["actions"] is None or b["actions"] is None
+                     or a["actions"] == b["actions"]))
+    return (a["shape"] == b["shape"] and a["n_actions"] == b["n_actions"]
+            and a["start"] == b["start"] and np.array_equal(a["low"], b["low"])
+            and np.array_equal(a["high"], b["high"]))
+
+
+class RobotDmEnv:
+    """The qoselm-mj dm_control task as the episode loop sees it."""
+
+    def __init__(self, env):
+        self.env = env
+        self.physics = env.physics
+
+    def reset(self):
+        return self.env.reset().observation
+
+    def step(self, command):
+        ts = self.env.step(command)
+        last = ts.last()
+        return ts.observation, ts.reward, last and ts.discount == 0.0, last
+
+    def outcome(self, terminal: bool, last: bool):
+        return self.env.task.outcome or "timeout"
+
+
+class GymEnv:
+    """A Gymnasium environment as the episode loop sees it; the first reset is seeded."""
+
+    def __init__(self, env, seed: int | None):
+        self.env = env
+        self._seed = seed
+        self.info = {}
+
+    @property
+    def physics(self):  # the robot's Gymnasium face (recorders of MuJoCo states)
+        return self.env.unwrapped.physics
+
+    def reset(self):
+        if self._seed is not None:
+            obs, self.info = self.env.reset(seed=self._seed)
+            self._seed = None
+        else:
+            obs, self.info = self.env.reset()
+        return obs
+
+    def step(self, action):
+        obs, reward, terminated, truncated, self.info = self.env.step(action)
+        return obs, reward, bool(terminated), bool(terminated or truncated)
+
+    def outcome(self, terminal: bool, last: bool):
+        out = self.info.get("outcome") if isinstance(self.info, dict) else None
+        if out is not None:
+            return out
+        return "terminated" if terminal else "truncated" if last else "cut"
+
+
+def saved_spec(s: dict) -> dict:
+    if s["kind"] == "box":
+        return {"kind": "box", "shape": [int(v) for v in s["shape"]],
+                "low": np.asarray(s["low"], np.float64), "high": np.asarray(s["high"], np.float64),
+                "n_actions": int(s["n_actions"]), "start": int(s["start"])}
+    if s["kind"] == "robot":
+        return {"kind": "robot", "face": str(s["face"]), "n_beams": int(s["n_beams"]),
+                "fov": float(s["fov"]), "cutoff": float(s["cutoff"]), "actions": s["actions"]}
+    raise ValueError(f"unknown environment kind {s['kind']!r}")
+
+
+__all__ = ["DiscreteActions", "GymEnv", "LearnerError", "RobotDmEnv", "describe", "env_spec",
+           "same_spec", "saved_spec"]
