@@ -305,11 +305,11 @@ def test_lambda_returns_are_pengs_recursion_per_episode():
 
 
 def test_q_oselm_forgetting_and_repair_run_on_the_estimators_core():
-    """The agent's outputs are elm.OSELMCore objects: the same forgetting guard and
+    """The agent's outputs are oselm.OSELMCore objects: the same forgetting guard and
     repair the estimator tests check are what training uses."""
     import warnings
 
-    from qoselm_mj.learn.elm import OSELMCore
+    from qoselm_mj.learn.oselm import OSELMCore
 
     ag = _agent("q-oselm", forgetting=0.9, episode_refit=False, n_hidden=8)
     assert all(isinstance(o, OSELMCore) for o in ag.outputs)

@@ -14,13 +14,13 @@ from qoselm_mj.learn import elm
 from qoselm_mj.learn.elm import (
     hidden_layer,
     make_pso_elm_objective,
-    oselm_update_chunk,
     output_weights_ridge,
     pack_weights,
     pso_elm_fitness,
     unpack_weights,
 )
 from qoselm_mj.learn.estimators import ELMRegressor, NotFittedError, OSELMRegressor
+from qoselm_mj.learn.oselm import oselm_update_chunk
 
 REPO = Path(__file__).resolve().parents[1]
 

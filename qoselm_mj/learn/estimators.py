@@ -1,7 +1,7 @@
 """The scikit-learn face of the ELMs: ELMRegressor (paper sec. 2.3) and OSELMRegressor (sec. 2.4).
 
 Both only orchestrate the equation kernels of :mod:`qoselm_mj.learn.elm` (each cites its
-equation); OSELMRegressor runs its sequential phase on :class:`~qoselm_mj.learn.elm.OSELMCore`,
+equation); OSELMRegressor runs its sequential phase on :class:`~qoselm_mj.learn.oselm.OSELMCore`,
 the one implementation of every OS-ELM step (forgetting, trace cap, checks and repair) that
 the agents use too.  What is here is the estimator API: parameter and input validation
 (written once, shared by both estimators, with scikit-learn's messages), ``fit`` /
@@ -23,7 +23,6 @@ import numpy as np
 import scipy.sparse
 
 from .elm import (
-    OSELMCore,
     activation_function,
     hidden_layer,
     hidden_vector,
@@ -31,6 +30,7 @@ from .elm import (
     one_sample_activation,
     output_weights_ridge,
 )
+from .oselm import OSELMCore
 
 try:  # scikit-learn is a test/dev dependency only
     from sklearn.base import BaseEstimator as _BaseEstimator

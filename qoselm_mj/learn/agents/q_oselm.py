@@ -12,7 +12,7 @@ Each control step (Steps 3-6):
 * one sequential OS-ELM step (Step 3: eq. 16 and 20) moves only that action's output.
 
 Each action has its own output layer (shared random hidden layer, its own P = the paper's
-Y_k and beta: one elm.OSELMCore per action), so each output is an exact recursive ridge
+Y_k and beta: one oselm.OSELMCore per action), so each output is an exact recursive ridge
 regression on its own samples.
 
 The paper also says the robot "carried out the storage" of its returns and "after then,
@@ -31,14 +31,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..elm import (
-    OSELMCore,
-    gram_factor,
     hidden_layer,
     hidden_vector,
     init_hidden_weights,
     one_sample_activation,
-    oselm_initial_weights,
 )
+from ..oselm import OSELMCore, gram_factor, oselm_initial_weights
 from .base import Agent, eq1_target, next_q
 from .features import feature_map
 from .memory import TransitionStore
