@@ -143,7 +143,7 @@ def test_ctrl_c_before_a_run_exists_names_nothing(monkeypatch, capsys, tmp_path)
 
 
 def test_demo_says_it_reused_the_finished_run(tmp_path, monkeypatch, capsys):
-    import qoselm_mj.media.render as R
+    import qoselm_mj.media.replay as R
     import qoselm_mj.media.report as P
 
     class FakeRenderer:  # the video and the report are tested elsewhere

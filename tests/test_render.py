@@ -14,7 +14,7 @@ from conftest import make_run
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl before mujoco is imported)
 from qoselm_mj.cli import main
-from qoselm_mj.media import render as R
+from qoselm_mj.media import replay as R
 from qoselm_mj.media.video import probe
 
 SMALL = "160x128"

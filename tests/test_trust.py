@@ -240,7 +240,7 @@ def test_defect4_force_deletes_exactly_what_the_project_wrote(base, tmp_path):
 # ------------------------------------------------------------------------------ defect 5
 
 def test_defect5_a_run_keeps_its_scenario(tmp_path, capsys):
-    from qoselm_mj.media.render import RunRenderer
+    from qoselm_mj.media.replay import RunRenderer
     from qoselm_mj.world.scenario import load_scenario
 
     scen = tmp_path / "mine.xml"
@@ -271,7 +271,7 @@ def test_defect5_a_run_keeps_its_scenario(tmp_path, capsys):
 
 
 def test_defect5_random_arena_runs_keep_and_replay_their_arenas(tmp_path, capsys):
-    from qoselm_mj.media.render import RunRenderer
+    from qoselm_mj.media.replay import RunRenderer
 
     cfg = resolve("td", None, ["env.time_limit=5.0", "train.random_obstacles=6"], episodes=2)
     run = train(cfg, tmp_path / "arenas", quiet=True)

@@ -298,7 +298,7 @@ def _render_assets(r: _Run, size, video: bool, tmpdir: Path,
                    may_write: bool = True) -> tuple[bytes | None, Path | None, str]:
     """The still (PNG bytes) and the video path (existing or rendered now) of one run.
     may_write: a video rendered now may go into the run (this process holds its lock)."""
-    from .render import STILL_SAMPLES, VIDEO_SAMPLES, RunRenderer
+    from .replay import STILL_SAMPLES, VIDEO_SAMPLES, RunRenderer
 
     still = None
     vid = find_video(r.run) if video else None
@@ -608,7 +608,7 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
 # ------------------------------------------------------------------------------ CLI
 
 def _cmd_report(args):
-    from .render import RenderError, parse_size
+    from .replay import RenderError, parse_size
 
     try:
         size = parse_size(args.size)

@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from .render import RenderError
+from .replay import RenderError
 
 MAX_FPS = 30.0  # viewer updates a second at most (the physics keeps real time between)
 HOLD_S = 1.0  # wall seconds the end of an episode stays on screen
@@ -65,7 +65,7 @@ class _Pacer:
     step)."""
 
     def __init__(self, viewer, physics, scenario, speed: float, deadline: float | None):
-        from .render import PATH_RGBA, TRAIL_RGBA, Polyline
+        from .replay import PATH_RGBA, TRAIL_RGBA, Polyline
 
         self.viewer, self.physics, self.speed, self.deadline = viewer, physics, speed, deadline
         self._step = physics.step  # the bound method of the class
@@ -113,7 +113,7 @@ class _Pacer:
                 self.viewer.sync()
 
     def show(self) -> None:
-        from .render import _add_polyline
+        from .replay import _add_polyline
 
         v = self.viewer
         with v.lock():
@@ -164,7 +164,7 @@ def view(scenario=None, run=None, episodes: int | None = None, seconds: float | 
 def _drive(scenario, run, episodes, seconds, speed, ui, out, load_scenario, frame_model) -> int:
     from ..training.rundir import RunError
     from ..training.train import build_agent, make_env, one_blas_thread, run_episode
-    from .render import RunRenderer
+    from .replay import RunRenderer
 
     rr = RunRenderer(run)  # the run's configuration, completed with today's defaults
     state = rr.run.load_checkpoint()
