@@ -74,7 +74,7 @@ def _user_errors():
     from .experiments.reproduce import ExperimentError
     from .experiments.sweep import GridError
     from .fileio import OutputError
-    from .media.replay import RenderError
+    from .media.gl import RenderError
     from .media.report import ReportError
     from .training.rundir import RunError
     from .training.trace import TraceError
@@ -136,7 +136,8 @@ def cmd_scenario_new(args):
 
 def cmd_scenario_preview(args):
     from .fileio import check_writable
-    from .media.replay import parse_size, preview_scenario
+    from .media.arena import preview_scenario
+    from .media.frame import parse_size
     from .world.scenario import load_scenario
 
     try:
@@ -408,10 +409,10 @@ def _register_extra(sub):
     """The commands whose parsers live beside their code (training, rendering, reports,
     experiments, sweeps, the viewer, traces)."""
     from .experiments import reproduce, sweep
-    from .media import replay, report, viewer
+    from .media import render, report, viewer
     from .training import trace, train
 
-    for module in (train, replay, report, reproduce, sweep, viewer, trace):
+    for module in (train, render, report, reproduce, sweep, viewer, trace):
         module.register_cli(sub, _Parser)
 
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from conftest import make_run
 
-from qoselm_mj.media.replay import OBSTACLE_RGBA, RunRenderer, preview_scenario
+from qoselm_mj.media.arena import OBSTACLE_RGBA, preview_scenario
+from qoselm_mj.media.replay import RunRenderer
 from qoselm_mj.world.scenario import load_scenario
 
 
@@ -44,7 +45,7 @@ def test_heading_arrow_points_along_the_robot_yaw(run):
 
 
 def test_beams_stand_out_from_the_floor(run):
-    from qoselm_mj.media.replay import beam_segments
+    from qoselm_mj.media.frame import beam_segments
 
     with RunRenderer(run, (640, 480)) as rr:
         ep = rr.episode("first", "train")

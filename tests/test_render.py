@@ -14,7 +14,8 @@ from conftest import make_run
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl before mujoco is imported)
 from qoselm_mj.cli import main
-from qoselm_mj.media import replay as R
+from qoselm_mj.media.frame import Overlay, beam_segments
+from qoselm_mj.media.replay import RunRenderer
 from qoselm_mj.media.video import probe
 
 SMALL = "160x128"
@@ -27,7 +28,7 @@ def run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def rr(run):
-    with R.RunRenderer(run.path, (640, 480)) as r:
+    with RunRenderer(run.path, (640, 480)) as r:
         yield r
 
 
@@ -77,7 +78,7 @@ def test_projection_matches_a_rendered_marker(rr):
     d = mujoco.MjData(rr.model)
     mujoco.mj_forward(rr.model, d)
     for xy in [(2.5, 7.5), (8.0, 1.5), (8.5, 6.0), (1.5, 2.5)]:  # clear floor
-        ov = R.Overlay(discs=[(xy, 0.25, (1.0, 0.0, 1.0, 1.0))])
+        ov = Overlay(discs=[(xy, 0.25, (1.0, 0.0, 1.0, 1.0))])
         img = fr.render(d, "top", ov).astype(int)
         magenta = (img[..., 0] > 180) & (img[..., 1] < 90) & (img[..., 2] > 180)
         rows, cols = np.nonzero(magenta)
@@ -129,7 +130,7 @@ def test_trail_and_shortest_path_are_drawn_where_they_are(rr):
     d = mujoco.MjData(rr.model)
     d.qpos[:] = ep.qpos[-1]
     mujoco.mj_forward(rr.model, d)
-    bare = fr.render(d, "top", R.Overlay(boxes=rr.base_overlay().boxes))
+    bare = fr.render(d, "top", Overlay(boxes=rr.base_overlay().boxes))
     blue_px = fr.project(blue_pts)
     red_px = fr.project(red_pts)
     assert np.mean([_near(img, p, is_blue) for p in blue_px]) > 0.95
@@ -158,7 +159,7 @@ def test_beams_end_at_the_readings(rr):
     d = mujoco.MjData(rr.model)
     d.qpos[:] = ep.qpos[0]
     mujoco.mj_forward(rr.model, d)
-    beams = R.beam_segments(rr.model, d)
+    beams = beam_segments(rr.model, d)
     assert len(beams) == rr.cfg["env"]["n_beams"]
     rf = rr.model.sensor_type == mujoco.mjtSensor.mjSENS_RANGEFINDER
     ranges = d.sensordata[rr.model.sensor_adr[rf]]
@@ -238,7 +239,7 @@ def test_still_shows_the_paths(run, tmp_path):
 
 
 def test_a_failure_while_encoding_leaves_nothing(run, tmp_path, monkeypatch):
-    real = R.RunRenderer.frames
+    real = RunRenderer.frames
 
     def broken(self, *a, **k):
         for i, f in enumerate(real(self, *a, **k)):
@@ -246,7 +247,7 @@ def test_a_failure_while_encoding_leaves_nothing(run, tmp_path, monkeypatch):
                 raise RuntimeError("boom")
             yield f
 
-    monkeypatch.setattr(R.RunRenderer, "frames", broken)
+    monkeypatch.setattr(RunRenderer, "frames", broken)
     with pytest.raises(RuntimeError):
         main(["render", str(run.path), "--size", SMALL, "-o", str(tmp_path / "x.mp4")])
     assert list(tmp_path.iterdir()) == []

@@ -298,7 +298,8 @@ def _render_assets(r: _Run, size, video: bool, tmpdir: Path,
                    may_write: bool = True) -> tuple[bytes | None, Path | None, str]:
     """The still (PNG bytes) and the video path (existing or rendered now) of one run.
     may_write: a video rendered now may go into the run (this process holds its lock)."""
-    from .replay import STILL_SAMPLES, VIDEO_SAMPLES, RunRenderer
+    from .frame import STILL_SAMPLES, VIDEO_SAMPLES
+    from .replay import RunRenderer
 
     still = None
     vid = find_video(r.run) if video else None
@@ -608,7 +609,8 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
 # ------------------------------------------------------------------------------ CLI
 
 def _cmd_report(args):
-    from .replay import RenderError, parse_size
+    from .frame import parse_size
+    from .gl import RenderError
 
     try:
         size = parse_size(args.size)
@@ -623,8 +625,6 @@ def _cmd_report(args):
 
 
 def register_cli(sub, parser_class):
-    import argparse
-
     from .. import argtypes
 
     limit = argtypes.number(0.0)

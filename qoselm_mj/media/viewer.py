@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from .replay import RenderError
+from .gl import RenderError
 
 MAX_FPS = 30.0  # viewer updates a second at most (the physics keeps real time between)
 HOLD_S = 1.0  # wall seconds the end of an episode stays on screen
@@ -65,7 +65,7 @@ class _Pacer:
     step)."""
 
     def __init__(self, viewer, physics, scenario, speed: float, deadline: float | None):
-        from .replay import PATH_RGBA, TRAIL_RGBA, Polyline
+        from .frame import PATH_RGBA, TRAIL_RGBA, Polyline
 
         self.viewer, self.physics, self.speed, self.deadline = viewer, physics, speed, deadline
         self._step = physics.step  # the bound method of the class
@@ -113,7 +113,7 @@ class _Pacer:
                 self.viewer.sync()
 
     def show(self) -> None:
-        from .replay import _add_polyline
+        from .frame import add_polyline
 
         v = self.viewer
         with v.lock():
@@ -121,9 +121,9 @@ class _Pacer:
             scn.ngeom = 0
             path, rgba = self._path
             if path is not None and len(path) > 1:
-                _add_polyline(scn, self._line(path, rgba, 0.05, 0.006))
+                add_polyline(scn, self._line(path, rgba, 0.05, 0.006))
             if len(self.trail) > 1:
-                _add_polyline(scn, self._line(self.trail, self._trail_rgba, 0.06, 0.009))
+                add_polyline(scn, self._line(self.trail, self._trail_rgba, 0.06, 0.009))
         v.sync()
 
 
