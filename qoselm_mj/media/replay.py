@@ -8,11 +8,10 @@ still draws every stored path over the arena, early episodes faint and later one
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import mujoco
 import numpy as np
 
+from ..training.rollout import Rollout
 from ..training.rundir import RunDir, RunError
 from .arena import arena_look, heading_arrow, scenario_overlay
 from .frame import OVERLAY_Z, TRAIL_RGBA, VIDEO_SAMPLES, FrameRenderer, Overlay, Polyline, beam_segments
@@ -21,30 +20,6 @@ from .gl import import_task
 EPISODE_NAMES = ("first", "last", "best", "greedy")
 KINDS = ("greedy", "train")
 TRAIL_Z = OVERLAY_Z + 0.003  # the route is drawn above the shortest path
-
-
-@dataclass
-class Episode:
-    """One stored (or freshly rolled out) episode: MuJoCo states per control step."""
-
-    label: str  # "12", "best", "greedy", ... (used in file names)
-    number: int | None  # training episode number (None for a fresh greedy rollout)
-    kind: str  # "greedy" or "train"
-    pose: np.ndarray  # (T+1, 3)
-    qpos: np.ndarray  # (T+1, nq)
-    qvel: np.ndarray  # (T+1, nv)
-    reward: np.ndarray  # (T,)
-    outcome: str
-
-    @property
-    def steps(self) -> int:
-        return len(self.reward)
-
-    @property
-    def title(self) -> str:
-        if self.number is None:
-            return f"{self.kind} rollout of the saved agent"
-        return f"episode {self.number} {self.kind}"
 
 
 def parse_episode(text: str):
@@ -244,7 +219,7 @@ class RunRenderer:
             raise RunError(f"{self.run.path}: no trajectory stored for episode {n}")
         return n, kind
 
-    def episode(self, which="best", kind: str | None = None) -> Episode:
+    def episode(self, which="best", kind: str | None = None) -> Rollout:
         """Load a stored episode (or roll out the saved agent greedily for 'greedy')."""
         if which == "greedy":
             return self.rollout()
@@ -254,57 +229,28 @@ class RunRenderer:
             self.use_scenario(self.run.load_arena(n))
         if f"{kind}_qpos" not in z:
             raise RunError(f"{self.run.path}: episode {n} has no {kind} rollout stored")
-        ep = Episode(label=str(which), number=n, kind=kind, pose=z[f"{kind}_pose"],
-                     qpos=z[f"{kind}_qpos"], qvel=z[f"{kind}_qvel"],
-                     reward=z[f"{kind}_reward"], outcome=str(z[f"{kind}_outcome"]))
+        ep = Rollout.from_arrays(z, f"{kind}_", number=n, kind=kind)
         self._check(ep)
         return ep
 
-    def rollout(self) -> Episode:
+    def rollout(self) -> Rollout:
         """A greedy episode of the agent saved in the checkpoint (simulated now)."""
-        from ..training.train import (
-            check_checkpoint,
-            make_env,
-            one_blas_thread,
-            restore_agent,
-            run_episode,
-        )
+        from ..training.train import SavedAgent
 
-        state = self.run.load_checkpoint()
-        if state is None:
-            raise RunError(f"{self.run.path}: no checkpoint (the run has not finished an "
-                           f"episode)")
-        cfg = self.full_config()
-        check_checkpoint(self.run, cfg, state)
-        with one_blas_thread():
-            env = make_env(cfg, self.scenario)
-            agent = restore_agent(cfg, state, self.run.checkpoint_path)
-            ro = run_episode(env, agent, learn=False, greedy=True)
-        a = ro.arrays()
-        ep = Episode(label="greedy", number=None, kind="greedy", pose=a["pose"],
-                     qpos=a["qpos"], qvel=a["qvel"], reward=a["reward"],
-                     outcome=str(a["outcome"]))
+        saved = SavedAgent(self.run)
+        ro = saved.rollout(saved.env(self.scenario))
+        ep = Rollout.from_arrays(ro.arrays(), kind="greedy")
         self._check(ep)
         return ep
 
-    def full_config(self) -> dict:
-        """The saved configuration completed with today's defaults for keys added since
-        the run was made (so older runs can still be rolled out)."""
-        from ..config import ConfigError, resolve
-
-        try:
-            return resolve(self.cfg.get("algo"), self.run.config_path)
-        except ConfigError:
-            return self.cfg
-
-    def _check(self, ep: Episode):
+    def _check(self, ep: Rollout):
         m = self.model
         T = len(ep.reward)
         if ep.qpos.ndim != 2 or ep.qpos.shape[1] != m.nq or ep.qvel.shape[1] != m.nv:
-            raise RunError(f"{self.run.path}: episode {ep.label} was recorded with another "
-                           f"model (qpos width {ep.qpos.shape[-1]}, model nq {m.nq})")
+            raise RunError(f"{self.run.path}: {ep.title} was recorded with another model "
+                           f"(qpos width {ep.qpos.shape[-1]}, model nq {m.nq})")
         if len(ep.qpos) != T + 1 or len(ep.qvel) != T + 1 or len(ep.pose) != T + 1:
-            raise RunError(f"{self.run.path}: episode {ep.label}: inconsistent array lengths")
+            raise RunError(f"{self.run.path}: {ep.title}: inconsistent array lengths")
 
     # -- frames -------------------------------------------------------------------------------
 
@@ -314,7 +260,7 @@ class RunRenderer:
         ov.boxes = list(self._floor)
         return ov
 
-    def frames(self, ep: Episode, camera: str = "top", beams: bool = False,
+    def frames(self, ep: Rollout, camera: str = "top", beams: bool = False,
                text: bool = True, hold: int = 0):
         """Yield one frame per stored state (T+1), then `hold` copies of the last."""
         fr = self.renderer
@@ -350,7 +296,7 @@ class RunRenderer:
         for _ in range(hold):
             yield frame
 
-    def video(self, ep: Episode, out, fps: float | None = None, camera: str = "top",
+    def video(self, ep: Rollout, out, fps: float | None = None, camera: str = "top",
               beams: bool = False, hold_s: float = 1.0, text: bool = True) -> dict:
         from .video import write_video
 

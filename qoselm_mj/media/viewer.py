@@ -162,51 +162,42 @@ def view(scenario=None, run=None, episodes: int | None = None, seconds: float | 
 
 
 def _drive(scenario, run, episodes, seconds, speed, ui, out, load_scenario, frame_model) -> int:
-    from ..training.rundir import RunError
-    from ..training.train import build_agent, make_env, one_blas_thread, run_episode
-    from .replay import RunRenderer
+    from ..training.train import SavedAgent
 
-    rr = RunRenderer(run)  # the run's configuration, completed with today's defaults
-    state = rr.run.load_checkpoint()
-    if state is None:
-        raise RunError(f"{rr.run.path}: no checkpoint (no trained agent to drive)")
-    cfg = rr.full_config()
-    sc = load_scenario(scenario if scenario is not None else cfg["scenario"])
+    saved = SavedAgent(run)
+    sc = load_scenario(scenario) if scenario is not None else saved.scenario
     _check_display()
     import mujoco.viewer
 
     done = 0
-    with one_blas_thread():
-        env = make_env(cfg, sc)
-        agent = build_agent(cfg)
-        agent.set_state(state["agent"])
-        physics = env.physics
-        m, d = physics.model.ptr, physics.data.ptr
-        frame_model(m, sc.bounds)
-        deadline = None if seconds is None else time.perf_counter() + seconds
-        before = set(threading.enumerate())
-        with mujoco.viewer.launch_passive(m, d, show_left_ui=ui, show_right_ui=ui) as v:
-            ui_threads = [t for t in threading.enumerate() if t not in before]
-            pacer = _Pacer(v, physics, sc, speed, deadline)
-            physics.step = pacer  # an instance attribute: env.step's physics.step(n)
-            try:
-                while episodes is None or done < episodes:
-                    pacer.start_episode()
-                    ro = run_episode(env, agent, learn=False, greedy=True)
-                    done += 1
-                    length = ro.path_length()
-                    print(f"episode {done}: {ro.outcome}, {ro.steps} steps, return "
-                          f"{ro.total_reward:+.1f}, path {length:.2f} m (shortest "
-                          f"{sc.shortest.length:.2f} m)", file=out, flush=True)
-                    pacer.hold(HOLD_S)
-            except _Stop:
-                pass
-            finally:
-                del physics.step
-        # close() only asks the viewer's thread to stop: let it take its window down
-        # before the interpreter exits (an X error and a hang otherwise).
-        for t in ui_threads:
-            t.join(timeout=10)
+    env = saved.env(sc)
+    physics = env.physics
+    m, d = physics.model.ptr, physics.data.ptr
+    frame_model(m, sc.bounds)
+    deadline = None if seconds is None else time.perf_counter() + seconds
+    before = set(threading.enumerate())
+    with mujoco.viewer.launch_passive(m, d, show_left_ui=ui, show_right_ui=ui) as v:
+        ui_threads = [t for t in threading.enumerate() if t not in before]
+        pacer = _Pacer(v, physics, sc, speed, deadline)
+        physics.step = pacer  # an instance attribute: env.step's physics.step(n)
+        try:
+            while episodes is None or done < episodes:
+                pacer.start_episode()
+                ro = saved.rollout(env)
+                done += 1
+                length = ro.path_length()
+                print(f"episode {done}: {ro.outcome}, {ro.steps} steps, return "
+                      f"{ro.total_reward:+.1f}, path {length:.2f} m (shortest "
+                      f"{sc.shortest.length:.2f} m)", file=out, flush=True)
+                pacer.hold(HOLD_S)
+        except _Stop:
+            pass
+        finally:
+            del physics.step
+    # close() only asks the viewer's thread to stop: let it take its window down
+    # before the interpreter exits (an X error and a hang otherwise).
+    for t in ui_threads:
+        t.join(timeout=10)
     return done
 
 

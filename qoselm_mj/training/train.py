@@ -14,7 +14,6 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -23,106 +22,16 @@ from .. import argtypes
 from ..config import ConfigError, resolve
 from ..fileio import deferred_interrupt
 from ..learn.agents import make_agent
-from ..learn.learners import (
-    STRUCTURAL_AGENT,
-    RobotDmEnv,
-    from_config,
-    one_blas_thread,
-    play_episode,
-)
+from ..learn.learners import STRUCTURAL_AGENT, from_config, one_blas_thread
 from ..world.robot import beam_angles
 from ..world.scenario import load_scenario
+from .rollout import Rollout, episode_metrics, run_episode
 from .rundir import RunDir, RunError
 from .tblog import episode_logger
 
 
 class TrainError(RuntimeError):
     """A training request that cannot be carried out (one-line message)."""
-
-
-# ------------------------------------------------------------------------------ rollouts
-
-@dataclass
-class Rollout:
-    """One episode: per control step poses, MuJoCo states, actions, rewards, and the
-    agent's Q values of all actions at each decision (what chose the action; for TD the
-    table row), so two runs can be compared step by step (qoselm_mj.training.trace)."""
-
-    pose: list = field(default_factory=list)
-    qpos: list = field(default_factory=list)
-    qvel: list = field(default_factory=list)
-    action: list = field(default_factory=list)
-    q: list = field(default_factory=list)
-    reward: list = field(default_factory=list)
-    outcome: str = "timeout"
-
-    def record_state(self, physics):
-        d = physics.data.ptr
-        self.pose.append(physics._pose())
-        self.qpos.append(d.qpos.copy())
-        self.qvel.append(d.qvel.copy())
-
-    # -- the recorder of learners.play_episode -----------------------------------------------
-
-    def begin(self, env):
-        self.record_state(env.physics)
-
-    def step(self, env, action, reward):
-        self.action.append(action)
-        self.reward.append(float(reward))
-        self.record_state(env.physics)
-
-    def record_q(self, values):
-        self.q.append(np.array(values, np.float64))
-
-    def end(self, outcome):
-        self.outcome = outcome
-
-    @property
-    def steps(self) -> int:
-        return len(self.action)
-
-    @property
-    def total_reward(self) -> float:
-        return float(sum(self.reward))
-
-    def path_length(self) -> float:
-        p = np.asarray(self.pose)[:, :2]
-        return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
-
-    def arrays(self) -> dict:
-        return {
-            "pose": np.asarray(self.pose, np.float64),
-            "qpos": np.asarray(self.qpos, np.float64),
-            "qvel": np.asarray(self.qvel, np.float64),
-            "action": np.asarray(self.action, np.int16),
-            "q": np.asarray(self.q, np.float64),
-            "reward": np.asarray(self.reward, np.float64),
-            "outcome": np.array(self.outcome),
-        }
-
-
-def run_episode(env, agent, learn: bool, greedy: bool) -> Rollout:
-    """One episode of the task's dm_env from the start, recorded (learners.play_episode).
-    learn: update the agent from each transition."""
-    return play_episode(RobotDmEnv(env), agent, learn=learn, greedy=greedy,
-                        recorder=Rollout()).record
-
-
-def episode_metrics(ro: Rollout, shortest: float, prefix: str = "") -> dict:
-    length = ro.path_length()
-    success = ro.outcome == "success"
-    out = {
-        f"{prefix}steps": ro.steps,
-        f"{prefix}return": ro.total_reward,
-        f"{prefix}success": success,
-        f"{prefix}collision": ro.outcome == "collision",
-        f"{prefix}path_length": length,
-        f"{prefix}path_error": (length / shortest - 1.0) if success and shortest > 0 else None,
-    }
-    if not prefix:
-        out["timeout"] = ro.outcome == "timeout"
-    return out
 
 
 # ------------------------------------------------------------------------------ setup
@@ -504,35 +413,64 @@ def summarize(rows: list[dict]) -> dict:
 
 # ------------------------------------------------------------------------------ evaluation
 
+class SavedAgent:
+    """The agent saved in a run's checkpoint (checked: written by this run, fitting its
+    configuration), for greedy episodes: no exploration, no learning.
+
+        saved = SavedAgent("runs/q-oselm_paper_fig7_s0")
+        ro = saved.rollout(saved.env(load_scenario("paper_pso10"), start_noise=0.1))
+    """
+
+    def __init__(self, run):
+        self.run = run if isinstance(run, RunDir) else RunDir(run)
+        self.cfg = self.run.load_config()
+        state = self.run.load_checkpoint()
+        if state is None:
+            raise RunError(f"{self.run.path}: no checkpoint (the run has not finished an "
+                           f"episode)")
+        check_checkpoint(self.run, self.cfg, state)
+        self.agent = restore_agent(self.cfg, state, self.run.checkpoint_path)
+        self.trained_episodes = len(state["rows"])
+
+    @property
+    def scenario(self):
+        """The run's own copy of its scenario (checked against its sha256; for a run from
+        before runs kept their scenario, the configuration's)."""
+        return self.run.load_scenario(fallback=self.cfg["scenario"])
+
+    def env(self, scenario=None, **settings):
+        """A new environment of the run's configuration in `scenario` (default: the run's
+        own), with [env] `settings` changed (start_noise=0.1, time_limit=60.0, ...)."""
+        sc = scenario if scenario is not None else self.scenario
+        return make_env(dict(self.cfg, env=dict(self.cfg["env"], **settings)), sc)
+
+    def rollout(self, env=None) -> Rollout:
+        """One greedy episode from the start of `env` (default: a new env())."""
+        env = env if env is not None else self.env()
+        with one_blas_thread():
+            return run_episode(env, self.agent, learn=False, greedy=True)
+
+
 def evaluate(run_path: str, scenario: str | None = None, episodes: int = 1,
              start_noise: float = 0.0, heading_noise: float = 0.0) -> dict:
     """Greedy episodes with a run's saved agent, possibly in another scenario."""
-    run = RunDir(run_path)
-    cfg = run.load_config()
-    state = run.load_checkpoint()
-    if state is None:
-        raise RunError(f"{run.path}: no checkpoint (the run has not finished an episode)")
-    check_checkpoint(run, cfg, state)
-    sc = load_scenario(scenario) if scenario else run.load_scenario(fallback=cfg["scenario"])
-    cfg = dict(cfg, env=dict(cfg["env"], start_noise=start_noise, heading_noise=heading_noise))
-    with one_blas_thread():
-        try:
-            env = make_env(cfg, sc)
-        except ValueError as e:
-            raise TrainError(f"evaluate: {' '.join(str(e).split())}") from None
-        agent = restore_agent(cfg, state, run.checkpoint_path)
-        results = []
-        for _ in range(episodes):
-            ro = run_episode(env, agent, learn=False, greedy=True)
-            m = episode_metrics(ro, sc.shortest.length)
-            results.append({k: m[k] for k in ("steps", "return", "success", "collision",
-                                              "path_length", "path_error")})
+    saved = SavedAgent(run_path)
+    sc = load_scenario(scenario) if scenario else saved.scenario
+    try:
+        env = saved.env(sc, start_noise=start_noise, heading_noise=heading_noise)
+    except ValueError as e:
+        raise TrainError(f"evaluate: {' '.join(str(e).split())}") from None
+    results = []
+    for _ in range(episodes):
+        m = episode_metrics(saved.rollout(env), sc.shortest.length)
+        results.append({k: m[k] for k in ("steps", "return", "success", "collision",
+                                          "path_length", "path_error")})
     errs = [r["path_error"] for r in results if r["path_error"] is not None]
     return {
-        "run": str(run.path),
+        "run": str(saved.run.path),
         "scenario": sc.name,
         "episodes": episodes,
-        "trained_episodes": len(state["rows"]),
+        "trained_episodes": saved.trained_episodes,
         "success_rate": sum(r["success"] for r in results) / episodes,
         "collision_rate": sum(r["collision"] for r in results) / episodes,
         "mean_path_error": float(np.mean(errs)) if errs else None,
@@ -655,4 +593,5 @@ def register_cli(sub, parser_class):
     p.set_defaults(func=_cmd_evaluate)
 
 
-__all__ = ["ConfigError", "RunError", "TrainError", "evaluate", "summarize", "train"]
+__all__ = ["ConfigError", "RunError", "SavedAgent", "TrainError", "evaluate", "summarize",
+           "train"]
