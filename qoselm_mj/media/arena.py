@@ -11,7 +11,15 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .frame import OVERLAY_Z, PATH_RGBA, STILL_SAMPLES, FrameRenderer, Overlay, Polyline, write_png
+from .frame import (
+    OVERLAY_Z,
+    PATH_RGBA,
+    STILL_SAMPLES,
+    FrameRenderer,
+    Overlay,
+    Polyline,
+    write_png,
+)
 from .gl import RenderError, import_task
 
 OBSTACLE_RGBA = (0.30, 0.32, 0.36, 1.0)  # obstacles are grey, so red is the route
@@ -30,7 +38,8 @@ def scenario_overlay(scenario, path_width: float = 0.04, path_style: str = "caps
     ov = Overlay()
     plan = scenario.shortest
     if plan is not None and len(plan.waypoints) > 1:
-        ov.lines.append(Polyline(plan.waypoints, PATH_RGBA, path_width, OVERLAY_Z, path_style))
+        ov.lines.append(Polyline(plan.waypoints, PATH_RGBA, path_width, OVERLAY_Z,
+                                 path_style))
     ov.discs.append((scenario.goal, scenario.goal_radius, GOAL_RGBA))
     ov.discs.append((scenario.start[:2], start_radius, START_RGBA))
     return ov

@@ -13,8 +13,18 @@ import numpy as np
 
 from ..training.rollout import Rollout
 from ..training.rundir import RunDir, RunError
+from ..training.train import SavedAgent
+from ..world.scenario import load_scenario
 from .arena import arena_look, heading_arrow, scenario_overlay
-from .frame import OVERLAY_Z, TRAIL_RGBA, VIDEO_SAMPLES, FrameRenderer, Overlay, Polyline, beam_segments
+from .frame import (
+    OVERLAY_Z,
+    TRAIL_RGBA,
+    VIDEO_SAMPLES,
+    FrameRenderer,
+    Overlay,
+    Polyline,
+    beam_segments,
+)
 from .gl import import_task
 
 EPISODE_NAMES = ("first", "last", "best", "greedy")
@@ -113,8 +123,6 @@ class RunRenderer:
         """The run's own copy of its scenario (checked against its sha256); for a run
         from before runs kept their scenario, the configuration's scenario."""
         if self._scenario is None:
-            from ..world.scenario import load_scenario  # (world.task, not here, needs GL)
-
             if self.run is not None:
                 self._scenario = self.run.load_scenario(fallback=self.cfg["scenario"])
             else:
@@ -235,8 +243,6 @@ class RunRenderer:
 
     def rollout(self) -> Rollout:
         """A greedy episode of the agent saved in the checkpoint (simulated now)."""
-        from ..training.train import SavedAgent
-
         saved = SavedAgent(self.run)
         ro = saved.rollout(saved.env(self.scenario))
         ep = Rollout.from_arrays(ro.arrays(), kind="greedy")

@@ -52,7 +52,7 @@ def _flatten(cfg: dict, prefix: str = "") -> list[tuple[str, object]]:
     return out
 
 
-def run_summary(run: RunDir, rows: list[dict]) -> dict:
+def run_summary(rows: list[dict]) -> dict:
     """train.summarize plus rates and the best greedy path error."""
     from ..training.train import summarize
 
@@ -83,7 +83,7 @@ class _Run:
         self.rows = self.run.read_metrics()
         if not self.rows:
             raise RunError(f"{self.run.path}: metrics.csv has no episodes yet")
-        self.summary = run_summary(self.run, self.rows)
+        self.summary = run_summary(self.rows)
         self.status = self.run.status()
         self.name = self.run.path.name or str(self.run.path)
 
