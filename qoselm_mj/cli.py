@@ -74,7 +74,7 @@ def _user_errors():
     from .experiments.reproduce import ExperimentError
     from .experiments.sweep import GridError
     from .fileio import OutputError
-    from .media.render import RenderError
+    from .media.gl import RenderError
     from .media.report import ReportError
     from .training.rundir import RunError
     from .training.trace import TraceError
@@ -136,7 +136,8 @@ def cmd_scenario_new(args):
 
 def cmd_scenario_preview(args):
     from .fileio import check_writable
-    from .media.render import parse_size, preview_scenario
+    from .media.arena import preview_scenario
+    from .media.frame import parse_size
     from .world.scenario import load_scenario
 
     try:
@@ -225,7 +226,7 @@ def cmd_demo(args):
 
 
 def _demo_locked(args, cfg, out, run):
-    from .media.render import RunRenderer
+    from .media.replay import RunRenderer
     from .media.report import write_report
     from .training.train import summarize, train
 

@@ -52,7 +52,7 @@ def _flatten(cfg: dict, prefix: str = "") -> list[tuple[str, object]]:
     return out
 
 
-def run_summary(run: RunDir, rows: list[dict]) -> dict:
+def run_summary(rows: list[dict]) -> dict:
     """train.summarize plus rates and the best greedy path error."""
     from ..training.train import summarize
 
@@ -83,7 +83,7 @@ class _Run:
         self.rows = self.run.read_metrics()
         if not self.rows:
             raise RunError(f"{self.run.path}: metrics.csv has no episodes yet")
-        self.summary = run_summary(self.run, self.rows)
+        self.summary = run_summary(self.rows)
         self.status = self.run.status()
         self.name = self.run.path.name or str(self.run.path)
 
@@ -298,7 +298,8 @@ def _render_assets(r: _Run, size, video: bool, tmpdir: Path,
                    may_write: bool = True) -> tuple[bytes | None, Path | None, str]:
     """The still (PNG bytes) and the video path (existing or rendered now) of one run.
     may_write: a video rendered now may go into the run (this process holds its lock)."""
-    from .render import STILL_SAMPLES, VIDEO_SAMPLES, RunRenderer
+    from .frame import STILL_SAMPLES, VIDEO_SAMPLES
+    from .replay import RunRenderer
 
     still = None
     vid = find_video(r.run) if video else None
@@ -608,7 +609,8 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
 # ------------------------------------------------------------------------------ CLI
 
 def _cmd_report(args):
-    from .render import RenderError, parse_size
+    from .frame import parse_size
+    from .gl import RenderError
 
     try:
         size = parse_size(args.size)
@@ -623,8 +625,6 @@ def _cmd_report(args):
 
 
 def register_cli(sub, parser_class):
-    import argparse
-
     from .. import argtypes
 
     limit = argtypes.number(0.0)
