@@ -490,8 +490,8 @@ def _cmd_train(args):
         args.resume = False
     if args.resume:
         saved = run.load_config()
-        cfg = resolve(saved.get("algo"), None, args.set, episodes=args.episodes)
-        cfg = _merge_saved(saved, cfg, args)
+        resolve(saved.get("algo"), None, args.set, episodes=args.episodes)  # a bad flag first
+        cfg = _merge_saved(saved, args)
     else:
         scenario = args.scenario
         if scenario is not None and Path(scenario).is_file():
@@ -518,7 +518,7 @@ def _cmd_train(args):
     return 0
 
 
-def _merge_saved(saved: dict, cfg: dict, args) -> dict:
+def _merge_saved(saved: dict, args) -> dict:
     """On --resume the saved configuration rules; only the episode budget may change."""
     from ..config import merge, validate
 

@@ -36,10 +36,11 @@ observation content and episode protocol.  Only the interface changes:
   is ``truncated=True`` (a learner should bootstrap there).  Stepping after either without
   a reset is an error.
 * info: ``outcome`` (None while running, then "success", "collision" or, on the time
-  limit, "timeout" as in `qoselm_mj.training.train`), ``is_success`` (bool), ``pose`` ((x, y, yaw)
-  of the chassis, float64), ``path_length`` (metres driven since the reset: the sum of the
-  planar distances between successive control-step poses, the same measure as
-  `train.Rollout.path_length`), ``discount`` (the dm_env discount), ``steps``.
+  limit, "timeout" as in training), ``is_success`` (bool), ``pose`` ((x, y, yaw) of the
+  chassis, float64), ``path_length`` (metres driven since the reset: the sum of the planar
+  distances between successive control-step poses, the same measure as
+  `qoselm_mj.training.rollout.Rollout.path_length`), ``discount`` (the dm_env discount),
+  ``steps``.
 
 Environment options are the keys of the ``[env]`` section of a run configuration
 (`qoselm_mj.config.ENV_DEFAULTS`: time_limit, control_timestep, n_beams, fov, cutoff,
