@@ -230,7 +230,7 @@ def _demo_locked(args, cfg, out, run):
     from .training.train import summarize, train
 
     if run.is_run():
-        from .experiments.reproduce import _toml_roundtrip
+        from .experiments.runs import _toml_roundtrip
 
         if run.load_config() != _toml_roundtrip(cfg):
             raise UsageError(f"{out}: holds a run with other settings; use --out elsewhere")

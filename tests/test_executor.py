@@ -191,7 +191,7 @@ def test_worker_without_shared_files(tmp_path):
     it starts from exist only as the copies sent along, and the run directory comes back
     recording the original paths, with the metrics of a run made in place."""
     from qoselm_mj.config import resolve
-    from qoselm_mj.experiments.reproduce import _inputs, _run_one, _spec_config
+    from qoselm_mj.experiments.runs import _inputs, _run_one, _spec_config
     from qoselm_mj.training.rundir import RunDir
     from qoselm_mj.training.train import train
     from qoselm_mj.world.scenario import shipped_scenarios

@@ -6,7 +6,8 @@ import json
 import pytest
 
 from qoselm_mj.cli import main
-from qoselm_mj.experiments.reproduce import classify, reproduce
+from qoselm_mj.experiments.reproduce import reproduce
+from qoselm_mj.experiments.stats import classify
 
 
 @pytest.fixture(scope="module")

@@ -479,7 +479,7 @@ def bench_sweep(runs: int = 20, episodes: int = 8, engine: str = "local",
     from pathlib import Path
 
     from .executor import session
-    from .reproduce import run_many
+    from .runs import run_many
 
     def sweep(jobs, eng="local"):
         d = Path(tempfile.mkdtemp(prefix="qoselm_sweep_"))

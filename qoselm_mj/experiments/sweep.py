@@ -24,7 +24,9 @@ import re
 import time
 from pathlib import Path
 
-from ..config import ConfigError, parse_sets, resolve
+from ..config import ConfigError, resolve
+from .runs import dqn_spec, json_default, run_many, slug
+from .stats import group_stats
 
 
 class GridError(ValueError):
@@ -88,10 +90,6 @@ def cell_label(cell: list[str]) -> str:
     return ", ".join(cell) if cell else "(defaults)"
 
 
-def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._=-]+", "_", text).strip("_") or "defaults"
-
-
 def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budget: int):
     """One spec per (algo, cell, seed), each checked by resolving its configuration."""
     specs = []
@@ -102,7 +100,7 @@ def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budg
             label = cell_label(cell)
             for seed in seeds:
                 all_sets = list(sets) + cell + ["train.stop_on_convergence=true"]
-                name = f"{algo}__{_slug('_'.join(cell))}__s{seed}"
+                name = f"{algo}__{slug('_'.join(cell))}__s{seed}"
                 spec = {"name": name, "algo": algo, "scenario": scenario, "episodes": episodes,
                         "seed": seed, "sets": all_sets, "cell": label,
                         "path": str(out / "runs" / name)}
@@ -118,84 +116,15 @@ def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budg
     return specs
 
 
-# [agent] settings DQN takes: its discount, and (a control) the ELM learners' inputs.
-_DQN_FEATURE_KEYS = ("features", "n_sectors", "sector_span", "near")
-
-
-def dqn_spec(scenario, seed, sets, budget, path: Path) -> dict:
-    """DQN takes the [env] settings, agent.gamma and, given agent.features, the ELM
-    learners' feature vector as its input; other agent settings are the ELMs' own."""
-    cfg = resolve("q-oselm", None, [s for s in sets if s.startswith(("env.", "train.", "agent."))
-                                    and _dqn_key(s)], scenario=scenario, seed=seed)
-    agent = parse_sets([s for s in sets if s.startswith("agent.")]).get("agent", {})
-    unused = [s for s in sets if s.startswith("agent.") and not _dqn_key(s)]
-    features = ({k: cfg["agent"][k] for k in _DQN_FEATURE_KEYS}
-                if "features" in agent else None)
-    return {"path": str(path) + ".json", "env_options": cfg["env"], "dqn_budget": int(budget),
-            "dqn_kwargs": {"gamma": float(agent["gamma"])} if "gamma" in agent else {},
-            "features": features, "ignored_for_dqn": unused}
-
-
-def _dqn_key(setting: str) -> bool:
-    if not setting.startswith("agent."):
-        return True
-    key = setting.split("=", 1)[0][len("agent."):]
-    return key == "gamma" or key in _DQN_FEATURE_KEYS
-
-
-def run_dqn_spec(spec: dict) -> dict:
-    """Worker for a DQN spec: run (or reuse) it, with the rows of the project's protocol."""
-    from ..fileio import write_text
-    from ..training.train import summarize
-    from .dqn import run_dqn
-
-    p = Path(spec["path"])
-    key = {"env_options": spec["env_options"], "step_budget": spec["dqn_budget"],
-           "dqn_kwargs": spec["dqn_kwargs"], "seed": spec["seed"]}
-    if spec.get("features") is not None:
-        key["features"] = spec["features"]
-    r = None
-    if p.is_file():
-        try:
-            old = json.loads(p.read_text())
-            if old.get("spec_key") == key:
-                r = old
-        except (OSError, ValueError):
-            r = None
-    t0 = time.perf_counter()
-    if r is None:
-        r = run_dqn(spec["scenario"], seed=spec["seed"], step_budget=spec["dqn_budget"],
-                    env_options=spec["env_options"], dqn_kwargs=spec["dqn_kwargs"],
-                    features=spec.get("features"))
-        r["spec_key"] = key
-        p.parent.mkdir(parents=True, exist_ok=True)
-        write_text(p, json.dumps(r, default=_json_default) + "\n")
-    rows = r["rows"]
-    keep = ("episode", "steps", "success", "greedy_success", "greedy_collision",
-            "greedy_path_length", "greedy_path_error", "shortest_length", "wall_s")
-    return {"name": spec["name"], "path": str(p), "algo": "dqn", "scenario": spec["scenario"],
-            "seed": spec["seed"], "config": {"env": spec["env_options"], **key},
-            "rows": [{k: row.get(k) for k in keep} for row in rows],
-            "summary": summarize(rows), "elapsed_s": time.perf_counter() - t0}
-
-
-def _json_default(o):
-    from .reproduce import _json_default as jd
-
-    return jd(o)
-
-
 def cell_table(results: list[dict], specs: list[dict]) -> list[dict]:
-    """Per (algo, cell): the reproduction's statistics (experiments._group_stats)."""
-    from .reproduce import _group_stats
-
+    """Per (algo, cell): the reproduction's statistics (stats.group_stats)."""
     by_name = {r["name"]: r for r in results}
     groups: dict = {}
     for s in specs:
         groups.setdefault((s["algo"], s["cell"]), []).append(by_name[s["name"]])
     rows = []
     for (algo, cell), res in groups.items():
-        st = _group_stats(res)
+        st = group_stats(res)
         first = [r["summary"]["first_greedy_success"] for r in res]
         rows.append({"algo": algo, "cell": cell, **st,
                      "first_greedy_success": _median([f for f in first if f is not None]),
@@ -243,7 +172,6 @@ def sweep(algos, scenario, episodes, seeds, grid=(), sets=(), out="runs/sweep", 
 
     from ..fileio import write_text
     from ..world.scenario import load_scenario
-    from .reproduce import run_many
 
     out = Path(out)
     _local_only(algos, engine)
@@ -267,7 +195,7 @@ def sweep(algos, scenario, episodes, seeds, grid=(), sets=(), out="runs/sweep", 
            "sets": list(sets), "dqn_budget": dqn_budget, "elapsed_s": time.perf_counter() - t0,
            "table": table, "runs": [{k: r[k] for k in ("name", "algo", "seed", "path",
                                                         "summary")} for r in results]}
-    write_text(out / "results.json", json.dumps(doc, indent=2, default=_json_default) + "\n")
+    write_text(out / "results.json", json.dumps(doc, indent=2, default=json_default) + "\n")
     md = (f"# Sweep on {scenario}\n\nSeeds {_seed_text(seeds)}, at most {episodes} episodes "
           f"(DQN: {dqn_budget} env steps), stop at convergence.  Fixed settings: "
           f"{', '.join(sets) or 'none'}.\n\n" + format_table(table) + "\n")
