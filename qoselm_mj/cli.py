@@ -227,21 +227,17 @@ def cmd_demo(args):
 def _demo_locked(args, cfg, out, run):
     from .media.render import RunRenderer
     from .media.report import write_report
-    from .training.train import summarize, train
+    from .training.ensure import ensure_run
+    from .training.train import summarize
 
-    if run.is_run():
-        from .experiments.runs import _toml_roundtrip
-
-        if run.load_config() != _toml_roundtrip(cfg):
-            raise UsageError(f"{out}: holds a run with other settings; use --out elsewhere")
-        if not run.status().get("complete"):
+    def announce(action):
+        if action == "resumed":
             print(f"resuming the interrupted run in {out}")
-            train(cfg, out, resume=True, quiet=args.quiet)
-        else:
+        elif action == "reused":
             print(f"reusing the finished run in {out} (same settings; use --out elsewhere "
                   f"to train again)")
-    else:
-        train(cfg, out, quiet=args.quiet)
+
+    ensure_run(cfg, out, quiet=args.quiet, announce=announce)
     s = summarize(run.read_metrics())
     video = out / "video_greedy.mp4"
     with RunRenderer(run) as rr:

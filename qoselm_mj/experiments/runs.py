@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import parse_sets, resolve
+from ..training.ensure import ensure_run, run_state
 from ..training.rundir import RunDir
 
 
@@ -52,8 +53,6 @@ def _run_one(spec: dict, local: dict | None = None) -> dict:
     local (from the executor): where this worker holds copies of the run directory and
     of the files the run reads; the run directory still records the original paths.
     """
-    from ..training.train import train
-
     if spec["algo"] == "dqn":
         return run_dqn_spec(spec)
 
@@ -63,11 +62,7 @@ def _run_one(spec: dict, local: dict | None = None) -> dict:
     run_cfg = _localized(cfg, (local or {}).get("inputs") or {})
     run = RunDir(path)
     t0 = time.perf_counter()
-    if run.is_run() and run.load_config() == _toml_roundtrip(cfg):
-        if not run.status().get("complete"):
-            train(run_cfg, path, resume=True, quiet=True)
-    else:
-        train(run_cfg, path, force=True, quiet=True)
+    ensure_run(cfg, path, replace=True, quiet=True, train_cfg=run_cfg)
     if run_cfg != cfg:
         from ..config import to_toml
         from ..fileio import write_text
@@ -123,22 +118,11 @@ def _finished(spec: dict, cfg: dict) -> dict | None:
     """The result of a finished run directory with these settings, else None."""
     run = RunDir(spec["path"])
     try:
-        if (run.is_run() and run.status().get("complete")
-                and run.load_config() == _toml_roundtrip(cfg)):
+        if run_state(run, cfg) == "finished":
             return _result(spec, cfg, run, 0.0)
     except (OSError, ValueError):  # RunError, a damaged status.json: train it again
         pass
     return None
-
-
-def _toml_roundtrip(cfg: dict) -> dict:
-    from ..config import to_toml
-
-    try:
-        import tomllib
-    except ModuleNotFoundError:  # Python 3.10
-        import tomli as tomllib
-    return tomllib.loads(to_toml(cfg))
 
 
 def run_many(specs: list[dict], jobs: int, progress: bool = True, desc: str = "runs",
