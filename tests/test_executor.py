@@ -282,11 +282,35 @@ def test_reproduce_table1_same_on_both_engines(ray_local, tmp_path):
     assert set(doc) == set(json.loads((tmp_path / "local" / "results.json").read_text()))
 
 
-def test_bench_sweep_ray_smoke(ray_local):
+def test_bench_sweep_ray_smoke(ray_local, monkeypatch):
+    import math
+    import statistics
+
     from qoselm_mj.experiments.bench import bench_sweep
 
+    ran = []  # the engine each sweep really ran on
+
+    def recording(run, name):
+        def _run(self, fn, specs, sweep):
+            ran.append((name, len(specs)))
+            return run(self, fn, specs, sweep)
+        return _run
+
+    for cls in (executor._LocalEngine, executor._RayEngine):
+        monkeypatch.setattr(cls, "_run", recording(cls._run, cls.engine))
     r = bench_sweep(runs=2, episodes=1, engine="ray", repeats=1)
+    # 1 process; Ray's first sweep; then 2 processes and warm Ray, alternating.
+    assert ran == [("local", 2), ("ray", 2), ("local", 2), ("ray", 2)]
+    walls = {k: v for k, v in r.items() if k.startswith(("wall_s", "ray_")) and
+             isinstance(v, float)}
+    assert all(math.isfinite(v) and v > 0 for v in walls.values()), walls
     assert r["ray_cpus"] == 2 and r["wall_s_ray_warm"] > 0
+    assert r["wall_s_2_processes"] == statistics.median(r["wall_s_2_processes_each"])
+    assert r["wall_s_ray_warm"] == statistics.median(r["wall_s_ray_warm_each"])
     assert r["ratio_ray_warm_over_2_processes"] == pytest.approx(
         r["wall_s_ray_warm"] / r["wall_s_2_processes"])
+    assert r["ratio_ray_first_sweep_over_2_processes"] == pytest.approx(
+        r["wall_s_ray_first_sweep"] / r["wall_s_2_processes"])
+    assert r["wall_s_ray_with_startup"] == pytest.approx(
+        r["ray_startup_s"] + r["wall_s_ray_first_sweep"] + r["ray_shutdown_s"])
     assert r["wall_s_ray_with_startup"] >= r["wall_s_ray_first_sweep"] > 0

@@ -75,21 +75,23 @@ _ACTIVE: list = []
 
 
 @contextlib.contextmanager
-def session(engine: str = "local", jobs: int = 1, address: str | None = None):
+def session(engine: str | None = None, jobs: int = 1, address: str | None = None):
     """An engine for the block: local processes, or Ray (a local Ray with `jobs` CPUs
     started here and shut down at the end, or the cluster at `address`).
 
-    Inside an open session, a session asked for with the default engine or the same one
-    is that session (so `reproduce all` starts Ray once for all its experiments).
+    engine None: the open session's engine, else local processes (so `reproduce all`
+    starts Ray once for all its experiments).  An engine named is that engine: the open
+    session where it is the same engine and address, else a new one for the block (so
+    `bench sweep --engine ray` times local processes inside its Ray session).
     """
-    if engine not in ENGINES:
+    if engine is not None and engine not in ENGINES:
         raise ExecutorError(f"--engine: unknown engine {engine!r}; choose from "
                             f"{', '.join(ENGINES)}")
     if address and engine != "ray":
         raise ExecutorError("--address names a Ray cluster: use it with --engine ray")
     if _ACTIVE:
         outer = _ACTIVE[-1]
-        if (engine, address) in (("local", None), (outer.engine, outer.address)):
+        if engine is None or (engine, address) == (outer.engine, outer.address):
             yield outer
             return
     ex = _RayEngine(jobs, address) if engine == "ray" else _LocalEngine(jobs)

@@ -126,12 +126,12 @@ def _finished(spec: dict, cfg: dict) -> dict | None:
 
 
 def run_many(specs: list[dict], jobs: int, progress: bool = True, desc: str = "runs",
-             engine: str = "local", address: str | None = None) -> dict:
+             engine: str | None = None, address: str | None = None) -> dict:
     """Train the specs' run directories, reusing finished ones; {name: result}.
 
     engine "local": `jobs` processes (1 = in this process); "ray": a local Ray with
-    `jobs` CPUs, or the cluster at `address` (see qoselm_mj.experiments.executor).  Inside a
-    `reproduce` (an open executor session) the default engine is that session's.
+    `jobs` CPUs, or the cluster at `address` (see qoselm_mj.experiments.executor); None
+    (the default): the open executor session's (inside a `reproduce`), else "local".
     Every setting is checked before anything runs; runs that fail twice raise
     executor.SweepError once all others are done.
     """
