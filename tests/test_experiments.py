@@ -2,6 +2,7 @@
 and a second call reuses the finished runs and gives the same numbers."""
 
 import json
+import os
 
 import pytest
 
@@ -14,11 +15,11 @@ from qoselm_mj.experiments.stats import classify
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     res = reproduce("all", out, runs=1, jobs=2, quick=True, progress=False)
-    return out, res, None
+    return out, res
 
 
 def test_all_experiments_write_results_and_report(quick):
-    out, res, _ = quick
+    out, res = quick
     assert set(res) == {"table1", "pso10", "pso14", "adapt", "fig13", "heldout", "hand", "dqn"}
     doc = json.loads((out / "results.json").read_text())
     assert "converged_at" in doc["definitions"] and doc["paper"]["table1"]["td"]["iterations"] == 100
@@ -52,13 +53,22 @@ def test_all_experiments_write_results_and_report(quick):
     assert (out / "plots" / "fig13_accuracy.png").is_file()
 
 
+def _files(runs):
+    return sorted(p for p in runs.glob("table1_*/**/*") if p.is_file() and p.name != ".lock")
+
+
 def test_second_call_reuses_runs_and_matches(quick):
-    out, res, _ = quick
-    written = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("table1_*/metrics.csv")}
-    assert written
+    out, res = quick
+    # Every file of the first call's table1 runs gets a time no write can give it (1 ns
+    # after the epoch), so a file written again shows whatever the clock and the speed.
+    written = _files(out / "runs")
+    assert any(p.name == "metrics.csv" for p in written)
+    for p in written:
+        os.utime(p, ns=(1, 1))
     again = reproduce("table1", out, runs=1, jobs=1, quick=True, progress=False)
-    # Reused, not retrained: no run of the first call was written again.
-    assert {p: p.stat().st_mtime_ns for p in written} == written
+    # Reused, not retrained: no file of the first call's runs written again, none added.
+    assert _files(out / "runs") == written
+    assert [p for p in written if p.stat().st_mtime_ns != 1] == []
     for algo in ("td", "q-oselm"):
         a, b = res["table1"][algo], again["table1"][algo]
         assert a["per_run"] == b["per_run"]
