@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from qoselm_mj.cli import main
-from qoselm_mj.experiments import executor
+from qoselm_mj.experiments import executor, transfer
 from qoselm_mj.experiments.executor import ExecutorError, SweepError, session
 
 # ------------------------------------------------------------------------------ task helpers
@@ -207,7 +207,7 @@ def test_worker_without_shared_files(tmp_path):
             "sets": ["env.time_limit=6", f'train.init_from="{src}"']}
     inputs = _inputs(_spec_config(spec))
     assert inputs == {"scenario": str(scen), "init_from": str(src)}
-    packed = {k: executor._pack(p, skip_episodes=True) for k, p in inputs.items()}
+    packed = {k: transfer.pack(p, skip_episodes=True) for k, p in inputs.items()}
     assert not any(f.startswith("episodes/") for f in packed["init_from"]["files"])
 
     _run_one(dict(spec, path=str(here / "in_place")))
@@ -217,7 +217,7 @@ def test_worker_without_shared_files(tmp_path):
         out = executor._ray_task(_run_one, dict(spec, path=str(here / "remote")), None, packed)
     finally:
         moved.rename(here)
-    executor._install(here / "remote", out["tree"], None)
+    transfer.install(here / "remote", out["tree"], None)
     run = RunDir(here / "remote")
     cfg = run.load_config()
     assert cfg["scenario"] == str(scen) and cfg["train"]["init_from"] == str(src)

@@ -13,8 +13,8 @@ picklable dict.
 Ray workers need no shared file system: a task gets a copy of its run directory as it is
 (so a run is resumed whichever engine started it) and of its inputs, trains in a
 temporary folder, and returns the files it wrote; this process puts them into the run
-directory under --out whole (built beside it, then swapped in), so a run directory is
-always either as it was or complete.  Every node needs this package installed.
+directory under --out whole (built beside it, then swapped in: experiments.transfer), so a
+run directory is always either as it was or complete.  Every node needs this package installed.
 
 Failures are per task: an exception or a dead worker process is reported on stderr and
 the task retried once, at the end of the queue; the sweep goes on, and SweepError lists
@@ -26,8 +26,6 @@ worker process uses one BLAS thread.
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import errno
 import hashlib
 import os
 import shutil
@@ -37,6 +35,8 @@ import tempfile
 import time
 from collections import deque
 from pathlib import Path
+
+from .transfer import InstallError, install, pack, tree, unpack
 
 ENGINES = ("local", "ray")
 BLAS_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -412,8 +412,8 @@ class _RayEngine(_Engine):
 
         def submit(i, attempt):
             spec = specs[i]
-            run = _pack(spec["path"])
-            inputs = {k: p for k, p in ((k, _pack(v, skip_episodes=True))
+            run = pack(spec["path"])
+            inputs = {k: p for k, p in ((k, pack(v, skip_episodes=True))
                                         for k, v in (spec.get("inputs") or {}).items()) if p}
             ref = self.remote.remote(fn, spec, run, inputs)
             pending[ref] = (i, attempt, run["stat"] if run else None)
@@ -427,7 +427,7 @@ class _RayEngine(_Engine):
                     i, attempt, stat = pending.pop(ref)
                     try:
                         out = ray.get(ref)
-                        _install(Path(specs[i]["path"]), out["tree"], stat)
+                        install(Path(specs[i]["path"]), out["tree"], stat)
                     except RayTaskError as e:
                         cause = getattr(e, "cause", None)
                         error = describe(cause) if isinstance(cause, BaseException) else \
@@ -436,7 +436,7 @@ class _RayEngine(_Engine):
                         lines = str(e).strip().splitlines()
                         first = lines[0].split(". ")[0] if lines else ""
                         error = f"{type(e).__name__}: {first}"
-                    except (OSError, _InstallError) as e:
+                    except (OSError, InstallError) as e:
                         error = f"could not put its files into {specs[i]['path']}: {e}"
                     else:
                         sweep.done(i, out["result"])
@@ -480,13 +480,13 @@ def _ray_task(fn, spec, run, inputs):
     try:
         path = tmp / "run"
         if run is not None:
-            _unpack(run, path)
+            unpack(run, path)
         local = {"path": str(path), "inputs": {}}
         for key, packed in inputs.items():
             dest = tmp / "inputs" / key
-            local["inputs"][key] = str(_unpack(packed, dest))
+            local["inputs"][key] = str(unpack(packed, dest))
         result = _call(fn, spec, local)
-        return {"result": result, "tree": _tree(path, run)}
+        return {"result": result, "tree": tree(path, run)}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -511,158 +511,3 @@ def _sweep_dead_workers_folders():
             shutil.rmtree(d, ignore_errors=True)
         except OSError:  # alive (another user's process)
             pass
-
-
-# ------------------------------------------------------------------------------ files
-
-def _walk(root: Path):
-    """(directories, regular files) under root, as relative POSIX paths; no links."""
-    dirs, files = [], []
-    for d, dnames, fnames in os.walk(root):
-        base = Path(d)
-        dnames[:] = sorted(n for n in dnames if not (base / n).is_symlink())
-        dirs += [(base / n).relative_to(root).as_posix() for n in dnames]
-        files += [(base / n).relative_to(root).as_posix() for n in sorted(fnames)
-                  if (base / n).is_file() and not (base / n).is_symlink()]
-    return dirs, files
-
-
-def _stat(root: Path) -> dict:
-    """What a folder holds, cheaply: {relative path: (size, mtime)}."""
-    _, files = _walk(root)
-    out = {}
-    for rel in files:
-        st = (root / rel).stat()
-        out[rel] = (st.st_size, st.st_mtime_ns)
-    return out
-
-
-def _pack(path, skip_episodes: bool = False):
-    """A file or folder as data to send; None where nothing is there.  skip_episodes
-    leaves out a run directory's trajectories (an input run is read for its agent)."""
-    p = Path(path)
-    if p.is_file():
-        return {"kind": "file", "name": p.name, "data": p.read_bytes()}
-    if not p.is_dir():
-        return None
-    dirs, files = _walk(p)
-    if skip_episodes:
-        from ..training.rundir import RunDir
-
-        ep = RunDir(p).episodes_dir.relative_to(p).as_posix()
-        dirs = [d for d in dirs if d != ep and not d.startswith(ep + "/")]
-        files = [f for f in files if not f.startswith(ep + "/")]
-    return {"kind": "dir", "dirs": dirs, "files": {f: (p / f).read_bytes() for f in files},
-            "stat": _stat(p)}
-
-
-def _unpack(packed: dict, dest: Path) -> Path:
-    """Write what _pack made under dest; returns the file's or folder's path."""
-    dest.mkdir(parents=True, exist_ok=True)
-    if packed["kind"] == "file":
-        out = dest / packed["name"]
-        out.write_bytes(packed["data"])
-        return out
-    for d in packed["dirs"]:
-        (dest / d).mkdir(parents=True, exist_ok=True)
-    for rel, data in packed["files"].items():
-        (dest / rel).parent.mkdir(parents=True, exist_ok=True)
-        (dest / rel).write_bytes(data)
-    return dest
-
-
-def _digest(data: bytes) -> bytes:
-    return hashlib.sha256(data).digest()
-
-
-def _tree(path: Path, shipped) -> dict:
-    """The run directory a task left: its folders, the files that changed or are new
-    (with their bytes) and the unchanged ones (by name only)."""
-    if not path.is_dir():
-        return {"dirs": [], "files": {}, "keep": [], "exists": False}
-    before = {rel: _digest(data) for rel, data in (shipped or {"files": {}})["files"].items()}
-    dirs, files = _walk(path)
-    changed, keep = {}, []
-    for rel in files:
-        data = (path / rel).read_bytes()
-        if before.get(rel) == _digest(data):
-            keep.append(rel)
-        else:
-            changed[rel] = data
-    return {"dirs": dirs, "files": changed, "keep": keep, "exists": True}
-
-
-class _InstallError(RuntimeError):
-    pass
-
-
-def _install(target: Path, tree: dict, shipped_stat) -> None:
-    """Make `target` what the worker left: built beside it, then swapped in at once."""
-    now = _stat(target) if target.is_dir() else None
-    if now != shipped_stat:
-        raise _InstallError(f"{target} changed while its run was away; left as it is")
-    if not tree["exists"]:
-        return
-    parent = target.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    stage = parent / f".{target.name}.incoming-{os.getpid()}"
-    if stage.exists():
-        shutil.rmtree(stage)
-    try:
-        stage.mkdir()
-        for d in tree["dirs"]:
-            (stage / d).mkdir(parents=True, exist_ok=True)
-        for rel in tree["keep"]:  # files are replaced by rename, never rewritten: link them
-            try:
-                os.link(target / rel, stage / rel)
-            except OSError:
-                shutil.copy2(target / rel, stage / rel)
-        for rel, data in tree["files"].items():
-            with open(stage / rel, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-        with _sigint_deferred():
-            if target.exists():
-                _exchange(stage, target)  # stage now holds the old directory
-                shutil.rmtree(stage)
-            else:
-                os.rename(stage, target)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-
-
-@contextlib.contextmanager
-def _sigint_deferred():
-    """Ctrl-C waits until the block is done (main thread only; elsewhere a no-op)."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
-def _exchange(a: Path, b: Path) -> None:
-    """Swap two directories atomically (Linux renameat2); elsewhere two renames."""
-    try:
-        f = ctypes.CDLL(None, use_errno=True).renameat2
-    except (OSError, AttributeError):
-        f = None
-    if f is not None:
-        f.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
-        at_fdcwd, rename_exchange = -100, 2
-        if f(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
-            return
-        err = ctypes.get_errno()
-        if err not in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
-            raise OSError(err, os.strerror(err), str(b))
-    old = a.with_name(a.name + ".old")
-    os.rename(b, old)
-    os.rename(a, b)
-    os.rename(old, a)
