@@ -11,11 +11,7 @@ import time
 
 import numpy as np
 
-
-def _one_blas_thread():
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(1)
+from ..learn.learners import one_blas_thread
 
 
 def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5,
@@ -38,7 +34,7 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
 
     from ..world.task import load
 
-    with _one_blas_thread():
+    with one_blas_thread():
         env = load(scenario) if control_timestep is None else load(
             scenario, control_timestep=control_timestep)
         physics = env.physics
@@ -301,7 +297,7 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
     from ..training.train import build_agent, make_env, run_episode
     from .bench_kernels import oselm_kernel_benchmark
 
-    with _one_blas_thread():
+    with one_blas_thread():
         kernels = oselm_kernel_benchmark(hidden_sizes=(64, 128, 256), repeats=kernel_repeats)
 
         # (b) training steps (env + agent, learning) against raw mj_step on the same model.
