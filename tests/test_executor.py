@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from qoselm_mj.cli import main
-from qoselm_mj.experiments import executor
+from qoselm_mj.experiments import executor, transfer
 from qoselm_mj.experiments.executor import ExecutorError, SweepError, session
 
 # ------------------------------------------------------------------------------ task helpers
@@ -191,7 +191,7 @@ def test_worker_without_shared_files(tmp_path):
     it starts from exist only as the copies sent along, and the run directory comes back
     recording the original paths, with the metrics of a run made in place."""
     from qoselm_mj.config import resolve
-    from qoselm_mj.experiments.reproduce import _inputs, _run_one, _spec_config
+    from qoselm_mj.experiments.runs import _inputs, _run_one, _spec_config
     from qoselm_mj.training.rundir import RunDir
     from qoselm_mj.training.train import train
     from qoselm_mj.world.scenario import shipped_scenarios
@@ -207,7 +207,7 @@ def test_worker_without_shared_files(tmp_path):
             "sets": ["env.time_limit=6", f'train.init_from="{src}"']}
     inputs = _inputs(_spec_config(spec))
     assert inputs == {"scenario": str(scen), "init_from": str(src)}
-    packed = {k: executor._pack(p, skip_episodes=True) for k, p in inputs.items()}
+    packed = {k: transfer.pack(p, skip_episodes=True) for k, p in inputs.items()}
     assert not any(f.startswith("episodes/") for f in packed["init_from"]["files"])
 
     _run_one(dict(spec, path=str(here / "in_place")))
@@ -217,7 +217,7 @@ def test_worker_without_shared_files(tmp_path):
         out = executor._ray_task(_run_one, dict(spec, path=str(here / "remote")), None, packed)
     finally:
         moved.rename(here)
-    executor._install(here / "remote", out["tree"], None)
+    transfer.install(here / "remote", out["tree"], None)
     run = RunDir(here / "remote")
     cfg = run.load_config()
     assert cfg["scenario"] == str(scen) and cfg["train"]["init_from"] == str(src)
@@ -282,11 +282,35 @@ def test_reproduce_table1_same_on_both_engines(ray_local, tmp_path):
     assert set(doc) == set(json.loads((tmp_path / "local" / "results.json").read_text()))
 
 
-def test_bench_sweep_ray_smoke(ray_local):
+def test_bench_sweep_ray_smoke(ray_local, monkeypatch):
+    import math
+    import statistics
+
     from qoselm_mj.experiments.bench import bench_sweep
 
+    ran = []  # the engine each sweep really ran on
+
+    def recording(run, name):
+        def _run(self, fn, specs, sweep):
+            ran.append((name, len(specs)))
+            return run(self, fn, specs, sweep)
+        return _run
+
+    for cls in (executor._LocalEngine, executor._RayEngine):
+        monkeypatch.setattr(cls, "_run", recording(cls._run, cls.engine))
     r = bench_sweep(runs=2, episodes=1, engine="ray", repeats=1)
+    # 1 process; Ray's first sweep; then 2 processes and warm Ray, alternating.
+    assert ran == [("local", 2), ("ray", 2), ("local", 2), ("ray", 2)]
+    walls = {k: v for k, v in r.items() if k.startswith(("wall_s", "ray_")) and
+             isinstance(v, float)}
+    assert all(math.isfinite(v) and v > 0 for v in walls.values()), walls
     assert r["ray_cpus"] == 2 and r["wall_s_ray_warm"] > 0
+    assert r["wall_s_2_processes"] == statistics.median(r["wall_s_2_processes_each"])
+    assert r["wall_s_ray_warm"] == statistics.median(r["wall_s_ray_warm_each"])
     assert r["ratio_ray_warm_over_2_processes"] == pytest.approx(
         r["wall_s_ray_warm"] / r["wall_s_2_processes"])
+    assert r["ratio_ray_first_sweep_over_2_processes"] == pytest.approx(
+        r["wall_s_ray_first_sweep"] / r["wall_s_2_processes"])
+    assert r["wall_s_ray_with_startup"] == pytest.approx(
+        r["ray_startup_s"] + r["wall_s_ray_first_sweep"] + r["ray_shutdown_s"])
     assert r["wall_s_ray_with_startup"] >= r["wall_s_ray_first_sweep"] > 0
