@@ -10,7 +10,6 @@ import pytest
 from qoselm_mj.cli import main
 from qoselm_mj.config import ConfigError, resolve, to_toml
 from qoselm_mj.training import provenance
-from qoselm_mj.training.rundir import RunDir
 from qoselm_mj.training.train import train
 
 FAST = ["env.time_limit=5.0"]

@@ -1,7 +1,6 @@
 """Training runs: determinism, resume after a stop or a kill -9, the CLI's error handling."""
 
 import csv
-import os
 import signal
 import subprocess
 import sys

@@ -10,7 +10,6 @@ import errno
 import hashlib
 import os
 import pickle
-import re
 import shutil
 import signal
 import subprocess

@@ -177,12 +177,13 @@ def bench_render(scenario: str = "paper_fig7", frames: int = 200,
 
     The episode is simulated once here (a steer-to-goal controller, `frames` - 1 control
     steps), then replayed; repeats are interleaved (render, render + encode, ...) and
-    medians reported.  Multisampling is the video default (render.VIDEO_SAMPLES).
+    medians reported.  Multisampling is the video default (media.frame.VIDEO_SAMPLES).
     """
     import os
     import tempfile
 
-    from ..media import render as R
+    from ..media.frame import VIDEO_SAMPLES
+    from ..media.replay import RunRenderer
     from ..media.video import write_video
     from ..world.scenario import load_scenario
 
@@ -191,11 +192,11 @@ def bench_render(scenario: str = "paper_fig7", frames: int = 200,
                                          "control_timestep": 0.1}}
     ep = _steer_episode(sc, frames - 1)
     out = {"benchmark": "render", "scenario": scenario, "frames": frames,
-           "msaa_samples": R.VIDEO_SAMPLES, "overlays": "shortest path, trail, start, goal, text",
+           "msaa_samples": VIDEO_SAMPLES, "overlays": "shortest path, trail, start, goal, text",
            "load_average_1min": os.getloadavg()[0], "cpus": os.cpu_count()}
     with tempfile.TemporaryDirectory() as tmp:
         for w, h in sizes:
-            with R.RunRenderer(None, (w, h), cfg=cfg, scenario=sc) as rr:
+            with RunRenderer(None, (w, h), cfg=cfg, scenario=sc) as rr:
                 cpu = []
 
                 def render_only():
@@ -238,12 +239,12 @@ def bench_render(scenario: str = "paper_fig7", frames: int = 200,
 
 def _steer_episode(sc, steps: int):
     """An episode simulated with raw MuJoCo: drive toward the goal, turning away from
-    nothing (it may brush obstacles); returns a render.Episode of its states."""
+    nothing (it may brush obstacles); returns the Rollout of its states."""
     import math
 
     import mujoco
 
-    from ..media.render import Episode
+    from ..training.rollout import Rollout
     from ..world.task import build_model
 
     m = build_model(sc)
@@ -268,9 +269,8 @@ def _steer_episode(sc, steps: int):
         poses.append(pose())
         qpos.append(d.qpos.copy())
         qvel.append(d.qvel.copy())
-    return Episode(label="bench", number=1, kind="train", pose=np.array(poses),
-                   qpos=np.array(qpos), qvel=np.array(qvel), reward=np.zeros(steps),
-                   outcome="timeout")
+    return Rollout(number=1, kind="train", pose=np.array(poses), qpos=np.array(qpos),
+                   qvel=np.array(qvel), reward=np.zeros(steps), outcome="timeout")
 
 
 def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5,
@@ -294,7 +294,8 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
     import mujoco
 
     from ..config import resolve
-    from ..training.train import build_agent, make_env, run_episode
+    from ..training.rollout import run_episode
+    from ..training.train import build_agent, make_env
     from .bench_kernels import oselm_kernel_benchmark
 
     with one_blas_thread():
@@ -399,7 +400,8 @@ def bench_psoelm_episode(scenario: str = "paper_pso14", episodes: int = 10, part
     swarm search on the replayed transitions (PSO-ELM default and the batch variant's refit).
     """
     from ..config import resolve
-    from ..training.train import build_agent, make_env, run_episode
+    from ..training.rollout import run_episode
+    from ..training.train import build_agent, make_env
 
     qcfg = resolve("q-oselm", None, None, scenario=scenario, seed=seed)
     env = make_env(qcfg)

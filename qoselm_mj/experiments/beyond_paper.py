@@ -46,13 +46,8 @@ TRAP_REWARDS = {"paper": [], "geodesic": ['env.goal_reward="geodesic"']}
 def exp_heldout(out, st, jobs, progress):
     """Beyond the paper: train on a new random arena every episode, evaluate on unseen ones."""
     from ..fileio import write_text
-    from ..training.train import (
-        build_agent,
-        episode_metrics,
-        make_env,
-        one_blas_thread,
-        run_episode,
-    )
+    from ..training.rollout import episode_metrics
+    from ..training.train import SavedAgent
     from ..world.generator import generate
     from ..world.scenario import load_scenario
 
@@ -77,26 +72,19 @@ def exp_heldout(out, st, jobs, progress):
     table = {}
     for spec in specs:
         r = res[spec["name"]]
-        run = RunDir(r["path"])
-        state = run.load_checkpoint()
-        cfg = run.load_config()
-        with one_blas_thread():
-            agent = build_agent(cfg)
-            agent.set_state(state["agent"])
+        saved = SavedAgent(r["path"])
 
-            def greedy(arenas, time_limit=None):
-                outcomes = []
-                for sc in arenas:
-                    c = cfg if time_limit is None else dict(
-                        cfg, env=dict(cfg["env"], time_limit=time_limit))
-                    ro = run_episode(make_env(c, sc), agent, learn=False, greedy=True)
-                    m = episode_metrics(ro, sc.shortest.length)
-                    outcomes.append({"scenario": sc.name, "success": m["success"],
-                                     "collision": m["collision"], "path_error": m["path_error"]})
-                return outcomes
+        def greedy(arenas, **settings):
+            outcomes = []
+            for sc in arenas:
+                m = episode_metrics(saved.rollout(saved.env(sc, **settings)),
+                                    sc.shortest.length)
+                outcomes.append({"scenario": sc.name, "success": m["success"],
+                                 "collision": m["collision"], "path_error": m["path_error"]})
+            return outcomes
 
-            outcomes = greedy(scenarios)
-            on_hand = greedy(hand, HAND_TIME_LIMIT)
+        outcomes = greedy(scenarios)
+        on_hand = greedy(hand, time_limit=HAND_TIME_LIMIT)
         table.setdefault(spec["algo"], []).append({
             "seed": spec["seed"], "train_episodes": spec["episodes"],
             "success_rate": sum(o["success"] for o in outcomes) / len(outcomes),

@@ -107,12 +107,12 @@ def _greedy_episode(model, env) -> dict:
 
 
 def _recorder(env):
-    """`env` wrapped to keep the MuJoCo states of its episodes as train.Rollout objects:
+    """`env` wrapped to keep the MuJoCo states of its episodes as training.rollout.Rollout objects:
     `.finished` is the last finished episode (SB3's vector env resets right after the
     last step, so the states are taken as the steps happen)."""
     import gymnasium
 
-    from ..training.train import Rollout
+    from ..training.rollout import Rollout
 
     class Recorder(gymnasium.Wrapper):
         current = finished = None
@@ -204,7 +204,7 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
     learning, greedy episodes included), path_error_at_convergence (greedy path length of
     that episode / shortest - 1), total_env_steps, eval_env_steps, total_wall_s, episodes,
     greedy_successes, shortest_length, rows (one dict per training episode, with the
-    key names of train.episode_metrics, so train.summarize(rows) applies when
+    key names of rollout.episode_metrics, so train.summarize(rows) applies when
     eval_every_episodes is 1), and the settings used.
     """
     if step_budget < 1:

@@ -15,7 +15,6 @@ from pathlib import Path
 
 from .. import argtypes
 from ..fileio import check_writable
-from ..training.rollout import Rollout
 from .frame import STILL_SAMPLES, VIDEO_SAMPLES, parse_size, write_png
 from .gl import RenderError
 from .replay import KINDS, RunRenderer, parse_episode
@@ -124,8 +123,3 @@ def register_cli(sub, parser_class):
                    help="output file (default RUN/video_<episode>[_<kind>].mp4|.gif)")
     p.set_defaults(func=_cmd_render)
 
-
-def Episode(label=None, **fields) -> Rollout:  # noqa: N802
-    """experiments/bench.py's old name for the episode record (training.rollout.Rollout;
-    `label` is not kept).  To go once bench builds a Rollout itself."""
-    return Rollout(**fields)
