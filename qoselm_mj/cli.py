@@ -406,9 +406,9 @@ def _register_extra(sub):
     experiments, sweeps, the viewer, traces)."""
     from .experiments import reproduce, sweep
     from .media import render, report, viewer
-    from .training import trace, train
+    from .training import evaluate, trace, train
 
-    for module in (train, render, report, reproduce, sweep, viewer, trace):
+    for module in (train, evaluate, render, report, reproduce, sweep, viewer, trace):
         module.register_cli(sub, _Parser)
 
 

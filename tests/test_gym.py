@@ -183,7 +183,7 @@ def test_core_package_does_not_import_gymnasium_or_torch():
 def test_env_options_mean_what_train_make_env_makes():
     """The [env] options give the same environment as the training loop's make_env."""
     from qoselm_mj.config import resolve
-    from qoselm_mj.training.train import make_env
+    from qoselm_mj.training.build import make_env
 
     cfg = resolve("q-oselm", sets=["env.time_limit=6.0", "env.n_beams=10",
                                    "env.start_noise=0.2", "env.heading_noise=20.0"])

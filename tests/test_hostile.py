@@ -205,7 +205,7 @@ def _base_state(ctx) -> dict:
 
 
 def _agent_state(algo, sets=()):
-    from qoselm_mj.training.train import build_agent
+    from qoselm_mj.training.build import build_agent
 
     return build_agent(resolve(algo, None, list(sets))).get_state()
 
@@ -992,7 +992,7 @@ def api_cases():
 
 
 def _td_agent():
-    from qoselm_mj.training.train import build_agent
+    from qoselm_mj.training.build import build_agent
 
     return build_agent(resolve("td"))
 
@@ -1016,7 +1016,7 @@ def _noise_case(ctx):
 
 
 def _check_noise(ctx):
-    from qoselm_mj.training.train import evaluate
+    from qoselm_mj.training.evaluate import evaluate
 
     res = evaluate(str(ctx.base), episodes=8, start_noise=3.0)
     bad = [r for r in res["results"] if r["collision"] and r["steps"] <= 2]

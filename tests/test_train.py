@@ -11,8 +11,9 @@ import pytest
 
 from qoselm_mj.cli import main
 from qoselm_mj.config import ConfigError, resolve
+from qoselm_mj.training.evaluate import evaluate
 from qoselm_mj.training.rundir import METRIC_FIELDS, RunDir
-from qoselm_mj.training.train import evaluate, summarize, train
+from qoselm_mj.training.train import summarize, train
 
 FAST = ["env.time_limit=15.0"]
 
@@ -199,7 +200,7 @@ def test_init_from_checks_the_source_and_takes_the_new_settings(tmp_path):
     src = train(_cfg("q-oselm", 2), tmp_path / "src", quiet=True)
     cfg = _cfg("q-oselm", 2, sets=[f'train.init_from="{src.path}"', "agent.kappa=0.3"])
     run = train(cfg, tmp_path / "dst", quiet=True)
-    from qoselm_mj.training.train import build_agent
+    from qoselm_mj.training.build import build_agent
 
     agent = build_agent(run.load_config())
     agent.set_state(run.load_checkpoint()["agent"])

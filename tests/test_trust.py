@@ -118,7 +118,7 @@ def test_defect1_checkpoints_are_arrays_and_json_and_round_trip_bit_exactly(base
     run = RunDir(base.path)
     assert not run.legacy_checkpoint_path.exists() and run.checkpoint_path.is_file()
     state = run.load_checkpoint()
-    from qoselm_mj.training.train import build_agent
+    from qoselm_mj.training.build import build_agent
 
     agent = build_agent(run.load_config())
     agent.set_state(state["agent"])
@@ -436,7 +436,7 @@ def test_defect9_the_api_checks_actions_and_options():
 # ------------------------------------------------------------------------------ defect 10
 
 def test_defect10_start_noise_never_spawns_inside_a_box(base):
-    from qoselm_mj.training.train import evaluate
+    from qoselm_mj.training.evaluate import evaluate
 
     res = evaluate(str(base.path), episodes=12, start_noise=3.0)
     assert all(not (r["collision"] and r["steps"] <= 2) for r in res["results"])

@@ -294,8 +294,8 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
     import mujoco
 
     from ..config import resolve
+    from ..training.build import build_agent, make_env
     from ..training.rollout import run_episode
-    from ..training.train import build_agent, make_env
     from .bench_kernels import oselm_kernel_benchmark
 
     with one_blas_thread():
@@ -400,8 +400,8 @@ def bench_psoelm_episode(scenario: str = "paper_pso14", episodes: int = 10, part
     swarm search on the replayed transitions (PSO-ELM default and the batch variant's refit).
     """
     from ..config import resolve
+    from ..training.build import build_agent, make_env
     from ..training.rollout import run_episode
-    from ..training.train import build_agent, make_env
 
     qcfg = resolve("q-oselm", None, None, scenario=scenario, seed=seed)
     env = make_env(qcfg)

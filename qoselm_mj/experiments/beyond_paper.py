@@ -46,8 +46,8 @@ TRAP_REWARDS = {"paper": [], "geodesic": ['env.goal_reward="geodesic"']}
 def exp_heldout(out, st, jobs, progress):
     """Beyond the paper: train on a new random arena every episode, evaluate on unseen ones."""
     from ..fileio import write_text
+    from ..training.evaluate import SavedAgent
     from ..training.rollout import episode_metrics
-    from ..training.train import SavedAgent
     from ..world.generator import generate
     from ..world.scenario import load_scenario
 
@@ -144,7 +144,7 @@ def exp_ablate(out, st, jobs, progress):
     return) and, for every converged ELM run, whether its longer greedy path earns more
     than pursuit's under that reward (then the reward, not the learner, keeps it long)."""
     from ..learn.controllers import discounted_return, pursuit_episode
-    from ..training.train import make_env
+    from ..training.build import make_env
     from ..world.actions import ActionSet
 
     seeds = st["ablate_seeds"]

@@ -153,7 +153,7 @@ def exp_adapt(out, st, jobs, progress):
     The pso10 agents are the pso10 experiment's runs (seeds beyond its run count are
     trained the same way); each continues for adapt_episodes episodes with no early stop,
     so the curve after k episodes and the 5-in-a-row convergence both come from them."""
-    from ..training.train import evaluate
+    from ..training.evaluate import evaluate
 
     n = st["adapt_runs"]
     base_sets = pso_sets(70, st["pso_small"]) + ["train.stop_on_convergence=true"]

@@ -11,9 +11,9 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from ..training.evaluate import SavedAgent
 from ..training.rollout import Rollout
 from ..training.rundir import RunDir, RunError
-from ..training.train import SavedAgent
 from ..world.scenario import load_scenario
 from .arena import arena_look, heading_arrow, scenario_overlay
 from .frame import (

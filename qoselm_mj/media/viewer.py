@@ -162,7 +162,7 @@ def view(scenario=None, run=None, episodes: int | None = None, seconds: float | 
 
 
 def _drive(scenario, run, episodes, seconds, speed, ui, out, load_scenario, frame_model) -> int:
-    from ..training.train import SavedAgent
+    from ..training.evaluate import SavedAgent
 
     saved = SavedAgent(run)
     sc = load_scenario(scenario) if scenario is not None else saved.scenario

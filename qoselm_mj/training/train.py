@@ -1,7 +1,6 @@
-"""Training and evaluation: the episode loop, run directories, resume, the CLI commands.
+"""Training: the episode loop into a run directory, resume, repair, `qoselm-mj train`.
 
     qoselm-mj train --algo q-oselm --scenario paper_fig7 --episodes 60 --seed 0
-    qoselm-mj evaluate runs/q-oselm_paper_fig7_s0 --scenario paper_pso10
 
 Each training episode is followed by a greedy evaluation episode from the start (no
 exploration, no learning): that is what convergence and accuracy are measured on.
@@ -11,21 +10,17 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from .. import argtypes
 from ..config import ConfigError, resolve
 from ..fileio import deferred_interrupt
-from ..learn.agents import make_agent
-from ..learn.learners import STRUCTURAL_AGENT, from_config, one_blas_thread
-from ..world.robot import beam_angles
+from ..learn.learners import from_config, one_blas_thread
 from ..world.scenario import load_scenario
-from .rollout import Rollout, episode_metrics, run_episode
+from .build import STRUCTURAL, build_agent, check_checkpoint, make_env, restore_agent
+from .rollout import Rollout, episode_metrics
 from .rundir import RunDir, RunError
 from .tblog import episode_logger
 
@@ -35,26 +30,6 @@ class TrainError(RuntimeError):
 
 
 # ------------------------------------------------------------------------------ setup
-
-def make_env(cfg: dict, scenario=None):
-    from ..world.task import load
-
-    e = cfg["env"]
-    sc = scenario if scenario is not None else load_scenario(cfg["scenario"])
-    return load(sc, seed=cfg["seed"], time_limit=e["time_limit"],
-                control_timestep=e["control_timestep"], n_beams=e["n_beams"], fov=e["fov"],
-                cutoff=e["cutoff"], influence=e["influence"], dead_band=e["dead_band"],
-                goal_cone=e["goal_cone"], obstacle_cone=e["obstacle_cone"],
-                start_noise=e["start_noise"], heading_noise=math.radians(e["heading_noise"]),
-                goal_bonus=e["goal_bonus"], goal_reward=e["goal_reward"],
-                progress_step=e["progress_step"])
-
-
-def build_agent(cfg: dict):
-    e = cfg["env"]
-    return make_agent(cfg["algo"], cfg["agent"], beam_angles(e["n_beams"], e["fov"]), e["cutoff"],
-                      cfg["seed"])
-
 
 def default_out(cfg: dict) -> str:
     sc = Path(str(cfg["scenario"])).stem
@@ -84,53 +59,6 @@ def converged_at(rows: list[dict]) -> int | None:
     return None
 
 
-# Settings that fix the shape of an agent's learned state: an agent can only start from
-# another run's agent when these agree.
-_STRUCTURAL = {
-    "env": ("n_beams", "fov", "cutoff"),
-    "agent": STRUCTURAL_AGENT,
-}
-
-
-def restore_agent(cfg: dict, state: dict, where):
-    """A fresh agent for `cfg` holding a checkpoint's agent state (RunError if it does not
-    fit: another algorithm, other structural settings or array shapes)."""
-    agent = build_agent(cfg)
-    try:
-        agent.set_state(state["agent"])
-    except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError) as e:
-        raise RunError(f"{where}: its agent does not fit this run's configuration: "
-                       f"{' '.join(str(e).split())[:240]}") from None
-    return agent
-
-
-def check_checkpoint(run: RunDir, cfg: dict, state: dict) -> None:
-    """Refuse a checkpoint that was not written by this run (its configuration and
-    scenario must be the run's; the agent's shapes are checked by restore_agent)."""
-    where = run.checkpoint_path if run.checkpoint_path.exists() else run.legacy_checkpoint_path
-    saved = state["config"]
-    if saved.get("algo") != cfg["algo"]:
-        raise RunError(f"{where}: holds a {saved.get('algo')!r} run's state, this run trains "
-                       f"{cfg['algo']}")
-    for key, value in cfg.items():
-        if key == "episodes" or key not in saved:
-            continue
-        if isinstance(value, dict):
-            other = saved[key] if isinstance(saved[key], dict) else {}
-            for k, v in value.items():
-                if k in other and other[k] != v:
-                    raise RunError(f"{where}: written by a run with {key}.{k} = {other[k]!r}, "
-                                   f"this run has {v!r}; it is not this run's checkpoint")
-        elif saved[key] != value:
-            raise RunError(f"{where}: written by a run with {key} = {saved[key]!r}, this run "
-                           f"has {value!r}; it is not this run's checkpoint")
-    info = run.scenario_info()
-    digest = state.get("scenario_sha256")
-    if info is not None and digest is not None and digest != info["sha256"]:
-        raise RunError(f"{where}: written for another scenario file than the run's "
-                       f"{run.scenario_path.name}")
-
-
 def _init_source(cfg: dict) -> dict:
     """The agent state of [train] init_from, after checking it fits this configuration."""
     src = RunDir(cfg["train"]["init_from"])
@@ -142,7 +70,7 @@ def _init_source(cfg: dict) -> dict:
     if src_cfg.get("algo") != cfg["algo"]:
         raise RunError(f"{src.path}: its agent is {src_cfg.get('algo')}, this run trains "
                        f"{cfg['algo']}")
-    for sec, keys in _STRUCTURAL.items():
+    for sec, keys in STRUCTURAL.items():
         for k in keys:
             if k in cfg[sec] and src_cfg.get(sec, {}).get(k) != cfg[sec][k]:
                 raise RunError(f"{src.path}: its agent has {sec}.{k} = "
@@ -411,76 +339,6 @@ def summarize(rows: list[dict]) -> dict:
     return out
 
 
-# ------------------------------------------------------------------------------ evaluation
-
-class SavedAgent:
-    """The agent saved in a run's checkpoint (checked: written by this run, fitting its
-    configuration), for greedy episodes: no exploration, no learning.
-
-        saved = SavedAgent("runs/q-oselm_paper_fig7_s0")
-        ro = saved.rollout(saved.env(load_scenario("paper_pso10"), start_noise=0.1))
-    """
-
-    def __init__(self, run):
-        self.run = run if isinstance(run, RunDir) else RunDir(run)
-        self.cfg = self.run.load_config()
-        state = self.run.load_checkpoint()
-        if state is None:
-            raise RunError(f"{self.run.path}: no checkpoint (the run has not finished an "
-                           f"episode)")
-        check_checkpoint(self.run, self.cfg, state)
-        self.agent = restore_agent(self.cfg, state, self.run.checkpoint_path)
-        self.trained_episodes = len(state["rows"])
-
-    @property
-    def scenario(self):
-        """The run's own copy of its scenario (checked against its sha256; for a run from
-        before runs kept their scenario, the configuration's)."""
-        return self.run.load_scenario(fallback=self.cfg["scenario"])
-
-    def env(self, scenario=None, **settings):
-        """A new environment of the run's configuration in `scenario` (default: the run's
-        own), with [env] `settings` changed (start_noise=0.1, time_limit=60.0, ...)."""
-        sc = scenario if scenario is not None else self.scenario
-        return make_env(dict(self.cfg, env=dict(self.cfg["env"], **settings)), sc)
-
-    def rollout(self, env=None) -> Rollout:
-        """One greedy episode from the start of `env` (default: a new env())."""
-        env = env if env is not None else self.env()
-        with one_blas_thread():
-            return run_episode(env, self.agent, learn=False, greedy=True)
-
-
-def evaluate(run_path: str, scenario: str | None = None, episodes: int = 1,
-             start_noise: float = 0.0, heading_noise: float = 0.0) -> dict:
-    """Greedy episodes with a run's saved agent, possibly in another scenario."""
-    saved = SavedAgent(run_path)
-    sc = load_scenario(scenario) if scenario else saved.scenario
-    try:
-        env = saved.env(sc, start_noise=start_noise, heading_noise=heading_noise)
-    except ValueError as e:
-        raise TrainError(f"evaluate: {' '.join(str(e).split())}") from None
-    results = []
-    for _ in range(episodes):
-        m = episode_metrics(saved.rollout(env), sc.shortest.length)
-        results.append({k: m[k] for k in ("steps", "return", "success", "collision",
-                                          "path_length", "path_error")})
-    errs = [r["path_error"] for r in results if r["path_error"] is not None]
-    return {
-        "run": str(saved.run.path),
-        "scenario": sc.name,
-        "episodes": episodes,
-        "trained_episodes": saved.trained_episodes,
-        "success_rate": sum(r["success"] for r in results) / episodes,
-        "collision_rate": sum(r["collision"] for r in results) / episodes,
-        "mean_path_error": float(np.mean(errs)) if errs else None,
-        "shortest_length": sc.shortest.length,
-        "results": results,
-    }
-
-
-# ------------------------------------------------------------------------------ CLI
-
 def _cmd_train(args):
     run = RunDir(args.out) if args.out else None
     if args.resume and run is None:
@@ -536,24 +394,11 @@ def _merge_saved(saved: dict, args) -> dict:
     return out
 
 
-def _cmd_evaluate(args):
-    res = evaluate(args.run, args.scenario, args.episodes, args.start_noise, args.heading_noise)
-    if args.json:
-        print(json.dumps(res, indent=2))
-    else:
-        err = res["mean_path_error"]
-        print(f"{res['run']} on {res['scenario']}: success {res['success_rate']:.0%} of "
-              f"{res['episodes']}, collisions {res['collision_rate']:.0%}, mean path error "
-              + (f"{100 * err:.1f}%" if err is not None else "-"))
-    return 0
-
-
 def register_cli(sub, parser_class):
     from ..config import ALGOS
 
     pos_int = argtypes.integer(1)
     nonneg_int = argtypes.integer(0)
-    nonneg_float = argtypes.number(0.0)
 
     p = sub.add_parser("train", help="train an agent; writes a run directory")
     p.add_argument("--algo", choices=ALGOS,
@@ -579,19 +424,6 @@ def register_cli(sub, parser_class):
                         "tensorboard; default: none); needs the 'tensorboard' extra")
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("evaluate", help="greedy episodes with a trained run's agent")
-    p.add_argument("run", help="run directory (from qoselm-mj train)")
-    p.add_argument("--scenario", help="evaluate in another scenario (default: the run's)")
-    p.add_argument("--episodes", type=pos_int, default=10,
-                   help="greedy episodes, as SB3's evaluate_policy; without start or heading "
-                        "noise they are identical (deterministic start and policy)")
-    p.add_argument("--start-noise", type=nonneg_float, default=0.0,
-                   help="uniform start position jitter (m), for varied greedy episodes")
-    p.add_argument("--heading-noise", type=nonneg_float, default=0.0,
-                   help="uniform start heading jitter (degrees)")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.set_defaults(func=_cmd_evaluate)
 
 
-__all__ = ["ConfigError", "RunError", "SavedAgent", "TrainError", "evaluate", "summarize",
-           "train"]
+__all__ = ["ConfigError", "RunError", "TrainError", "summarize", "train"]

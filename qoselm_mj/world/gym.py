@@ -46,7 +46,7 @@ Environment options are the keys of the ``[env]`` section of a run configuration
 (`qoselm_mj.config.ENV_DEFAULTS`: time_limit, control_timestep, n_beams, fov, cutoff,
 influence, dead_band, goal_cone, obstacle_cone, start_noise, heading_noise, ...), with
 their defaults and units as there: heading_noise in degrees (converted to radians for the
-loader, as `train.make_env` does); an unknown key is a TypeError.  ``reset(seed=s)`` reseeds the task's RandomState, which only the
+loader, as `training.build.make_env` does); an unknown key is a TypeError.  ``reset(seed=s)`` reseeds the task's RandomState, which only the
 start noise draws from; the default start is deterministic.
 
 The shimmy converter (`shimmy.dm_control_compatibility.DmControlCompatibilityV0`) was not
@@ -83,7 +83,7 @@ def flatten_observation(observation) -> np.ndarray:
 def _load_kwargs(options: dict) -> dict:
     """[env]-section options (config units) -> keyword arguments of qoselm_mj.world.task.load.
 
-    Every ENV_DEFAULTS key is passed on under its own name, as train.make_env does, with
+    Every ENV_DEFAULTS key is passed on under its own name, as training.build.make_env does, with
     the type of its default; heading_noise goes from degrees to radians."""
     unknown = sorted(set(options) - set(ENV_DEFAULTS))
     if unknown:
