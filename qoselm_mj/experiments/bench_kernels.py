@@ -59,8 +59,8 @@ def oselm_kernel_benchmark(hidden_sizes=(64, 128, 256), repeats=2000, seed=0, n_
     * ``rls_reference_us``: a minimal whole RLS step written with the same
       in-place BLAS rank-1 update on a full (L, L) P, from a precomputed hidden
       vector (``g = P h``; ``d = 1 + h'g``; ``dger(-1/d, g, g, P)``;
-      ``beta_j += g e/d``) -- what the NOTES.md row "rank-1 RLS update, in-place
-      rank-1 BLAS" timed -- and ``ratio_vs_rls_reference``;
+      ``beta_j += g e/d``), the fastest whole update this machine allows -- and
+      ``ratio_vs_rls_reference``;
     * extras: ``update_us`` (partial_fit_one alone), ``predict_us``
       (predict_one alone), ``update_predict_hidden_reuse_us``
       (``partial_fit_one(h, ..., is_hidden=True)`` + ``predict_hidden(h')``
