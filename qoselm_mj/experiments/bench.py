@@ -275,7 +275,7 @@ def _steer_episode(sc, steps: int):
 
 def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5,
                        progress: bool = False) -> dict:
-    """bench_env at the default control step and at 10 substeps (the NOTES' setting)."""
+    """bench_env at the default control step and at 10 physics substeps (0.05 s)."""
     from ..world.task import DEFAULT_CONTROL_TIMESTEP
 
     out = {"default": bench_env(scenario, steps, repeats, progress=progress)}
