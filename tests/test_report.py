@@ -165,6 +165,7 @@ def test_browser_opens_the_report_and_plays_the_video(report, tmp_path):
 
 def test_runs_of_one_configuration_are_grouped_with_medians(runs, tmp_path, monkeypatch):
     from qoselm_mj.config import resolve
+    from qoselm_mj.media import curves as C
     from qoselm_mj.media import report as R
     from qoselm_mj.training.train import train
 
@@ -172,14 +173,14 @@ def test_runs_of_one_configuration_are_grouped_with_medians(runs, tmp_path, monk
                           scenario="paper_fig7", episodes=3, seed=0), tmp_path / "g09",
                   quiet=True)
     loaded = [R._Run(p) for p in (runs[0].path, runs[1].path, other.path)]
-    groups = R.config_groups(loaded)
+    groups = C.config_groups(loaded)
     assert [(label, [r.name for r in rs]) for label, rs in groups] == [
         ("td paper_fig7 gamma=0.95", ["a", "b"]), ("td paper_fig7 gamma=0.9", ["g09"])]
     bands = []
-    monkeypatch.setattr(R, "_band", lambda ax, x, ys, color, label: bands.append((x, ys)))
-    R.curves_png(loaded)
-    assert len(bands) == 2 * len(R.PANELS)  # one group of two: every panel, both axes
-    x, ys = bands[len(R.PANELS)]  # greedy return against env steps: one row per run
+    monkeypatch.setattr(C, "_band", lambda ax, x, ys, color, label: bands.append((x, ys)))
+    C.curves_png(loaded)
+    assert len(bands) == 2 * len(C.PANELS)  # one group of two: every panel, both axes
+    x, ys = bands[len(C.PANELS)]  # greedy return against env steps: one row per run
     assert ys.shape == (2, len(x)) and x[-1] == max(loaded[0].env_steps[-1],
                                                     loaded[1].env_steps[-1])
     monkeypatch.undo()
@@ -192,7 +193,7 @@ def test_runs_of_one_configuration_are_grouped_with_medians(runs, tmp_path, monk
 
 
 def test_grid_is_the_last_finished_episode():
-    from qoselm_mj.media.report import _on_grid
+    from qoselm_mj.media.curves import _on_grid
 
     x = np.array([10.0, 25.0, 40.0])
     y = np.array([1.0, 2.0, 3.0])
