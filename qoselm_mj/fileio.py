@@ -71,12 +71,15 @@ def deferred_interrupt():
     For a group of writes that must land together (an episode's files, checkpoint,
     metrics and status): an interrupt in the middle of a zip or a rename would leave
     the run between two states, or turn into another error on the way out.  Outside
-    the main thread (signals cannot be handled there) the block runs unprotected.
+    the main thread (signals cannot be handled there), or where Ctrl-C does not raise
+    KeyboardInterrupt (ignored, as in a background job, or handled by someone else), the
+    block runs as it is.
     """
     import signal
     import threading
 
-    if threading.current_thread() is not threading.main_thread():
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
         yield
         return
     caught = []

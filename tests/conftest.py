@@ -1,5 +1,7 @@
 """Shared test helpers."""
 
+import signal
+
 from qoselm_mj.config import resolve
 from qoselm_mj.training.train import train
 
@@ -9,6 +11,14 @@ def make_run(path, episodes=3, seed=0, time_limit=8.0):
     cfg = resolve("td", None, [f"env.time_limit={time_limit}"], scenario="paper_fig7",
                   episodes=episodes, seed=seed)
     return train(cfg, path, quiet=True)
+
+
+def pytest_configure(config):
+    """Ctrl-C raises KeyboardInterrupt in the tests, also when pytest was started where
+    SIGINT is ignored (a background job, `nohup`): the Ctrl-C tests send real SIGINTs,
+    and the children they start inherit an ignored SIGINT but not a handler."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):
