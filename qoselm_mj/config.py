@@ -55,7 +55,7 @@ ENV_DEFAULTS = {
 COMMON_AGENT = {
     "gamma": 0.95,  # discount factor (paper sec. 4.1)
     "kappa": 0.7,  # learning factor of eq. 1 (paper sec. 4.1)
-    "actions": "arc3",  # discrete action set, see agents.actions
+    "actions": "arc3",  # discrete action set, see world.actions
     "epsilon_start": 0.2,
     "epsilon_end": 0.0,
     "epsilon_decay_episodes": 10,

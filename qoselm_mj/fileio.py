@@ -66,27 +66,28 @@ def write_text(path, text: str) -> None:
 
 @contextlib.contextmanager
 def deferred_interrupt():
-    """Hold Ctrl-C (SIGINT) until the block ends, then raise KeyboardInterrupt.
+    """Hold Ctrl-C (SIGINT) until the block ends, then give it to the handler it was for.
 
     For a group of writes that must land together (an episode's files, checkpoint,
-    metrics and status): an interrupt in the middle of a zip or a rename would leave
-    the run between two states, or turn into another error on the way out.  Outside
-    the main thread (signals cannot be handled there), or where Ctrl-C does not raise
-    KeyboardInterrupt (ignored, as in a background job, or handled by someone else), the
-    block runs as it is.
+    metrics and status; a run directory swapped in whole): an interrupt in the middle of
+    a zip or a rename would leave them between two states, or turn into another error on
+    the way out.  After the block the held signal goes to the handler that was installed
+    (Python's default raises KeyboardInterrupt), also when the block raised.  Outside
+    the main thread (signals cannot be handled there), or where SIGINT is ignored (a
+    background job) or left to the system, the block runs as it is.
     """
     import signal
     import threading
 
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or not callable(previous):
         yield
         return
     caught = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    signal.signal(signal.SIGINT, lambda signum, frame: caught.append((signum, frame)))
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
-    if caught:
-        raise KeyboardInterrupt
+        if caught:
+            previous(*caught[0])

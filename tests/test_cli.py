@@ -131,6 +131,26 @@ def test_ctrl_c_inside_an_episodes_writes_waits_for_them():
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
+def test_a_held_ctrl_c_is_not_lost_and_goes_to_the_handler_it_was_for():
+    from qoselm_mj.fileio import deferred_interrupt
+
+    with pytest.raises(KeyboardInterrupt):  # the block failing does not drop the Ctrl-C
+        with deferred_interrupt():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            raise OSError("disk full")
+    calls = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: calls.append(signum))
+    try:
+        with deferred_interrupt():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            assert calls == []  # held while the block runs
+        assert calls == [signal.SIGINT]
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def test_ctrl_c_before_a_run_exists_names_nothing(monkeypatch, capsys, tmp_path):
     import qoselm_mj.training.train as T
 

@@ -1,4 +1,4 @@
-"""Tests of qoselm_mj.pso: global-best PSO (eq. 2-3, Steps 1-6)."""
+"""Tests of qoselm_mj.learn.pso: global-best PSO (eq. 2-3, Steps 1-6)."""
 
 import pickle
 

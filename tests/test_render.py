@@ -7,12 +7,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+# qoselm_mj first: it sets MUJOCO_GL=egl before mujoco is imported.
+import qoselm_mj  # noqa: F401  # isort: skip
+
 import mujoco  # noqa: E402
 import numpy as np
 import pytest
 from conftest import make_run
 
-import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl before mujoco is imported)
 from qoselm_mj.cli import main
 from qoselm_mj.media.frame import Overlay, beam_segments
 from qoselm_mj.media.replay import RunRenderer

@@ -23,8 +23,6 @@ import platform
 import subprocess
 from pathlib import Path
 
-from ..config import PROVENANCE_TABLE
-
 # Environment variables that change the numerics of a run (kernel choice, SIMD dispatch,
 # libm variants).  Thread counts are not among them: training runs one BLAS thread (the
 # blas entry says how many a library had when the record was made).
@@ -38,8 +36,6 @@ _SIMD_PREFIXES = ("sse", "ssse", "pni", "avx", "fma", "f16c", "amx", "sha_ni")
 # (CPU model string, OS kernel, commit) are informative.
 NUMERIC_KEYS = ("mujoco", "dm_control", "numpy", "scipy", "blas", "numpy_simd", "libc",
                 "cpu_flags", "environ")
-
-TABLE = PROVENANCE_TABLE
 
 
 def _version(dist: str) -> str:

@@ -538,13 +538,9 @@ class RunDir:
             if self.legacy_checkpoint_path.is_file():
                 self.legacy_checkpoint_path.unlink()
 
-    def has_checkpoint(self) -> bool:
-        return any(p.exists() or p.is_symlink()
-                   for p in (self.checkpoint_path, self.legacy_checkpoint_path))
-
     def load_checkpoint(self) -> dict | None:
         """The checkpoint {agent, rows, task_random, config, ...}, checked for structure
-        (None if the run has none yet).  Whether it fits the run: train.restore_agent."""
+        (None if the run has none yet).  Whether it fits the run: build.check_checkpoint and build.restore_agent."""
         from ..statefile import StateFileError, load
 
         p = self.checkpoint_path

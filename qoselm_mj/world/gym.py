@@ -101,7 +101,7 @@ class QoselmEnv(gymnasium.Env):
     """The navigation task as a `gymnasium.Env` (see the module docstring).
 
     scenario: a shipped scenario name, an MJCF path or a loaded `Scenario`.  actions: the
-    discrete action set's name (agents.actions.ACTION_SETS).  render_mode: None or
+    discrete action set's name (world.actions.ACTION_SETS).  render_mode: None or
     "rgb_array" (an off-screen frame from the scenario's top-down camera, `render_size`
     = (width, height)).  Every other keyword is an env option (config [env] keys).
     """
