@@ -73,8 +73,7 @@ class Agent:
         # e.g. the learners' DiscreteActions; default the robot's ActionSet.
         self.actions = actions if actions is not None else ActionSet(cfg["actions"])
         self.n_actions = len(self.actions)
-        self.gamma = float(cfg["gamma"])
-        self.kappa = float(cfg["kappa"])
+        self._take_scalars(cfg)
         self.rng = np.random.default_rng(seed)
         self.episode = 0  # training episodes finished
         self.steps = 0  # training transitions learned
@@ -161,6 +160,10 @@ class Agent:
         """Take this configuration's scalar hyper-parameters (after loading another run's
         learned state, e.g. [train] init_from); the learned arrays stay as they are."""
         self.cfg = dict(cfg)
+        self._take_scalars(cfg)
+
+    def _take_scalars(self, cfg: dict) -> None:
+        """eq. 1's gamma and kappa, and which a' its target uses (max or SARSA's next)."""
         self.gamma = float(cfg["gamma"])
         self.kappa = float(cfg["kappa"])
         self.sarsa = cfg.get("target") == "sarsa"

@@ -164,7 +164,6 @@ class PSOELMBatchAgent(Agent):
         self.b = self.rng.uniform(-bound, bound, self.L)
         self.beta = np.zeros((self.L, self.n_actions))
         self.q_offset = float(cfg["q_offset"])
-        self.sarsa = cfg["target"] == "sarsa"
         self.memory = TransitionStore(cfg["max_samples"], self.d)
         self.is_val = np.zeros(self.memory.capacity, bool)  # held out for the fitness
         self.swarm_positions = None  # personal bests carried to the next refit

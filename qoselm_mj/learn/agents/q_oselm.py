@@ -71,7 +71,6 @@ class QOSELMAgent(Agent):
         # Q = h beta + q_offset: a constant prior value (0 in the paper); a positive one is
         # optimistic and makes untried actions look worth trying.
         self.q_offset = float(cfg["q_offset"])
-        self.sarsa = cfg["target"] == "sarsa"
         self.target_sync = int(cfg["target_sync"])
         self.refit = bool(cfg["episode_refit"])
         self.refit_rounds = int(cfg["refit_rounds"])

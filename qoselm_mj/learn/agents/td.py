@@ -24,7 +24,6 @@ class TDAgent(Agent):
         self.disc = discretizer if discretizer is not None else make_discretizer(
             cfg, beam_angles, cutoff)
         self.q = self.rng.uniform(0.0, cfg["q_init"], (self.disc.n_states, self.n_actions))
-        self.sarsa = cfg["target"] == "sarsa"
 
     def q_values(self, obs) -> np.ndarray:
         return self.q[self.disc(obs)]
