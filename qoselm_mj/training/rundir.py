@@ -606,7 +606,7 @@ class RunDir:
         w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, lineterminator="\n")
         w.writeheader()
         for row in rows:
-            w.writerow({k: _fmt(row.get(k)) for k in METRIC_FIELDS})
+            w.writerow({k: format_cell(row.get(k)) for k in METRIC_FIELDS})
         write_text(self.metrics_path, buf.getvalue())
 
     def read_metrics(self) -> list[dict]:
@@ -758,7 +758,8 @@ def _provenance() -> dict:
     return collect()
 
 
-def _fmt(v):
+def format_cell(v):
+    """A metrics value as metrics.csv writes it (the form two rows are compared in)."""
     if v is None:
         return ""
     if isinstance(v, (bool, np.bool_)):

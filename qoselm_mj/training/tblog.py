@@ -56,7 +56,7 @@ TAGS = (
 )
 
 
-def _summary_writer():
+def summary_writer_class():
     try:
         from tensorboardX import SummaryWriter
     except ImportError:
@@ -73,7 +73,7 @@ class TensorBoardLog:
     """
 
     def __init__(self, logdir, run_name: str, rows: list[dict] = ()):
-        self._writer_class = _summary_writer()  # a missing extra fails before training
+        self._writer_class = summary_writer_class()  # a missing extra fails before training
         self.path = Path(logdir) / run_name
         self.steps = int(sum(int(r.get("steps") or 0) for r in rows))
         self.wall = float(sum(float(r.get("wall_s") or 0.0) for r in rows))

@@ -131,9 +131,9 @@ def _episode(learner, scenario, episode: int):
 
 
 def _same_row(a: dict, b: dict) -> bool:
-    from .rundir import _fmt
+    from .rundir import format_cell
 
-    return all(_fmt(a.get(k)) == _fmt(b.get(k)) for k in a if k != "wall_s")
+    return all(format_cell(a.get(k)) == format_cell(b.get(k)) for k in a if k != "wall_s")
 
 
 def _repair_episodes(run: RunDir, cfg: dict, rows: list, scenario, arenas, source) -> None:
@@ -217,9 +217,9 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
             if arenas is not None and not resume:
                 arenas.text(1)
             if tcfg.get("tensorboard"):
-                from .tblog import _summary_writer
+                from .tblog import summary_writer_class
 
-                _summary_writer()  # a missing extra fails before anything is written
+                summary_writer_class()  # a missing extra fails before anything is written
         except ValueError as e:
             raise ConfigError(f"settings rejected: {' '.join(str(e).split())}") from None
         made = _prepare_dir(run, resume, force)
