@@ -38,7 +38,7 @@ def atomic_path(path, suffix: str | None = None):
     os.close(fd)
     try:
         yield tmp
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs are ordinary files
+        os.chmod(tmp, 0o666 & ~umask())  # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp, p)
     except BaseException as e:
         with contextlib.suppress(OSError):
@@ -49,7 +49,7 @@ def atomic_path(path, suffix: str | None = None):
         raise
 
 
-def _umask() -> int:
+def umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask

@@ -248,6 +248,56 @@ def test_folders_of_killed_workers_are_removed(tmp_path, monkeypatch):
     assert not gone.exists() and alive.exists() and other.exists()
 
 
+def test_install_keeps_what_the_worker_never_saw_and_deletes_no_foreign_folder(tmp_path):
+    """A link in the run directory (not shipped: pack sends plain files and folders) is
+    still there after the swap, the directory keeps its mode, and a folder that merely has
+    install's staging name is neither used nor deleted."""
+    run = tmp_path / "run"
+    (run / "episodes").mkdir(parents=True)
+    (run / "metrics.csv").write_text("old\n")
+    (tmp_path / "notes.txt").write_text("mine")
+    (run / "notes_link").symlink_to(tmp_path / "notes.txt")
+    os.chmod(run, 0o750)
+    decoy = tmp_path / f".run.incoming-{os.getpid()}"
+    (decoy / "keep").mkdir(parents=True)
+    packed = transfer.pack(run)
+    assert "notes_link" not in packed["files"]
+    work = tmp_path / "worker"
+    transfer.unpack(packed, work)
+    (work / "metrics.csv").write_text("new\n")
+    transfer.install(run, transfer.tree(work, packed), packed["stat"])
+    assert (run / "metrics.csv").read_text() == "new\n"
+    assert (run / "notes_link").is_symlink() and (run / "notes_link").read_text() == "mine"
+    assert oct(run.stat().st_mode & 0o777) == oct(0o750)
+    assert (decoy / "keep").is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [".run.incoming-" + str(os.getpid()), "notes.txt", "run", "worker"])
+
+
+def test_dead_worker_sweep_leaves_links_files_and_other_users_folders(tmp_path, monkeypatch):
+    import subprocess
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    prefix = executor._folder_prefix()
+    precious = tmp_path / "precious"
+    (precious / "data").mkdir(parents=True)
+    (tmp_path / f"{prefix}{dead}-link").symlink_to(precious)
+    (tmp_path / f"{prefix}{dead}-file").write_text("x")
+    others = tmp_path / f"{prefix}{dead}-other"
+    (others / "run").mkdir(parents=True)
+    owned_by_other = os.getuid() == 0
+    if owned_by_other:  # as root the test can give the folder to another user
+        os.chown(others, 12345, 12345)
+    executor._sweep_dead_workers_folders()
+    assert (precious / "data").is_dir()
+    assert (tmp_path / f"{prefix}{dead}-link").is_symlink()
+    assert (tmp_path / f"{prefix}{dead}-file").is_file()
+    assert others.exists() == owned_by_other
+
+
 # ------------------------------------------------------------------------------ Ray only
 
 def test_reproduce_table1_same_on_both_engines(ray_local, tmp_path):

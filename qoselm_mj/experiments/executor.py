@@ -30,6 +30,7 @@ import hashlib
 import os
 import shutil
 import signal
+import stat
 import sys
 import tempfile
 import time
@@ -499,11 +500,19 @@ def _folder_prefix() -> str:
 
 
 def _sweep_dead_workers_folders():
-    """Remove the temporary folders of this node's workers that were killed mid-task."""
+    """Remove the temporary folders of this node's workers that were killed mid-task: only
+    real directories of this user with a worker's name whose process is gone (a link, a
+    file or another user's folder of that name in a shared /tmp is left alone)."""
     prefix = _folder_prefix()
     for d in Path(tempfile.gettempdir()).glob(prefix + "*-*"):
         pid = d.name[len(prefix):].split("-")[0]
         if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            st = d.lstat()
+        except OSError:
+            continue
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
             continue
         try:
             os.kill(int(pid), 0)

@@ -18,9 +18,11 @@ import errno
 import hashlib
 import os
 import shutil
+import stat
+import tempfile
 from pathlib import Path
 
-from ..fileio import deferred_interrupt
+from ..fileio import deferred_interrupt, umask
 
 
 def _walk(root: Path):
@@ -113,11 +115,11 @@ def install(target: Path, changes: dict, shipped_stat) -> None:
         return
     parent = target.parent
     parent.mkdir(parents=True, exist_ok=True)
-    stage = parent / f".{target.name}.incoming-{os.getpid()}"
-    if stage.exists():
-        shutil.rmtree(stage)
+    # A new folder of our own beside the target (never one that was there already).
+    stage = Path(tempfile.mkdtemp(dir=parent, prefix=f".{target.name}.incoming-"))
     try:
-        stage.mkdir()
+        os.chmod(stage, stat.S_IMODE(target.stat().st_mode) if target.is_dir()
+                 else 0o777 & ~umask())
         for d in changes["dirs"]:
             (stage / d).mkdir(parents=True, exist_ok=True)
         for rel in changes["keep"]:  # files are replaced by rename, never rewritten: link them
@@ -130,6 +132,8 @@ def install(target: Path, changes: dict, shipped_stat) -> None:
                 f.write(data)
                 f.flush()
                 os.fsync(f.fileno())
+        if target.is_dir():
+            _carry_unshipped(target, stage)
         with deferred_interrupt():
             if target.exists():
                 _exchange(stage, target)  # stage now holds the old directory
@@ -139,6 +143,26 @@ def install(target: Path, changes: dict, shipped_stat) -> None:
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
+
+
+def _carry_unshipped(target: Path, stage: Path) -> None:
+    """What a worker never saw (links, special files, and what is under linked folders:
+    pack sends only plain files and folders) goes into the new directory as it is, hard
+    linked, so the swap deletes nothing of the old directory but what the task replaced."""
+    dirs, files = _walk(target)
+    shipped = set(dirs) | set(files)
+    for d, dnames, fnames in os.walk(target):
+        base = Path(d)
+        for name in dnames + fnames:
+            rel = (base / name).relative_to(target).as_posix()
+            if rel in shipped or (stage / rel).exists() or (stage / rel).is_symlink():
+                continue
+            (stage / rel).parent.mkdir(parents=True, exist_ok=True)
+            try:
+                os.link(base / name, stage / rel, follow_symlinks=False)
+            except OSError as e:
+                raise InstallError(f"{target}: cannot keep {rel} ({e.strerror or e}); left "
+                                   f"as it is") from None
 
 
 def _exchange(a: Path, b: Path) -> None:
