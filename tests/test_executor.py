@@ -274,6 +274,17 @@ def test_install_keeps_what_the_worker_never_saw_and_deletes_no_foreign_folder(t
         [".run.incoming-" + str(os.getpid()), "notes.txt", "run", "worker"])
 
 
+def test_install_and_unpack_refuse_paths_outside_the_run(tmp_path):
+    run = tmp_path / "a" / "run"
+    bad = {"dirs": [], "keep": [], "exists": True, "files": {"../../escaped.txt": b"x"}}
+    with pytest.raises(transfer.InstallError, match="outside the run directory"):
+        transfer.install(run, bad, None)
+    with pytest.raises(transfer.InstallError, match="outside the run directory"):
+        transfer.unpack({"kind": "dir", "dirs": [], "files": {"/tmp/escaped.txt": b"x"}},
+                        tmp_path / "w")
+    assert not (tmp_path / "escaped.txt").exists() and not run.exists()
+
+
 def test_dead_worker_sweep_leaves_links_files_and_other_users_folders(tmp_path, monkeypatch):
     import subprocess
     import tempfile

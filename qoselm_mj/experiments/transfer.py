@@ -66,9 +66,20 @@ def pack(path, skip_episodes: bool = False):
             "stat": _stat(p)}
 
 
+def _relative(rel: str) -> str:
+    """A path inside the folder (what pack and tree write): no absolute path, no '..'."""
+    parts = Path(rel).parts
+    if not parts or Path(rel).is_absolute() or ".." in parts:
+        raise InstallError(f"refusing a path outside the run directory: {rel!r}")
+    return rel
+
+
 def unpack(packed: dict, dest: Path) -> Path:
     """Write what pack made under dest; returns the file's or folder's path."""
     dest.mkdir(parents=True, exist_ok=True)
+    for rel in [*packed.get("dirs", ()), *packed.get("files", ()),
+                *([packed["name"]] if packed["kind"] == "file" else [])]:
+        _relative(rel)
     if packed["kind"] == "file":
         out = dest / packed["name"]
         out.write_bytes(packed["data"])
@@ -113,6 +124,8 @@ def install(target: Path, changes: dict, shipped_stat) -> None:
         raise InstallError(f"{target} changed while its run was away; left as it is")
     if not changes["exists"]:
         return
+    for rel in [*changes["dirs"], *changes["keep"], *changes["files"]]:
+        _relative(rel)
     parent = target.parent
     parent.mkdir(parents=True, exist_ok=True)
     # A new folder of our own beside the target (never one that was there already).
