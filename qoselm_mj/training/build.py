@@ -3,8 +3,6 @@ it after checking that the checkpoint is the run's own and fits it."""
 
 from __future__ import annotations
 
-import math
-
 from ..learn.agents import make_agent
 from ..learn.learners import STRUCTURAL_AGENT
 from ..world.robot import beam_angles
@@ -13,17 +11,10 @@ from .rundir import RunDir, RunError
 
 
 def make_env(cfg: dict, scenario=None):
-    from ..world.task import load
+    from ..world.task import env_kwargs, load
 
-    e = cfg["env"]
     sc = scenario if scenario is not None else load_scenario(cfg["scenario"])
-    return load(sc, seed=cfg["seed"], time_limit=e["time_limit"],
-                control_timestep=e["control_timestep"], n_beams=e["n_beams"], fov=e["fov"],
-                cutoff=e["cutoff"], influence=e["influence"], dead_band=e["dead_band"],
-                goal_cone=e["goal_cone"], obstacle_cone=e["obstacle_cone"],
-                start_noise=e["start_noise"], heading_noise=math.radians(e["heading_noise"]),
-                goal_bonus=e["goal_bonus"], goal_reward=e["goal_reward"],
-                progress_step=e["progress_step"])
+    return load(sc, seed=cfg["seed"], **env_kwargs(cfg["env"]))
 
 
 def build_agent(cfg: dict):

@@ -80,23 +80,6 @@ def flatten_observation(observation) -> np.ndarray:
     return out
 
 
-def _load_kwargs(options: dict) -> dict:
-    """[env]-section options (config units) -> keyword arguments of qoselm_mj.world.task.load.
-
-    Every ENV_DEFAULTS key is passed on under its own name, as training.build.make_env does, with
-    the type of its default; heading_noise goes from degrees to radians."""
-    unknown = sorted(set(options) - set(ENV_DEFAULTS))
-    if unknown:
-        raise TypeError(f"unknown env option(s) {', '.join(unknown)} "
-                        f"(known: {', '.join(sorted(ENV_DEFAULTS))})")
-    out = {}
-    for k, default in ENV_DEFAULTS.items():
-        v = options.get(k, default)
-        out[k] = type(default)(v) if isinstance(default, (int, float)) else v
-    out["heading_noise"] = math.radians(out["heading_noise"])
-    return out
-
-
 class QoselmEnv(gymnasium.Env):
     """The navigation task as a `gymnasium.Env` (see the module docstring).
 
@@ -111,13 +94,13 @@ class QoselmEnv(gymnasium.Env):
     def __init__(self, scenario="paper_fig7", actions: str = "arc3",
                  render_mode: str | None = None, render_size=(640, 480), **env_options):
         from .scenario import Scenario, load_scenario
-        from .task import load
+        from .task import env_kwargs, load
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.env_options = {**ENV_DEFAULTS, **env_options}
-        self._env = load(self.scenario, **_load_kwargs(env_options))
+        self._env = load(self.scenario, **env_kwargs(env_options))
         self.actions = ActionSet(actions)
         self.render_mode = render_mode
         self.render_size = (int(render_size[0]), int(render_size[1]))

@@ -330,6 +330,23 @@ class Navigation(base.Task):
         return self._state[2]
 
 
+def env_kwargs(options: dict) -> dict:
+    """[env]-section options (config units) -> keyword arguments of `load`: every
+    ENV_DEFAULTS key under its own name (missing ones at their default), with the type of
+    its default; heading_noise goes from degrees to radians.  The Gymnasium face and a
+    run configuration's environment (training.build.make_env) both go through here."""
+    unknown = sorted(set(options) - set(ENV_DEFAULTS))
+    if unknown:
+        raise TypeError(f"unknown env option(s) {', '.join(unknown)} "
+                        f"(known: {', '.join(sorted(ENV_DEFAULTS))})")
+    out = {}
+    for k, default in ENV_DEFAULTS.items():
+        v = options.get(k, default)
+        out[k] = type(default)(v) if isinstance(default, (int, float)) else v
+    out["heading_noise"] = math.radians(out["heading_noise"])
+    return out
+
+
 def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_LIMIT,
          control_timestep: float = DEFAULT_CONTROL_TIMESTEP, n_beams: int = DEFAULT_BEAMS,
          fov: float = DEFAULT_FOV, cutoff: float = DEFAULT_CUTOFF,
