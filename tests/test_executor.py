@@ -229,6 +229,12 @@ def test_worker_without_shared_files(tmp_path):
     assert strip(run.read_metrics()) == strip(RunDir(here / "in_place").read_metrics())
     assert sorted(p.name for p in (here / "remote" / "episodes").iterdir()) == \
         sorted(p.name for p in (here / "in_place" / "episodes").iterdir())
+    # The run records this machine's paths everywhere (its checkpoint too) and keeps its
+    # [provenance] table, so it resumes here like a run trained here.
+    assert run.load_provenance() and run.load_checkpoint()["config"] == run.load_config()
+    assert json.loads(run.scenario_info_path.read_text())["source"] == str(scen)
+    train(_spec_config(dict(spec, episodes=3)), here / "remote", resume=True, quiet=True)
+    assert run.status()["episodes_done"] == 3
 
 
 def test_folders_of_killed_workers_are_removed(tmp_path, monkeypatch):

@@ -11,7 +11,6 @@ and train.summarize's summary.
 from __future__ import annotations
 
 import json
-import os
 import re
 import time
 from pathlib import Path
@@ -56,18 +55,11 @@ def _run_one(spec: dict, local: dict | None = None) -> dict:
     if spec["algo"] == "dqn":
         return run_dqn_spec(spec)
 
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     cfg = _spec_config(spec)
     path = Path(local["path"] if local else spec["path"])
-    run_cfg = _localized(cfg, (local or {}).get("inputs") or {})
     run = RunDir(path)
     t0 = time.perf_counter()
-    ensure_run(cfg, path, replace=True, quiet=True, train_cfg=run_cfg)
-    if run_cfg != cfg:
-        from ..config import to_toml
-        from ..fileio import write_text
-
-        write_text(run.config_path, to_toml(cfg))
+    ensure_run(cfg, path, replace=True, quiet=True, reads=(local or {}).get("inputs"))
     return _result(spec, cfg, run, time.perf_counter() - t0)
 
 
@@ -97,21 +89,6 @@ def _inputs(cfg: dict) -> dict:
         if v and (key != "scenario" or Path(str(v)).is_file()):
             out[key] = str(v)
     return out
-
-
-def _localized(cfg: dict, inputs: dict) -> dict:
-    if not inputs:
-        return cfg
-    import copy
-
-    cfg = copy.deepcopy(cfg)
-    for key, path in inputs.items():
-        *up, last = _INPUTS[key]
-        d = cfg
-        for k in up:
-            d = d[k]
-        d[last] = path
-    return cfg
 
 
 def _finished(spec: dict, cfg: dict) -> dict | None:

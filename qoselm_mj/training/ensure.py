@@ -37,15 +37,14 @@ def run_state(run: RunDir, cfg: dict) -> str:
 
 
 def ensure_run(cfg: dict, out, *, replace: bool = False, quiet: bool = False,
-               train_cfg: dict | None = None, announce=None) -> str:
+               reads: dict | None = None, announce=None) -> str:
     """Reuse, resume or create the run directory `out` for `cfg`; returns the action
     taken: "reused", "resumed" or "created".
 
     A run of other settings in `out` is a RunError, unless replace=True: then it is
     trained anew in its place (train's force: only the project's files are deleted).
-    train_cfg: the configuration to train with where it differs from `cfg` only in where
-    the files it reads are (a worker's copies, experiments.executor); `cfg` is what the
-    run is compared with.  announce(action) is called before any training starts.
+    reads: where to read the files `cfg` names (a worker's copies, experiments.executor;
+    see train).  announce(action) is called before any training starts.
     """
     from .train import train
 
@@ -56,7 +55,7 @@ def ensure_run(cfg: dict, out, *, replace: bool = False, quiet: bool = False,
     if announce is not None:
         announce(action)
     if action == "resumed":
-        train(train_cfg or cfg, out, resume=True, quiet=quiet)
+        train(cfg, out, resume=True, quiet=quiet, reads=reads)
     elif action == "created":
-        train(train_cfg or cfg, out, force=replace, quiet=quiet)
+        train(cfg, out, force=replace, quiet=quiet, reads=reads)
     return action

@@ -373,13 +373,16 @@ class RunDir:
 
     # -- the scenario copy ----------------------------------------------------------------------
 
-    def keep_scenario(self, source):
+    def keep_scenario(self, source, read_from=None):
         """Copy the scenario `source` (a shipped name or a file) into the run, with its
-        sha256; return the copy, loaded.  The copy must load to the same arena."""
+        sha256; return the copy, loaded.  The copy must load to the same arena.
+        read_from: where to read it (a worker's copy of `source`, which is what is
+        recorded)."""
         from ..world.scenario import ScenarioError, load_scenario, self_contained_text
 
-        original = load_scenario(source)
-        data = self_contained_text(source)
+        reads = source if read_from is None else read_from
+        original = load_scenario(reads)
+        data = self_contained_text(reads)
         name = original.name
         try:
             with atomic_path(self.scenario_path) as tmp:

@@ -59,9 +59,10 @@ def converged_at(rows: list[dict]) -> int | None:
     return None
 
 
-def _init_source(cfg: dict) -> dict:
-    """The agent state of [train] init_from, after checking it fits this configuration."""
-    src = RunDir(cfg["train"]["init_from"])
+def _init_source(cfg: dict, path) -> dict:
+    """The agent state of [train] init_from (read from `path`), after checking it fits
+    this configuration."""
+    src = RunDir(path)
     src_cfg = src.load_config()
     state = src.load_checkpoint()
     if state is None:
@@ -192,7 +193,8 @@ def _fresh(run: RunDir) -> bool:
 
 
 def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
-          quiet: bool = False, stop_after: int | None = None) -> RunDir:
+          quiet: bool = False, stop_after: int | None = None,
+          reads: dict | None = None) -> RunDir:
     """Train per `cfg` into run directory `out` (or continue it with resume=True; a
     directory that does not exist yet is started instead).
 
@@ -200,14 +202,19 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
     changed arena); stop_on_convergence ends the run once it has converged; random_obstacles
     > 0 draws a new arena every episode.  stop_after: return after this many episodes of
     this call (used by tests).  The run directory is locked while training (RunDir.lock).
+    reads: where to read the files the settings name, {"scenario": path, "init_from":
+    path} (a worker's copies, experiments.executor); the run records `cfg` as it is.
     """
     run = RunDir(out)
     tcfg = cfg["train"]
+    reads = reads or {}
+    scenario_file = reads.get("scenario", cfg["scenario"])
     arenas = ArenaSequence(cfg, run) if tcfg["random_obstacles"] > 0 else None
     if resume and _fresh(run):
         resume = False
-    checked = None if resume else load_scenario(cfg["scenario"])
-    source = _init_source(cfg) if tcfg["init_from"] else None
+    checked = None if resume else load_scenario(scenario_file)
+    source = (_init_source(cfg, reads.get("init_from", tcfg["init_from"]))
+              if tcfg["init_from"] else None)
 
     with one_blas_thread():
         # Everything that can reject the settings happens before the run directory exists.
@@ -227,7 +234,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
         try:
             with run.lock("train --resume" if resume else "train"):
                 return _train_locked(run, cfg, resume, force, quiet, stop_after, arenas,
-                                     source, created)
+                                     source, created, scenario_file)
         except BaseException:
             if made and not created:  # no half-written run directory
                 for p in sorted(run.path.rglob("*"), reverse=True):
@@ -239,12 +246,12 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
 
 
 def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
-                  created: list) -> RunDir:
+                  created: list, scenario_file) -> RunDir:
     tcfg = cfg["train"]
     state = None
     if not resume:
         run.create(cfg, force=force)
-        scenario = run.keep_scenario(cfg["scenario"])
+        scenario = run.keep_scenario(cfg["scenario"], scenario_file)
         created.append(True)  # from here on the directory is a (resumable) run
     else:
         state = run.load_checkpoint()
@@ -252,7 +259,7 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
             check_checkpoint(run, cfg, state)
             restored = restore_agent(cfg, state, run.checkpoint_path)
         if run.scenario_info() is None:  # a run from before runs kept their scenario
-            run.keep_scenario(cfg["scenario"])
+            run.keep_scenario(cfg["scenario"], scenario_file)
         scenario = run.load_scenario()
         from .provenance import note_resume
 
