@@ -526,3 +526,14 @@ def test_defect10_stale_part_files_are_cleaned_and_resume_starts_a_new_run(base,
                  "--quiet"] + FAST) == 0
     assert "starting it" in capsys.readouterr().err
     assert len(RunDir(new).read_metrics()) == 1
+
+
+def test_a_killed_writers_part_file_is_not_a_stored_episode(tmp_path):
+    """Render, report and trace list the stored episodes from RunDir.stored_episodes: only
+    the names the project writes (NNNNNN.npz), not an atomic write's leftover."""
+    from conftest import make_run
+
+    run = make_run(tmp_path / "r", episodes=2)
+    (run.episodes_dir / ".000003.npz.abcdefgh.part.npz").write_bytes(b"half")
+    (run.episodes_dir / "notes.npz").write_bytes(b"mine")
+    assert run.stored_episodes() == [1, 2]

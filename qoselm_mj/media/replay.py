@@ -182,10 +182,7 @@ class RunRenderer:
     # -- episodes -----------------------------------------------------------------------------
 
     def stored_episodes(self) -> list[int]:
-        d = self.run.episodes_dir
-        if not d.is_dir():
-            return []
-        return sorted(int(p.stem) for p in d.glob("[0-9]*.npz") if p.stem.isdigit())
+        return self.run.stored_episodes()
 
     def default_kind(self) -> str:
         return "greedy" if self.cfg.get("train", {}).get("greedy_eval", True) else "train"

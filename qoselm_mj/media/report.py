@@ -127,7 +127,7 @@ def _render_assets(r: _Run, size, video: bool, tmpdir: Path,
     still = None
     vid = find_video(r.run) if video else None
     note = ""
-    stored = bool(list(r.run.episodes_dir.glob("*.npz"))) if r.run.episodes_dir.is_dir() else False
+    stored = bool(r.run.stored_episodes())
     if not stored and not video:
         return None, None, "no stored episodes (train.save_trajectories off)"
     with RunRenderer(r.run, size, samples=STILL_SAMPLES) as rr:

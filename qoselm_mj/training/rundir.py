@@ -514,6 +514,15 @@ class RunDir:
             raise RunError(f"{p}: damaged trajectory: {problem}")
         return z
 
+    def stored_episodes(self) -> list[int]:
+        """The episodes with a stored file (names the project writes: NNNNNN.npz; a killed
+        writer's leftover .part file is not one)."""
+        d = self.episodes_dir
+        if not d.is_dir():
+            return []
+        return sorted(int(p.name[:-4]) for p in d.iterdir()
+                      if _SUBDIRS["episodes"].fullmatch(p.name))
+
     def damaged_episodes(self, upto: int) -> list[int]:
         """Stored episodes 1..upto whose file exists but cannot be read back whole."""
         bad = []

@@ -88,12 +88,6 @@ class Trace:
                              for n in sorted(self.episodes)]}
 
 
-def _episode_numbers(run: RunDir) -> list[int]:
-    if not run.episodes_dir.is_dir():
-        return []
-    return sorted(int(p.stem) for p in run.episodes_dir.glob("*.npz") if p.stem.isdigit())
-
-
 def episode_trace(arrays: dict) -> tuple[dict, str]:
     """(per-kind trace, episode digest) of one episode's stored arrays."""
     out = {}
@@ -119,7 +113,7 @@ def trace_run(path) -> Trace:
     """The trace of a run directory (from its stored trajectories)."""
     run = RunDir(path)
     run.load_config()  # a clear error for something that is not a run
-    numbers = _episode_numbers(run)
+    numbers = run.stored_episodes()
     if not numbers:
         raise TraceError(f"{run.path}: no stored trajectories (episodes/*.npz; the run has "
                          f"not finished an episode, or train.save_trajectories = false)")
