@@ -437,7 +437,9 @@ def _main(argv=None) -> int:
             args = build_parser().parse_args(argv)
         except SystemExit as e:  # --help, --version
             return int(e.code or 0)
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe or a full disk is handled below, like any write
+        return rc
     except errors as e:
         msg = " ".join(str(e).split())
         if not msg.startswith("qoselm-mj"):
@@ -455,6 +457,7 @@ def _main(argv=None) -> int:
     except OSError as e:  # the system refused (disk full, read-only, ...): files stay whole
         if e.errno is None:
             raise
+        _quiet_stdout()  # what could not be written stays unwritten, also at exit
         _system_error(e)
         return 1
 
@@ -465,8 +468,8 @@ def _system_error(e: OSError) -> None:
 
 
 def _flushed(rc: int) -> int:
-    """Flush stdout now, so a closed pipe or a full disk is one line here, not a
-    traceback at exit."""
+    """Flush what an error path left in stdout now, so a closed pipe or a full disk is
+    one line here, not a traceback at exit (the success path flushes inside _main)."""
     try:
         sys.stdout.flush()
     except BrokenPipeError:
@@ -474,10 +477,8 @@ def _flushed(rc: int) -> int:
         return 141
     except OSError as e:
         _quiet_stdout()
-        if rc == 1:  # already said
-            return rc
         _system_error(e)
-        return 1
+        return rc or 1
     return rc
 
 

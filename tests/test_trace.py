@@ -136,3 +136,19 @@ def test_cli_errors_are_one_line(pair, tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_trace_diff_on_a_full_disk_says_so(tmp_path):
+    """`trace diff` exits 1 when runs differ; its report not fitting on the disk is still
+    said (it was taken for an error already printed)."""
+    import subprocess
+    import sys
+
+    from conftest import make_run
+
+    a, b = make_run(tmp_path / "a", seed=0), make_run(tmp_path / "b", seed=1)
+    with open("/dev/full", "w") as full:
+        r = subprocess.run([sys.executable, "-m", "qoselm_mj", "trace", "diff", str(a.path),
+                            str(b.path)], stdout=full, stderr=subprocess.PIPE, text=True)
+    assert r.returncode == 1
+    assert r.stderr.strip().startswith("qoselm-mj: error:") and "No space" in r.stderr
