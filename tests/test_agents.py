@@ -326,3 +326,13 @@ def test_q_oselm_forgetting_and_repair_run_on_the_estimators_core():
     with pytest.warns(RuntimeWarning, match="positive definiteness"):
         ag.learn(o1, 1, 0.5, o2, False)
     assert ag.outputs[1].n_repairs == 1 and np.linalg.eigvalsh(ag.outputs[1].full_P())[0] > 0
+
+
+def test_a_new_alpha_moves_the_ridge_prior_and_its_trace_cap():
+    """apply_config (e.g. after [train] init_from) with another agent.alpha: the outputs'
+    reset prior I/alpha and default trace cap L/alpha follow the new alpha."""
+    ag = _agent("q-oselm", n_hidden=8)
+    cfg = dict(ag.cfg, alpha=0.5)
+    ag.apply_config(cfg)
+    for o in ag.outputs:
+        assert o.alpha == 0.5 and o.p_prior == 2.0 and o.trace_cap == 8 * 2.0

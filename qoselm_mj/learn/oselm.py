@@ -241,6 +241,15 @@ class OSELMCore:
         self.__dict__.update(state)
         self._make_buffers()
 
+    def set_alpha(self, alpha):
+        """A new ridge strength (another configuration's, e.g. after [train] init_from).
+        Where the prior is the ridge start I/alpha, it follows (and with it the default
+        trace cap); a prior taken from the initial batch (the paper's start) stays."""
+        alpha = float(alpha)
+        if self.alpha > 0 and alpha > 0 and self.p_prior == 1.0 / self.alpha:
+            self._set_prior_scale(1.0 / alpha)
+        self.alpha = alpha
+
     def _set_prior_scale(self, p_prior):
         self.p_prior = float(p_prior)
         self.trace_cap = self.max_trace if self.max_trace is not None else self.p_prior * self.n_hidden

@@ -268,7 +268,7 @@ class QOSELMAgent(Agent):
         self.refit_rounds = int(cfg["refit_rounds"])
         self.trace_lambda = float(cfg["trace_lambda"])
         for o in self.outputs:
-            o.alpha = float(cfg["alpha"])
+            o.set_alpha(cfg["alpha"])
             o.forgetting = float(cfg["forgetting"])
 
 
