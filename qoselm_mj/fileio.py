@@ -57,9 +57,14 @@ def umask() -> int:
 
 def write_text(path, text: str) -> None:
     """Write text atomically, with an fsync before the rename."""
-    with atomic_path(path) as tmp:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
+    write_bytes(path, text.encode("utf-8"))
+
+
+def write_bytes(path, data: bytes, suffix: str | None = None) -> None:
+    """Write bytes atomically (temporary file beside `path`, fsync, rename)."""
+    with atomic_path(path, suffix) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
 

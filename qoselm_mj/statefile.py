@@ -19,7 +19,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 import zipfile
 from pathlib import Path
 
@@ -85,14 +84,9 @@ def encode(tree) -> bytes:
 
 def save(path, tree) -> None:
     """Write a state tree to `path` atomically (temporary file, fsync, rename)."""
-    from .fileio import atomic_path
+    from .fileio import write_bytes
 
-    data = encode(tree)
-    with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+    write_bytes(path, encode(tree), suffix=".npz")
 
 
 # ------------------------------------------------------------------------------ reading

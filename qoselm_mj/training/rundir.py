@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import PROVENANCE_TABLE, ConfigError, read_toml, to_toml
-from ..fileio import atomic_path, write_text
+from ..fileio import atomic_path, write_bytes, write_text
 
 METRIC_FIELDS = (
     "episode", "steps", "return", "success", "collision", "timeout", "path_length",
@@ -490,11 +490,9 @@ class RunDir:
             for k, v in r.arrays().items():
                 arrays[f"{kind}_{k}"] = v
         self.episodes_dir.mkdir(exist_ok=True)
-        with atomic_path(self.episode_path(episode), suffix=".npz") as tmp:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, **arrays)
-                f.flush()
-                os.fsync(f.fileno())
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        write_bytes(self.episode_path(episode), buf.getvalue(), suffix=".npz")
 
     def load_episode(self, episode: int) -> dict:
         """The arrays of a stored episode, checked (RunError naming the file if damaged)."""
