@@ -180,9 +180,9 @@ class _Sweep:
 
 def _call(fn, spec, local):
     """Run one task with one BLAS thread (numpy's and scipy's pools otherwise fight)."""
-    from threadpoolctl import threadpool_limits
+    from ..learn.learners import one_blas_thread
 
-    with threadpool_limits(1):
+    with one_blas_thread():
         return fn(spec, local)
 
 
