@@ -157,21 +157,19 @@ class PSOELMBatchAgent(Agent):
                                                                            cutoff)
         self.d = self.features.n_features
         self.L = int(cfg["n_hidden"])
-        self.alpha = float(cfg["alpha"])
         self.S = activation_function(cfg["activation"])
         bound = float(cfg["weight_bound"])
         self.W = self.rng.uniform(-bound, bound, (self.d, self.L))
         self.b = self.rng.uniform(-bound, bound, self.L)
         self.beta = np.zeros((self.L, self.n_actions))
-        self.q_offset = float(cfg["q_offset"])
         self.memory = TransitionStore(cfg["max_samples"], self.d)
         self.is_val = np.zeros(self.memory.capacity, bool)  # held out for the fitness
         self.swarm_positions = None  # personal bests carried to the next refit
         self.last_fit = {}
         self._steps_at_refit = 0
 
-    def apply_config(self, cfg: dict) -> None:
-        super().apply_config(cfg)
+    def _take_scalars(self, cfg: dict) -> None:
+        super()._take_scalars(cfg)
         self.alpha = float(cfg["alpha"])
         self.q_offset = float(cfg["q_offset"])
 

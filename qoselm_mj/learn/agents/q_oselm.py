@@ -68,13 +68,6 @@ class QOSELMAgent(Agent):
                                   beta=self.B[:, k:k + 1]).reset()
                         for k in range(self.n_actions)]
         self.beta_target = np.zeros((L, self.n_actions))
-        # Q = h beta + q_offset: a constant prior value (0 in the paper); a positive one is
-        # optimistic and makes untried actions look worth trying.
-        self.q_offset = float(cfg["q_offset"])
-        self.target_sync = int(cfg["target_sync"])
-        self.refit = bool(cfg["episode_refit"])
-        self.refit_rounds = int(cfg["refit_rounds"])
-        self.trace_lambda = float(cfg["trace_lambda"])
         self._init_buffer = [] if cfg["init"] == "paper" else None
         self.memory = TransitionStore(cfg["max_samples"], d)
         self.fit_r2 = None  # training precision of the last refit (R^2 on its samples)
@@ -260,13 +253,18 @@ class QOSELMAgent(Agent):
             self._init_buffer = [(hh.copy(), int(aa), float(yy)) for hh, aa, yy in zip(h, a, y)]
         self._cache = {}
 
-    def apply_config(self, cfg: dict) -> None:
-        super().apply_config(cfg)
+    def _take_scalars(self, cfg: dict) -> None:
+        super()._take_scalars(cfg)
+        # Q = h beta + q_offset: a constant prior value (0 in the paper); a positive one is
+        # optimistic and makes untried actions look worth trying.
         self.q_offset = float(cfg["q_offset"])
         self.target_sync = int(cfg["target_sync"])
         self.refit = bool(cfg["episode_refit"])
         self.refit_rounds = int(cfg["refit_rounds"])
         self.trace_lambda = float(cfg["trace_lambda"])
+
+    def apply_config(self, cfg: dict) -> None:
+        super().apply_config(cfg)
         for o in self.outputs:
             o.set_alpha(cfg["alpha"])
             o.forgetting = float(cfg["forgetting"])
