@@ -267,14 +267,13 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         if warning:  # resumed on another machine or stack: said, and recorded
             print(warning, file=sys.stderr)
     env = make_env(cfg, scenario) if arenas is None else None
-    agent = build_agent(cfg)
+    agent = restored if state is not None else build_agent(cfg)
     if state is None and source is not None:
         agent.set_state(source)  # a trained agent from another run...
         agent.apply_config(cfg["agent"])  # ...with this run's hyper-parameters
     rows: list[dict] = []
     start = 0
     if state is not None:
-        agent = restored
         rows = state["rows"]
         _repair_episodes(run, cfg, rows, scenario, arenas, source)
         if state.get("task_random") is not None and env is not None:
