@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import ctypes
 import errno
-import hashlib
 import os
 import shutil
 import stat
@@ -37,9 +36,11 @@ def _walk(root: Path):
     return dirs, files
 
 
-def _stat(root: Path) -> dict:
-    """What a folder holds, cheaply: {relative path: (size, mtime)}."""
-    _, files = _walk(root)
+def _stat(root: Path, files=None) -> dict:
+    """What a folder holds, cheaply: {relative path: (size, mtime)} (files: its plain
+    files, where the caller has walked it already)."""
+    if files is None:
+        _, files = _walk(root)
     out = {}
     for rel in files:
         st = (root / rel).stat()
@@ -56,6 +57,7 @@ def pack(path, skip_episodes: bool = False):
     if not p.is_dir():
         return None
     dirs, files = _walk(p)
+    stat_now = _stat(p, files)  # of everything there, before any is left out
     if skip_episodes:
         from ..training.rundir import RunDir
 
@@ -63,7 +65,7 @@ def pack(path, skip_episodes: bool = False):
         dirs = [d for d in dirs if d != ep and not d.startswith(ep + "/")]
         files = [f for f in files if not f.startswith(ep + "/")]
     return {"kind": "dir", "dirs": dirs, "files": {f: (p / f).read_bytes() for f in files},
-            "stat": _stat(p)}
+            "stat": stat_now}
 
 
 def _relative(rel: str) -> str:
@@ -92,21 +94,17 @@ def unpack(packed: dict, dest: Path) -> Path:
     return dest
 
 
-def _digest(data: bytes) -> bytes:
-    return hashlib.sha256(data).digest()
-
-
 def tree(path: Path, shipped) -> dict:
     """The run directory a task left: its folders, the files that changed or are new
     (with their bytes) and the unchanged ones (by name only)."""
     if not path.is_dir():
         return {"dirs": [], "files": {}, "keep": [], "exists": False}
-    before = {rel: _digest(data) for rel, data in (shipped or {"files": {}})["files"].items()}
+    before = (shipped or {"files": {}})["files"]
     dirs, files = _walk(path)
     changed, keep = {}, []
     for rel in files:
         data = (path / rel).read_bytes()
-        if before.get(rel) == _digest(data):
+        if before.get(rel) == data:
             keep.append(rel)
         else:
             changed[rel] = data
