@@ -22,14 +22,13 @@ import datetime
 import html
 import math
 import os
-import re
 import shutil
 from pathlib import Path
 
 import numpy as np
 
 from ..fileio import OutputError, check_writable, write_text
-from ..training.rundir import RunDir, RunError
+from ..training.rundir import VIDEO_NAME, RunDir, RunError
 from .curves import config_groups, curves_png, flatten_config
 
 EMBED_LIMIT_MB = 20.0
@@ -90,9 +89,6 @@ class _Run:
         return np.cumsum([int(r.get("steps") or 0) for r in self.rows])
 
 
-_VIDEO_NAME = re.compile(r"video_(first|last|best|greedy|\d+)(_(greedy|train))?\.mp4")
-
-
 def find_video(run: RunDir) -> Path | None:
     """RUN/video_best.mp4, else the newest video `render` wrote into RUN, else None.
 
@@ -102,7 +98,7 @@ def find_video(run: RunDir) -> Path | None:
     if best.exists() or best.is_symlink():
         vids = [best]
     else:
-        vids = sorted((p for p in run.path.glob("video_*.mp4") if _VIDEO_NAME.fullmatch(p.name)),
+        vids = sorted((p for p in run.path.glob("video_*.mp4") if VIDEO_NAME.fullmatch(p.name)),
                       key=lambda p: p.lstat().st_mtime)[-1:]
     for v in vids:
         if v.is_symlink():

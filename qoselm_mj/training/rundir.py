@@ -57,8 +57,10 @@ OUTCOMES = ("success", "collision", "timeout")
 # Exact names of what the project writes into a run (--force deletes these and only these).
 _TOP_FILES = {"config.toml", "metrics.csv", "checkpoint.npz", "checkpoint.pkl", "status.json",
               "scenario.xml", "scenario.json", "report.html", ".lock"}
+# The videos `render` writes (report embeds the MP4 ones).
+VIDEO_NAME = re.compile(r"video_(first|last|best|greedy|\d+)(_(greedy|train))?\.(mp4|gif)")
 _TOP_PATTERNS = (
-    re.compile(r"video_(first|last|best|greedy|\d+)(_(greedy|train))?\.(mp4|gif)"),
+    VIDEO_NAME,
     re.compile(r"paths(_(greedy|train))?\.png"),
 )
 _SUBDIRS = {"episodes": re.compile(r"\d{6,}\.npz"), "arenas": re.compile(r"\d{6,}\.xml")}
