@@ -124,20 +124,8 @@ def cell_table(results: list[dict], specs: list[dict]) -> list[dict]:
         groups.setdefault((s["algo"], s["cell"]), []).append(by_name[s["name"]])
     rows = []
     for (algo, cell), res in groups.items():
-        st = group_stats(res)
-        first = [r["summary"]["first_greedy_success"] for r in res]
-        rows.append({"algo": algo, "cell": cell, **st,
-                     "first_greedy_success": _median([f for f in first if f is not None]),
-                     "never_succeeded": sum(f is None for f in first)})
+        rows.append({"algo": algo, "cell": cell, **group_stats(res)})
     return rows
-
-
-def _median(xs):
-    xs = sorted(xs)
-    if not xs:
-        return None
-    n = len(xs)
-    return float(xs[n // 2]) if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
 
 
 def format_table(rows: list[dict]) -> str:
@@ -159,7 +147,7 @@ def format_table(rows: list[dict]) -> str:
             f"{r['sub_optimal']} / {r['failures']} | "
             f"{'-' if not ca else format(ca['mean'], '.1f')} | {q(ca, fmt='{:g}')} | "
             f"{q(r['path_error'], 100.0)} | "
-            f"{'-' if r['first_greedy_success'] is None else format(r['first_greedy_success'], 'g')} |")
+            f"{'-' if not r['first_greedy_success'] else format(r['first_greedy_success']['median'], 'g')} |")
     return "\n".join(lines)
 
 
