@@ -370,21 +370,32 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
     }
 
 
+class _FromLog:
+    """`agent` acting from a log of action indices: it still chooses (that work is timed)
+    and learns as in training, but the logged action is taken while the log lasts."""
+
+    def __init__(self, agent, actions):
+        self.agent, self.actions, self._log = agent, agent.actions, iter(actions)
+
+    def act(self, obs, greedy=False):
+        chosen = self.agent.act(obs, greedy=greedy)
+        return int(next(self._log, chosen))
+
+    def learn(self, *transition):
+        self.agent.learn(*transition)
+
+
 def _replay(env, agent, episodes) -> float:
-    """Train `agent` on exactly these episodes (lists of action indices): it acts (its choice
-    is timed, then the logged action is taken), learns every step and ends every episode.
-    Returns the wall time."""
+    """Train `agent` on exactly these episodes (lists of action indices) through the
+    training loop (learners.play_episode): it acts, learns every step and ends every
+    episode.  Returns the wall time."""
+    from ..learn.envs import RobotDmEnv
+    from ..learn.learners import play_episode
+
+    adapter = RobotDmEnv(env)
     t0 = time.perf_counter()
     for acts in episodes:
-        ts = env.reset()
-        obs = ts.observation
-        for i, a in enumerate(acts):
-            agent.act(obs)
-            ts = env.step(agent.actions.command(a))
-            terminal = ts.last() and ts.discount == 0.0
-            nxt = None if terminal else int(acts[i + 1]) if i + 1 < len(acts) else None
-            agent.learn(obs, int(a), ts.reward, ts.observation, terminal, nxt)
-            obs = ts.observation
+        play_episode(adapter, _FromLog(agent, acts), learn=True, greedy=False)
         agent.end_episode()
     return time.perf_counter() - t0
 
