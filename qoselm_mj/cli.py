@@ -206,21 +206,19 @@ def cmd_demo(args):
     from pathlib import Path
 
     from .config import resolve
-    from .training.rundir import RunDir, RunError
+    from .training.rundir import RunDir
+    from .training.train import prepare_dir
 
     cfg = resolve("q-oselm", None, None, scenario="paper_fig7", episodes=args.episodes,
                   seed=args.seed)
     out = Path(args.out)
     run = RunDir(out)
-    made = not out.exists() and not out.is_symlink()
-    if not made and not out.is_dir():
-        raise RunError(f"{out}: exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
+    made = prepare_dir(run, resume=True, force=False)
     try:
         with run.lock("demo"):  # trains, renders and reports into the run: one writer
             return _demo_locked(args, cfg, out, run)
     finally:
-        if made and [p.name for p in out.iterdir()] in ([], [".lock"]):
+        if made and run.is_empty():  # nothing of a run landed: leave no directory behind
             (out / ".lock").unlink(missing_ok=True)
             out.rmdir()
 

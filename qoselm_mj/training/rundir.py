@@ -141,6 +141,10 @@ class RunDir:
         return bool(re.fullmatch(r"report_" + re.escape(self.path.resolve().name)
                                  + r"(_\d+)?\.mp4", name))
 
+    def is_empty(self) -> bool:
+        """Not there, or a directory holding nothing but a writer's lock file."""
+        return not self.path.is_dir() or all(e.name == ".lock" for e in self.path.iterdir())
+
     def is_run(self) -> bool:
         """A directory whose config.toml is a run configuration (not any config.toml)."""
         try:
@@ -208,8 +212,7 @@ class RunDir:
         p = self.path
         if not self.lock_held():
             raise RuntimeError("RunDir.create needs the run's lock")
-        entries = [e for e in p.iterdir() if e.name != ".lock"]
-        if entries:
+        if not self.is_empty():
             if not force:
                 raise RunError(f"{p}: already exists (use --resume to continue it or --force "
                                f"to start over)")

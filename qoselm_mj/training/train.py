@@ -168,11 +168,11 @@ def _repair_episodes(run: RunDir, cfg: dict, rows: list, scenario, arenas, sourc
           f"{run.path} from a replay", file=sys.stderr)
 
 
-def _prepare_dir(run: RunDir, resume: bool, force: bool) -> bool:
+def prepare_dir(run: RunDir, resume: bool, force: bool) -> bool:
     """Make the run's directory if it is not there; True if this call made it."""
     p = run.path
     if p.is_dir():
-        if not resume and not force and any(e.name != ".lock" for e in p.iterdir()):
+        if not resume and not force and not run.is_empty():
             raise RunError(f"{p}: already exists (use --resume to continue it or --force "
                            f"to start over)")
         return False
@@ -185,11 +185,6 @@ def _prepare_dir(run: RunDir, resume: bool, force: bool) -> bool:
     except OSError as e:
         raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
     return True
-
-
-def _fresh(run: RunDir) -> bool:
-    """A directory that does not exist yet, or holds nothing of a run (not even config)."""
-    return not run.path.is_dir() or not any(e.name != ".lock" for e in run.path.iterdir())
 
 
 def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
@@ -210,7 +205,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
     reads = reads or {}
     scenario_file = reads.get("scenario", cfg["scenario"])
     arenas = ArenaSequence(cfg, run) if tcfg["random_obstacles"] > 0 else None
-    if resume and _fresh(run):
+    if resume and run.is_empty():
         resume = False
     checked = None if resume else load_scenario(scenario_file)
     source = (_init_source(cfg, reads.get("init_from", tcfg["init_from"]))
@@ -229,7 +224,7 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
                 summary_writer_class()  # a missing extra fails before anything is written
         except ValueError as e:
             raise ConfigError(f"settings rejected: {' '.join(str(e).split())}") from None
-        made = _prepare_dir(run, resume, force)
+        made = prepare_dir(run, resume, force)
         created = []
         try:
             with run.lock("train --resume" if resume else "train"):
@@ -349,7 +344,7 @@ def _cmd_train(args):
     run = RunDir(args.out) if args.out else None
     if args.resume and run is None:
         raise TrainError("--resume needs --out RUN (the run directory to continue)")
-    if args.resume and _fresh(run):  # "train --resume until complete" loops start here
+    if args.resume and run.is_empty():  # "train --resume until complete" loops start here
         print(f"qoselm-mj: {run.path} holds no run yet: starting it", file=sys.stderr)
         args.resume = False
     if args.resume:
