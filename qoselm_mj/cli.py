@@ -253,9 +253,29 @@ def _demo_locked(args, cfg, out, run):
     return 0
 
 
+def _bench_machine(load_before: float) -> dict:
+    """The machine a benchmark ran on and its load: ratios on a shared machine move with
+    it, so every result names both (`machine` in the JSON, a last line in the text)."""
+    import os
+
+    from .training.provenance import _cpu
+
+    return {"cpu": _cpu()[0], "cpus": os.cpu_count(),
+            "load_average_1min_before": round(load_before, 2),
+            "load_average_1min_after": round(os.getloadavg()[0], 2)}
+
+
+def _machine_line(m: dict) -> str:
+    return (f"machine: {m['cpu']}, {m['cpus']} CPUs; load average (1 min) "
+            f"{m['load_average_1min_before']:g} before, {m['load_average_1min_after']:g} after")
+
+
 def cmd_bench(args):
+    import os
+
     from .experiments import bench
 
+    load_before = os.getloadavg()[0]
     which = args.which
     if (args.engine != "local" or args.address) and which != "sweep":
         raise UsageError("bench: --engine and --address apply to bench sweep")
@@ -265,7 +285,9 @@ def cmd_bench(args):
         from .experiments.bench_cartpole import bench_cartpole, format_cartpole
 
         res = bench_cartpole(seeds=args.seeds or (0, 1, 2), progress=not args.json)
-        print(json.dumps(res, indent=2) if args.json else format_cartpole(res))
+        res["machine"] = _bench_machine(load_before)
+        print(json.dumps(res, indent=2) if args.json
+              else format_cartpole(res) + "\n" + _machine_line(res["machine"]))
         return 0
     if which == "env":
         res = bench.bench_env_substeps(steps=args.steps, progress=True)
@@ -276,10 +298,12 @@ def cmd_bench(args):
         if fn is None:
             raise UsageError(f"bench: unknown benchmark {which!r}")
         res = fn()
+    machine = _bench_machine(load_before)
     if args.json:
-        print(json.dumps(res, indent=2))
+        print(json.dumps({**res, "machine": machine}, indent=2))
     else:
         print(bench.format_result(res))
+        print(_machine_line(machine))
     return 0
 
 

@@ -130,3 +130,19 @@ def test_bench_env_reports_measured_parts_never_a_negative_overhead(capsys):
     assert not any(isinstance(v, float) and v < 0 for v in r.values())
     assert "overhead" not in " ".join(r)
     assert "bench env" in capsys.readouterr().err  # the progress bar
+
+
+def test_bench_prints_the_machine_and_its_load_beside_the_ratios(capsys):
+    """Ratios on a shared machine move with its load: the CLI names both, in the text and
+    in the JSON."""
+    import json
+
+    from qoselm_mj.cli import main
+
+    assert main(["bench", "env", "--steps", "20", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    m = res["machine"]
+    assert m["cpus"] >= 1 and m["cpu"] and m["load_average_1min_before"] >= 0
+    assert main(["bench", "env", "--steps", "20"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("machine: ") and "load average (1 min)" in last

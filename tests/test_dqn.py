@@ -156,4 +156,7 @@ def test_run_directory_is_one_render_and_report_accept(tmp_path, capsys):
     assert main(["render", str(out), "--still", "-o", str(tmp_path / "s.png")]) == 0
     assert main(["render", str(out), "--size", "320x240", "-o", str(tmp_path / "v.mp4")]) == 0
     assert main(["report", str(out), "--no-video", "-o", str(tmp_path / "r.html")]) == 0
+    capsys.readouterr()
+    assert main(["render", str(out), "--episode", "greedy", "-o", str(tmp_path / "g.mp4")]) == 2
+    assert "a DQN run keeps no checkpoint" in capsys.readouterr().err
     assert (tmp_path / "r.html").stat().st_size > 10_000

@@ -48,7 +48,7 @@ def test_one_run_report_is_self_contained(report, runs):
     assert html.startswith("<!DOCTYPE html>") and html.rstrip().endswith("</html>")
     assert not re.search(r'(src|href)="(?!data:)', html), "external reference in the page"
     assert 'class="summary"' in html and 'class="config"' in html
-    for key in ("first stable success", "greedy success rate", "path error at convergence",
+    for key in ("converged at (episode)", "greedy success rate", "path error at convergence",
                 "final greedy path error", "wall time"):
         assert key in html
     pngs = _data(html, "image/png")

@@ -67,3 +67,20 @@ def test_bad_requests_are_one_line_errors(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
     assert not (out / "runs").exists()
+
+
+def test_dqn_cells_leave_out_the_keys_dqn_ignores(tmp_path):
+    """agent.n_hidden means nothing to DQN: a grid over it trains DQN once per seed and
+    per value of the keys it reads, not once per cell (the README's example)."""
+    from qoselm_mj.experiments.sweep import dqn_note, make_specs, parse_grid
+
+    axes = parse_grid(["env.influence=1.0,0.3", "agent.n_hidden=32,64"])
+    specs = make_specs(["q-oselm", "dqn"], "paper_pso14", 30, [100, 101], axes, [], tmp_path,
+                       60_000)
+    elm = [s for s in specs if s["algo"] == "q-oselm"]
+    dqn = [s for s in specs if s["algo"] == "dqn"]
+    assert len(elm) == 8 and len(dqn) == 4
+    assert sorted({s["cell"] for s in dqn}) == ["env.influence=0.3", "env.influence=1.0"]
+    assert len({s["path"] for s in dqn}) == 4
+    assert "agent.n_hidden" in dqn_note(["q-oselm", "dqn"], axes)
+    assert dqn_note(["q-oselm"], axes) == ""

@@ -155,7 +155,22 @@ def test_view_with_a_run_shows_the_agent_driving(xvfb, tmp_path):
     colours = np.unique(img.reshape(-1, 3) // 8, axis=0)
     assert len(colours) > 40  # floor, walls, the robot, the paths: not a flat fill
     lines = [ln for ln in out.splitlines() if ln.startswith("episode ")]
-    assert lines and all(" steps, return " in ln for ln in lines), out
+    assert lines and all(" steps, return " in ln for ln in lines[:-1]), out
+    # the episode --seconds cut short says so (a line, not silence)
+    assert " steps, return " in lines[-1] or "stopped unfinished (--seconds reached)" in \
+        lines[-1], out
+
+
+def test_view_seconds_shorter_than_an_episode_says_it_stopped(xvfb, tmp_path):
+    display, _ = xvfb
+    run = make_run(tmp_path / "run", episodes=2)
+    env = dict(os.environ, DISPLAY=display)
+    p = subprocess.run([sys.executable, "-m", "qoselm_mj", "view", "--run", str(run.path),
+                        "--seconds", "8"], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    last = p.stdout.strip().splitlines()[-1]
+    assert "stopped unfinished (--seconds reached)" in last, p.stdout
 
 
 def test_view_of_a_scenario_opens_the_interactive_viewer(xvfb):

@@ -143,9 +143,9 @@ def dqn_spec(scenario, seed, sets, budget, path: Path) -> dict:
     """DQN takes the [env] settings, agent.gamma and, given agent.features, the ELM
     learners' feature vector as its input; other agent settings are the ELMs' own."""
     cfg = resolve("q-oselm", None, [s for s in sets if s.startswith(("env.", "train.", "agent."))
-                                    and _dqn_key(s)], scenario=scenario, seed=seed)
+                                    and dqn_reads(s)], scenario=scenario, seed=seed)
     agent = parse_sets([s for s in sets if s.startswith("agent.")]).get("agent", {})
-    unused = [s for s in sets if s.startswith("agent.") and not _dqn_key(s)]
+    unused = [s for s in sets if s.startswith("agent.") and not dqn_reads(s)]
     features = ({k: cfg["agent"][k] for k in _DQN_FEATURE_KEYS}
                 if "features" in agent else None)
     return {"path": str(path) + ".json", "env_options": cfg["env"], "dqn_budget": int(budget),
@@ -153,7 +153,9 @@ def dqn_spec(scenario, seed, sets, budget, path: Path) -> dict:
             "features": features, "ignored_for_dqn": unused}
 
 
-def _dqn_key(setting: str) -> bool:
+def dqn_reads(setting: str) -> bool:
+    """Whether DQN (dqn_spec) reads this KEY=VALUE setting: every [env] and [train] key,
+    agent.gamma and the feature keys; the other agent keys are the ELM learners' own."""
     if not setting.startswith("agent."):
         return True
     key = setting.split("=", 1)[0][len("agent."):]

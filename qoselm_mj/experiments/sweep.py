@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 from ..config import ConfigError, resolve
-from .runs import dqn_spec, json_default, run_many, slug
+from .runs import dqn_reads, dqn_spec, json_default, run_many, slug
 from .stats import group_stats
 
 
@@ -96,7 +96,13 @@ def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budg
     for algo in algos:
         if algo not in SWEEP_ALGOS:
             raise GridError(f"--algo {algo!r}: choose from {', '.join(SWEEP_ALGOS)}")
+        seen_cells = set()
         for cell in grid_cells(axes):
+            if algo == "dqn":  # DQN reads only some keys: cells differing in the others are
+                cell = [s for s in cell if dqn_reads(s)]  # one DQN cell, trained once
+                if tuple(cell) in seen_cells:
+                    continue
+                seen_cells.add(tuple(cell))
             label = cell_label(cell)
             for seed in seeds:
                 all_sets = list(sets) + cell + ["train.stop_on_convergence=true"]
@@ -186,9 +192,18 @@ def sweep(algos, scenario, episodes, seeds, grid=(), sets=(), out="runs/sweep", 
     write_text(out / "results.json", json.dumps(doc, indent=2, default=json_default) + "\n")
     md = (f"# Sweep on {scenario}\n\nSeeds {_seed_text(seeds)}, at most {episodes} episodes "
           f"(DQN: {dqn_budget} env steps), stop at convergence.  Fixed settings: "
-          f"{', '.join(sets) or 'none'}.\n\n" + format_table(table) + "\n")
+          f"{', '.join(sets) or 'none'}.{dqn_note(algos, axes)}\n\n" + format_table(table) + "\n")
     write_text(out / "SWEEP.md", md)
     return doc
+
+
+def dqn_note(algos, axes) -> str:
+    """' DQN ignores KEY: ...' for the grid axes a DQN cell leaves out (else '')."""
+    ignored = [k for k, v in axes if not dqn_reads(f"{k}={v[0]}")]
+    if "dqn" not in algos or not ignored:
+        return ""
+    return (f"  DQN ignores {', '.join(ignored)} (the ELM learners' settings): its cells "
+            f"leave {'it' if len(ignored) == 1 else 'them'} out and run once.")
 
 
 def _seed_text(seeds) -> str:
@@ -205,6 +220,9 @@ def _cmd_sweep(args):
                 args.grid, args.set, args.out, args.jobs, not args.quiet, args.dqn_budget,
                 args.engine, args.address)
     print(format_table(doc["table"]))
+    note = dqn_note(doc["algos"], [(a["key"], a["values"]) for a in doc["grid"]])
+    if note:
+        print(note.strip())
     print(f"wrote {Path(args.out) / 'results.json'} and {Path(args.out) / 'SWEEP.md'}")
     return 0
 

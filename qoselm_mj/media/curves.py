@@ -177,7 +177,7 @@ def curves_png(runs: list) -> bytes:
                 ax.set_ylim(-0.05, 1.05)
     axes[-1, 0].xaxis.set_major_locator(MaxNLocator(integer=True))
     axes[-1, 0].set_xlabel("training episode" + ("" if many else
-                                                 "  (dotted: first stable success)"))
+                                                 "  (dotted: converged)"))
     axes[-1, 1].set_xlabel("training environment steps")
     for ax in axes.ravel():
         ax.grid(alpha=0.3)

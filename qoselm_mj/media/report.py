@@ -3,7 +3,7 @@
     qoselm-mj report runs/q-oselm_paper_fig7_s0                 # -> RUN/report.html
     qoselm-mj report runs/a runs/b runs/c -o compare.html      # several: one page
 
-Per run: the configuration, an outcome summary (first stable success = the first episode
+Per run: the configuration, an outcome summary (converged at = the first episode
 whose greedy evaluation succeeds and so do the next 4, as in `train.summarize`), learning
 curves (return, greedy success, greedy path error per episode), the still of all greedy
 paths over the arena and a video of the best episode (rendered into RUN/video_best.mp4
@@ -166,7 +166,7 @@ img{max-width:100%;border:1px solid #ddd}video{max-width:100%;background:#000}
 details{margin:.5em 0}small{color:#666}
 table.comparison{font-size:.85em;width:100%}table.comparison td.num{white-space:nowrap}table.comparison td,table.comparison th{
 padding:.2em .4em}table.comparison th{vertical-align:bottom}
-table.comparison td:first-child{overflow-wrap:anywhere}
+table.comparison td:first-child{overflow-wrap:normal}.nb{white-space:nowrap}
 """
 
 JS = """
@@ -217,7 +217,7 @@ def _fmt(v, kind: str = "") -> str:
 
 SUMMARY_ROWS = (
     ("episodes", "episodes", ""),
-    ("first stable success (episode)", "converged_at", ""),
+    ("converged at (episode)", "converged_at", ""),
     ("first greedy success (episode)", "first_greedy_success", ""),
     ("greedy success rate", "greedy_success_rate", "pct"),
     ("greedy success rate, last 10", "greedy_success_rate_last10", "pct"),
@@ -228,7 +228,7 @@ SUMMARY_ROWS = (
     ("best greedy path error", "best_greedy_path_error", "pct"),
     ("shortest path", "shortest_length", "m"),
     ("training environment steps", "env_steps", ""),
-    ("env steps to first stable success", "env_steps_to_convergence", ""),
+    ("env steps to convergence", "env_steps_to_convergence", ""),
     ("wall time", "wall_s", "s"),
 )
 
@@ -236,14 +236,14 @@ SUMMARY_ROWS = (
 # 1280 px page with twenty runs (every number is also in each run's own section).
 COMPARISON_COLUMNS = (
     ("episodes", "training episodes", "episodes", ""),
-    ("stable from", "first stable success (episode): greedy success there and in the "
+    ("converged at", "converged at (episode): greedy success there and in the "
                     "next 4", "converged_at", ""),
-    ("env steps to stable", "training environment steps through that episode",
+    ("env steps to conv.", "training environment steps through that episode",
      "env_steps_to_convergence", ""),
     ("greedy ok", "greedy success rate over all episodes", "greedy_success_rate", "pct"),
     ("greedy ok last 10", "greedy success rate, last 10 episodes",
      "greedy_success_rate_last10", "pct"),
-    ("path error at stable", "greedy path error at the first stable success",
+    ("path error at conv.", "greedy path error at convergence",
      "path_error_at_convergence", "pct"),
     ("best path error", "best greedy path error", "best_greedy_path_error", "pct"),
     ("wall", "wall time of training and greedy episodes", "wall_s", "s"),
@@ -262,10 +262,21 @@ def _table(rows, header=None, cls="", titles=None) -> str:
         for i, c in enumerate(row):
             tag = "th" if (i == 0 and not header) else "td"
             num = ' class="num"' if tag == "td" and _numeric(c) else ""
-            cells.append(f"<{tag}{num}>{_e(c)}</{tag}>")
+            cells.append(f"<{tag}{num}>{c if isinstance(c, _Html) else _e(c)}</{tag}>")
         out.append("<tr>" + "".join(cells) + "</tr>")
     out.append("</table>")
     return "\n".join(out)
+
+
+class _Html(str):
+    """A table cell that is HTML already (escaped where it holds text)."""
+
+
+def _breakable_name(name: str) -> _Html:
+    """A run name that may wrap only after its underscores, never inside a word
+    ("q-oselm_paper_fig7_s0" -> "q-oselm_ / paper_ / fig7_ / s0", not "q- / oselm")."""
+    parts = str(name).split("_")
+    return _Html("_<wbr>".join(f'<span class="nb">{_e(p)}</span>' for p in parts))
 
 
 def _numeric(text) -> bool:
@@ -342,7 +353,7 @@ def _comparison(loaded: list[_Run]) -> list[str]:
     out = ["<h2>Comparison</h2>"]
     hdr = ["run", "algo", "scenario", "seed"] + [h for h, _, _, _ in COMPARISON_COLUMNS]
     tips = [None, None, None, None] + [t for _, t, _, _ in COMPARISON_COLUMNS]
-    rows = [[r.name, r.cfg.get("algo"), Path(str(r.cfg.get("scenario"))).stem,
+    rows = [[_breakable_name(r.name), r.cfg.get("algo"), Path(str(r.cfg.get("scenario"))).stem,
              r.cfg.get("seed")] + [_fmt(r.summary.get(k), kind)
                                    for _, _, k, kind in COMPARISON_COLUMNS] for r in loaded]
     out.append(_table(rows, header=hdr, cls="comparison", titles=tips))
@@ -359,9 +370,9 @@ def _comparison(loaded: list[_Run]) -> list[str]:
                            _quartile_text([x["path_error_at_convergence"] for x in s], "pct"),
                            _quartile_text([x["greedy_success_rate_last10"] for x in s], "pct")])
         out.append(_table(g_rows, cls="comparison groups", header=(
-            "configuration", "runs", "stable", "stable from", "env steps to stable",
-            "path error at stable", "greedy ok last 10"), titles=(
-            None, None, "runs that reached a first stable success", *(
+            "configuration", "runs", "converged", "converged at", "env steps to conv.",
+            "path error at conv.", "greedy ok last 10"), titles=(
+            None, None, "runs that converged", *(
                 "median [first quartile, third quartile] over the runs that have it",) * 4)))
     out.append(_img(curves_png(loaded), "learning curves of all runs", "curves-overlay"))
     return out
@@ -410,8 +421,8 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
 
     head = ["<h1>Training report</h1>",
             f"<p><small>qoselm-mj, generated {_e(datetime.datetime.now().isoformat(timespec='seconds'))}"
-            f" &middot; first stable success: the first episode whose greedy evaluation "
-            f"reaches the goal and so do the next 4; path error: greedy path length / "
+            f" &middot; converged at: the first episode whose greedy evaluation "
+            f"reaches the goal and so do the next 4 (as the CLI's \"converged\"); path error: greedy path length / "
             f"shortest path - 1.</small></p>"]
     if len(loaded) > 1:
         head += _comparison(loaded)
@@ -449,7 +460,7 @@ def register_cli(sub, parser_class):
     limit = argtypes.number(0.0)
 
     p = sub.add_parser("report", help="one self-contained HTML page about one or more runs",
-                       description="Configuration, outcome summary (first stable success, "
+                       description="Configuration, outcome summary (convergence, "
                                    "success rate, path error at convergence and final, wall "
                                    "time), learning curves, the still of all greedy paths and "
                                    "a video of the best episode, all embedded in one HTML "

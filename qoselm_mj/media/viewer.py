@@ -189,9 +189,15 @@ def _drive(scenario, run, episodes, seconds, speed, ui, out, load_scenario, fram
                 print(f"episode {done}: {ro.outcome}, {ro.steps} steps, return "
                       f"{ro.total_reward:+.1f}, path {length:.2f} m (shortest "
                       f"{sc.shortest.length:.2f} m)", file=out, flush=True)
+                pacer.clock = None  # between episodes: nothing unfinished
                 pacer.hold(HOLD_S)
         except _Stop:
-            pass
+            if pacer.clock is not None and (episodes is None or done < episodes):
+                why = ("--seconds reached" if deadline is not None
+                       and time.perf_counter() >= deadline else "window closed")
+                print(f"episode {done + 1}: stopped unfinished ({why}) after "
+                      f"{pacer.clock[1]:.1f} s of the episode (simulated)", file=out,
+                      flush=True)
         finally:
             del physics.step
     # close() only asks the viewer's thread to stop: let it take its window down

@@ -31,6 +31,10 @@ class SavedAgent:
     def __init__(self, run):
         self.run = run if isinstance(run, RunDir) else RunDir(run)
         self.cfg = self.run.load_config()
+        if self.cfg.get("algo") == "dqn":  # dqn.run_dqn records episodes, not the network
+            raise RunError(f"{self.run.path}: a DQN run keeps no checkpoint (its network is "
+                           f"not saved), so its agent cannot drive again; its stored "
+                           f"episodes can be replayed (render --episode N|best|last)")
         state = self.run.load_checkpoint()
         if state is None:
             raise RunError(f"{self.run.path}: no checkpoint (the run has not finished an "
