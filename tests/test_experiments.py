@@ -88,3 +88,92 @@ def test_cli_errors(tmp_path, capsys):
     assert main(["reproduce", "table1", "--runs", "0"]) == 2
     assert main(["reproduce", "table1", "--out", str(tmp_path / "f" / "x"), "--runs", "1",
                  "--quick", "--quiet", "--jobs", "1"]) == 0
+
+
+CHROMIUM = "/usr/bin/chromium"
+SHOTS = os.environ.get("QOSELM_MJ_SHOTS")  # a folder: keep the screenshots there
+
+
+def test_report_html_is_the_report_as_a_page(quick):
+    """REPORT.html beside REPORT.md: the same headings and tables, the plots and a still of
+    one run per experiment embedded (data: URIs, nothing outside the file)."""
+    import re
+
+    out, res = quick
+    md = (out / "REPORT.md").read_text()
+    page = (out / "REPORT.html").read_text()
+    assert page.count('<table class="repro">') == md.count("\n| --- ")
+    assert page.count("<h2>") == md.count("\n## ")
+    plots = re.findall(r'data-role="plot"[^>]*src="data:image/png;base64,', page)
+    assert len(plots) == md.count("](plots/")
+    stills = re.findall(r'<figure class="still"><img data-role="still" alt="([^"]+)" '
+                        r'src="data:image/png;base64,', page)
+    with_runs = ("table1", "pso10", "pso14", "adapt", "fig13", "heldout", "hand")
+    assert len(stills) >= len(with_runs) and any("table1_qoselm_s0" in s for s in stills), stills
+    assert 'src="http' not in page and "src=\"plots/" not in page
+    for key in with_runs:
+        assert (out / "plots" / f"still_{key}.png").is_file(), key
+
+
+@pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs /usr/bin/chromium "
+                    "(apt-get install -y chromium)")
+def test_report_html_in_a_browser_fits_1280_px(quick, tmp_path):
+    """Headless Chromium at 1280 px: no horizontal scrolling, every table's right edge on
+    the page, every image decoded and no wider than the page; a screenshot not blank."""
+    import re
+    import shutil
+    import subprocess
+
+    import imageio.v3 as iio
+    import numpy as np
+
+    out, _ = quick
+    url = (out / "REPORT.html").resolve().as_uri()
+
+    def chromium(args):
+        cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+               "--no-first-run", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync", "--hide-scrollbars",
+               f"--user-data-dir={tmp_path}/profile", "--virtual-time-budget=10000"] + args
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=120,
+                              env=dict(os.environ, HOME=str(tmp_path)))
+
+    p = chromium(["--window-size=1280,900", "--dump-dom", url])
+    assert p.returncode == 0, p.stderr[-2000:]
+    dom = p.stdout
+    width = int(re.search(r'<html[^>]*data-scroll-width="(\d+)"', dom).group(1))
+    rights = [int(v) for v in re.findall(r'<table class="repro"[^>]*data-right="(\d+)"', dom)]
+    assert width <= 1280 and rights and max(rights) <= 1280, (width, rights)
+    shot = tmp_path / "report_html.png"
+    p = chromium(["--window-size=1280,2400", f"--screenshot={shot}", url])
+    assert p.returncode == 0 and shot.is_file(), p.stderr[-2000:]
+    img = iio.imread(shot)[..., :3]
+    assert img.std() > 20 and len(np.unique(img.reshape(-1, 3) // 16, axis=0)) > 50
+    if SHOTS:
+        os.makedirs(SHOTS, exist_ok=True)
+        shutil.copy(shot, os.path.join(SHOTS, "reproduce_report_html.png"))
+    shutil.rmtree(tmp_path / "profile", ignore_errors=True)
+
+
+def test_report_html_reads_report_md_markdown(tmp_path):
+    """The reader of REPORT.md's Markdown: headings, lists, tables, code, images only from
+    OUT/plots (a path outside is not embedded), text escaped."""
+    from qoselm_mj.experiments.report_html import markdown_to_html
+
+    (tmp_path / "plots").mkdir()
+    (tmp_path / "plots" / "a.png").write_bytes(b"\x89PNG\r\n\x1a\nfake")
+    (tmp_path / "secret.png").write_bytes(b"\x89PNG\r\n\x1a\nsecret")
+    md = "\n".join([
+        "# Title", "", "Some `code` and **bold** <b>not a tag</b>.", "",
+        "## Table 1: x", "", "| a | b |", "| --- | --- |", "| 1 | 2 % |", "",
+        "![a plot](plots/a.png)", "", "![escape](../secret.png)", "![up](secret.png)", "",
+        "* **k**: one", "  continued", "* two", "", "```", "x = 1 < 2", "```"])
+    page = markdown_to_html(md, tmp_path, {"table1": "<figure>STILL</figure>"})
+    assert "<h1>Title</h1>" in page and "<code>code</code>" in page
+    assert "<strong>bold</strong>" in page and "&lt;b&gt;not a tag&lt;/b&gt;" in page
+    assert page.count("<tr>") == 2 and "<td>2 %</td>" in page
+    assert page.count("data:image/png;base64,") == 1  # only the plot under OUT/plots
+    assert "(plot secret.png missing)" in page and "(plot ../secret.png missing)" in page
+    assert "<li><strong>k</strong>: one continued</li>" in page
+    assert "<pre>x = 1 &lt; 2</pre>" in page
+    assert page.index("STILL") > page.index("<table")  # at the end of its section

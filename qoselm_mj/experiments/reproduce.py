@@ -294,12 +294,14 @@ def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True,
 
 def _write(out: Path, st: dict, results: dict, elapsed: float, jobs: int) -> None:
     from ..fileio import write_text
+    from .report_html import write_report_html
     from .report_md import write_report_md
 
     doc = {"definitions": DEFINITIONS, "paper": PAPER, "settings": st, "jobs": jobs,
            "elapsed_s_this_call": elapsed, "experiments": results, **_stacks(out)}
     write_text(out / "results.json", json.dumps(doc, indent=2, default=json_default) + "\n")
     write_report_md(out, doc)
+    write_report_html(out, (out / "REPORT.md").read_text(encoding="utf-8"), results)
 
 
 def _stacks(out: Path) -> dict:
@@ -328,7 +330,8 @@ def _cmd_reproduce(args):
               f"{Path(args.out) / 'runs'}: run the same command again to retry the others",
               file=sys.stderr)
         return 1
-    print(f"wrote {Path(args.out) / 'results.json'} and {Path(args.out) / 'REPORT.md'} "
+    print(f"wrote {Path(args.out) / 'results.json'}, {Path(args.out) / 'REPORT.md'} and "
+          f"{Path(args.out) / 'REPORT.html'} "
           f"({', '.join(res)})")
     return 0
 
