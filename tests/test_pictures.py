@@ -37,7 +37,9 @@ def test_heading_arrow_points_along_the_robot_yaw(run):
         L = 0.45  # heading_arrow's length for a 10 m arena
         u = np.array([np.cos(yaw), np.sin(yaw)])
         ahead = _window(img, rr.renderer, (x, y) + 0.6 * L * u)
-        behind = _window(img, rr.renderer, (x, y) - 0.6 * L * u)
+        # behind: beyond the robot's disc (radius 0.2 m, rim to 0.23 m), as far as the
+        # arrow's tip is ahead
+        behind = _window(img, rr.renderer, (x, y) - 0.8 * L * u)
     dark = lambda w: (w.max(axis=1) < 90).any()  # noqa: E731  the arrow's outline
     white = lambda w: (w.min(axis=1) > 225).any()  # noqa: E731
     assert dark(ahead) and white(ahead), ahead
@@ -106,3 +108,62 @@ def test_boxes_without_a_colour_stand_out_in_a_preview(tmp_path):
         wall = _px(img, rr.renderer, (5.0, 10.05))
     assert floor.mean() - box.mean() > 80, (floor, box)  # MuJoCo's default grey on grey
     assert floor.mean() - wall.mean() > 80, (floor, wall)
+
+
+def _orange(img):
+    f = img.reshape(-1, 3).astype(int)
+    return (f[:, 0] > 200) & (f[:, 1] > 120) & (f[:, 1] < 235) & (f[:, 2] < 90)
+
+
+def test_top_view_shows_the_robot_and_frames_the_arena_clear_of_text_and_controls(run):
+    """The robot is an orange disc of at least 2 % of the arena under its arrow (not a
+    7 px dot); the arena starts below the text band and ends above the bottom twelfth,
+    where a paused browser video draws its controls."""
+    from qoselm_mj.media.frame import text_band_px
+
+    with RunRenderer(run, (640, 480)) as rr:
+        ep = rr.episode("first", "train")
+        t = ep.steps // 2
+        img = list(rr.frames(ep, "top"))[t]
+        x, y, _ = ep.pose[t]
+        fr = rr.renderer
+        xmin, ymin, xmax, ymax = rr.scenario.bounds
+        (c0, r0), (c1, r1) = fr.project(np.array([[xmin, ymax], [xmax, ymin]]))
+        col, row = fr.project(np.array([[x, y]]))[0]
+        r_px = abs(fr.project(np.array([[x + 0.2, y]]))[0][0] - col)  # 0.2 m: 2 % of 10 m
+    rr_, cc = np.mgrid[0:480, 0:640]
+    near = ((rr_ - row) ** 2 + (cc - col) ** 2 <= (1.3 * r_px) ** 2).ravel()
+    orange = _orange(img)
+    assert orange[near].sum() > 0.5 * np.pi * r_px ** 2, (orange[near].sum(), r_px)
+    assert orange[~near].sum() < 20  # nothing else is that orange
+    assert r0 >= text_band_px(480) and r1 <= 480 - 480 // 12, (r0, r1)
+    assert 0 <= c0 and c1 <= 640
+
+
+def test_chase_view_boxes_are_grey_not_black(run):
+    """Seen by the chase camera, a box's top was dark grey (about 80 of 255) and its sides
+    near-black: now the top is the grey of the top view and the model is restored after."""
+    tops = []
+    with RunRenderer(run, (640, 480)) as rr:
+        ep = rr.episode("first", "train")
+        boxes = rr.scenario.obstacles
+        for f in rr.frames(ep, "chase", text=False):
+            for b in boxes:  # the centre of each box's top face, where it is in view
+                col, row = rr.renderer.project(np.array([[*b.center[:2], 0.5]]))[0]
+                if 20 < col < 620 and 20 < row < 460:
+                    tops.append(f[int(row) - 1:int(row) + 2, int(col) - 1:int(col) + 2]
+                                .reshape(-1, 3).mean())
+        assert np.isclose(rr.model.geom_rgba, OBSTACLE_RGBA).all(axis=1).any()  # restored
+    assert len(tops) > 10
+    assert np.median(tops) > 120, np.percentile(tops, [10, 50, 90])
+
+
+def test_preview_counts_walls_beside_obstacles(tmp_path, monkeypatch):
+    """hand_u_trap's U is walls: the preview's line says so, not '0 obstacles' alone."""
+    from qoselm_mj.media import frame
+
+    said = []
+    real = frame.draw_text
+    monkeypatch.setattr(frame, "draw_text", lambda img, text: said.append(text) or real(img, text))
+    preview_scenario(load_scenario("hand_u_trap"), tmp_path / "u.png")
+    assert said and "0 obstacles, 7 walls" in said[0], said

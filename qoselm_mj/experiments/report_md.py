@@ -57,7 +57,7 @@ def _plots(out: Path, doc: dict) -> dict:
             bx.plot([kk for kk, x in zip(k, v) if x is not None],
                     [x for x in v if x is not None], mark, label=algo)
         bx.set_xlabel("training episodes")
-        bx.set_ylabel("training precision (R^2 on own samples, median)")
+        bx.set_ylabel("training precision\n(R$^2$ on own samples, median)")
         bx.grid(alpha=0.3)
         bx.legend(fontsize=8)
         fig.tight_layout()
@@ -77,11 +77,17 @@ def _plots(out: Path, doc: dict) -> dict:
                  [100 * e for e in errs if e is not None], "s--", color="C1",
                  label="median path error (%)")
         ax.set_xlabel("training episodes in the changed arena (paper_pso14)")
+        from matplotlib.ticker import MaxNLocator
+
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_ylabel("greedy success (%)")
         ax2.set_ylabel("path error (%)")
         ax.set_ylim(-5, 105)
         ax.grid(alpha=0.3)
-        fig.legend(fontsize=8, loc="lower right")
+        h1, l1 = ax.get_legend_handles_labels()  # one legend inside the axes, clear of
+        h2, l2 = ax2.get_legend_handles_labels()  # the axis labels
+        ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="lower center", ncol=2,
+                  bbox_to_anchor=(0.5, 1.0))  # above the plot: over no data, no label
         fig.tight_layout()
         _save(fig, pdir / "adapt_curve.png")
         plt.close(fig)
@@ -91,14 +97,20 @@ def _plots(out: Path, doc: dict) -> dict:
         fig, axes = plt.subplots(1, 2, figsize=(8, 3.4))
         for ax, key, label in ((axes[0], "converged_at", "convergence episode"),
                                (axes[1], "path_error", "path error (%)")):
-            data, names = [], []
+            data, names, empty = [], [], []
             for algo in ("td", "q-oselm"):
                 vals = [r[key] for r in t[algo]["per_run"] if r[key] is not None]
                 if key == "path_error":
                     vals = [100 * v for v in vals]
                 data.append(vals or [float("nan")])
                 names.append(algo)
+                if not vals:
+                    empty.append(len(names))
             ax.boxplot(data, tick_labels=names) if _has_tick_labels() else ax.boxplot(data, labels=names)
+            for pos in empty:  # an empty box says why
+                n = t[names[pos - 1]]["runs"]
+                ax.text(pos, 0.5, f"no run converged\n(0 of {n})", ha="center", va="center",
+                        fontsize=9, color="#a33", transform=ax.get_xaxis_transform())
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
         fig.tight_layout()

@@ -24,10 +24,15 @@ from .gl import RenderError, import_task
 
 OBSTACLE_RGBA = (0.30, 0.32, 0.36, 1.0)  # obstacles are grey, so red is the route
 WALL_RGBA = (0.16, 0.17, 0.20, 1.0)
+# The chase camera sees the boxes' sides, which the arenas' overhead light leaves dark:
+# there the obstacles are drawn this lighter grey (the same grey to the eye).
+CHASE_OBSTACLE_RGBA = (0.58, 0.60, 0.65, 1.0)
 FLOOR_RGBA = (0.92, 0.92, 0.90, 1.0)  # for a floor left at MuJoCo's default grey
 ARROW_RGBA = (1.0, 1.0, 1.0, 1.0)  # the robot's heading, white on a dark outline
 ARROW_OUTLINE_RGBA = (0.05, 0.05, 0.08, 1.0)
 ARROW_Z = 0.2  # above the robot's mast
+ROBOT_RGBA = (1.0, 0.62, 0.05, 1.0)  # the robot seen from above: an orange disc
+ROBOT_OUTLINE_RGBA = (0.05, 0.05, 0.08, 1.0)
 START_RGBA = (0.1, 0.3, 0.95, 1.0)
 GOAL_RGBA = (0.1, 0.8, 0.2, 0.5)
 
@@ -59,10 +64,23 @@ def preview_scenario(scenario, path, size=(640, 480)) -> None:
         ov = scenario_overlay(scenario)
         ov.boxes = floor
         ov.lines += heading_arrow(scenario.start, scenario.bounds)
+        ov.discs += robot_marker(scenario.start, scenario.bounds)
         length = "unreachable" if scenario.shortest is None else f"{scenario.shortest.length:.2f} m"
-        ov.text = f"{scenario.name}: {len(scenario.obstacles)} obstacles, shortest path {length}"
+        ov.text = (f"{scenario.name}: {len(scenario.obstacles)} obstacles, "
+                   f"{len(scenario.walls)} walls, shortest path {length}")
         img = fr.render(data, "top", ov)
     write_png(path, img)
+
+
+def robot_marker(pose, bounds) -> list:
+    """The robot for the top view: an orange disc on a dark rim, drawn above the robot
+    and under its heading arrow, at least the robot's size and large enough to find in
+    any arena (the robot alone is a few pixels across in a 10 m arena)."""
+    x, y = float(pose[0]), float(pose[1])
+    xmin, ymin, xmax, ymax = bounds
+    r = max(0.15, 0.02 * max(xmax - xmin, ymax - ymin))
+    return [((x, y), 1.15 * r, ROBOT_OUTLINE_RGBA, ARROW_Z - 0.006),
+            ((x, y), r, ROBOT_RGBA, ARROW_Z - 0.003)]
 
 
 def heading_arrow(pose, bounds) -> list:
@@ -163,8 +181,10 @@ def _untextured_floor(m: mujoco.MjModel, scenario, cell: float = 1.0,
                     continue
                 x0, y0 = xmin + i * cell, ymin + j * cell
                 x1, y1 = min(x0 + cell, xmax), min(y0 + cell, ymax)
-                boxes.append((((x0 + x1) / 2, (y0 + y1) / 2, 0.0005),
-                              ((x1 - x0) / 2, (y1 - y0) / 2, 0.0005), 0.0, rgba))
+                # 20 um thin: the side faces of a thicker square drew a dark 1 px seam
+                # where a square's side faced the camera (hand_hall, 1 m from the west wall)
+                boxes.append((((x0 + x1) / 2, (y0 + y1) / 2, 0.001),
+                              ((x1 - x0) / 2, (y1 - y0) / 2, 1e-5), 0.0, rgba))
         break
     return boxes
 

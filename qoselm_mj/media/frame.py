@@ -26,6 +26,9 @@ PATH_RGBA = (0.1, 0.35, 0.95, 1.0)  # blue, like the paper's "better path"
 BEAM_RGBA = (0.55, 0.05, 0.75, 0.9)  # purple: stands out on the light floor and grey boxes
 NO_HIT_RGBA = (0.55, 0.05, 0.75, 0.3)  # a beam that hit nothing: the same purple, faint
 OVERLAY_Z = 0.006
+# The headlight (ambient, diffuse) at least, for the chase camera: the arenas light their
+# boxes from straight above, so the sides the chase camera sees were near-black.
+CHASE_HEADLIGHT = (0.3, 0.5)
 VIDEO_SAMPLES = 0  # multisampling for videos: off renders ~2-3x faster on llvmpipe
 STILL_SAMPLES = 4
 
@@ -42,7 +45,7 @@ class Polyline:
 @dataclass
 class Overlay:
     lines: list = field(default_factory=list)
-    discs: list = field(default_factory=list)  # (xy, radius, rgba)
+    discs: list = field(default_factory=list)  # (xy, radius, rgba[, z]); z: OVERLAY_Z
     beams: list = field(default_factory=list)  # (origin xyz, end xyz, rgba)
     text: str | None = None
     boxes: list = field(default_factory=list)  # matte (centre xyz, half xyz, yaw, rgba)
@@ -94,17 +97,29 @@ class FrameRenderer:
     def __exit__(self, *exc):
         self.close()
 
-    def frame_arena(self, bounds, pad: float = 0.3) -> None:
-        """Make camera "top" a straight-down view that fits `bounds` in this frame size."""
+    def frame_arena(self, bounds, pad: float = 0.3, top_px: int | None = None,
+                    bottom_px: int | None = None) -> None:
+        """Make camera "top" a straight-down view that fits `bounds` in this frame size,
+        clear of the text band at the top (top_px rows, default text_band_px) and of a
+        video player's controls at the bottom (bottom_px, default 1/12 of the height:
+        a paused browser video draws its controls over the bottom of the picture)."""
         xmin, ymin, xmax, ymax = bounds
+        h = self.height
+        top_px = text_band_px(h) if top_px is None else top_px
+        bottom_px = h // 12 if bottom_px is None else bottom_px
+        free = max(0.2, 1.0 - (top_px + bottom_px) / h)  # share of the rows for the arena
         cam = mujoco.MjvCamera()
         cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        cam.lookat[:] = [(xmin + xmax) / 2, (ymin + ymax) / 2, 0.0]
         cam.elevation = -90.0
         cam.azimuth = 90.0
         t = np.tan(np.radians(self.model.vis.global_.fovy) / 2)
-        aspect = self.width / self.height
-        cam.distance = max(((ymax - ymin) / 2 + pad) / t, ((xmax - xmin) / 2 + pad) / (aspect * t))
+        aspect = self.width / h
+        half_h = max(((ymax - ymin) / 2 + pad) / free, ((xmax - xmin) / 2 + pad) / aspect)
+        m_per_px = 2 * half_h / h
+        # the arena's centre sits midway between the two margins
+        cy = (ymin + ymax) / 2 + (top_px - bottom_px) / 2 * m_per_px  # image up = +y
+        cam.lookat[:] = [(xmin + xmax) / 2, cy, 0.0]
+        cam.distance = half_h / t
         self._top = cam
 
     def track(self, pose, distance: float = 2.6, elevation: float = -28.0,
@@ -155,18 +170,26 @@ class FrameRenderer:
             cam = self._chase
         else:
             cam = camera
-        r.update_scene(data, camera=cam, scene_option=self._opt)
-        if overlay is not None:
-            for centre, half, yaw, rgba in overlay.boxes:
-                _add_box(r.scene, centre, half, yaw, rgba)
-            for line in overlay.lines:
-                add_polyline(r.scene, line)
-            for xy, radius, rgba in overlay.discs:
-                _add_disc(r.scene, xy, radius, rgba)
-            for a, b, rgba in overlay.beams:
-                _add_segment(r.scene, np.asarray(a), np.asarray(b), 0.006, rgba,
-                             mujoco.mjtGeom.mjGEOM_CAPSULE)
-        img = r.render()
+        hl = self.model.vis.headlight
+        saved = (hl.ambient.copy(), hl.diffuse.copy())
+        if camera == "chase":  # box sides face the camera there, lit by the headlight
+            hl.ambient[:] = np.maximum(hl.ambient, CHASE_HEADLIGHT[0])  # alone: near-black
+            hl.diffuse[:] = np.maximum(hl.diffuse, CHASE_HEADLIGHT[1])
+        try:
+            r.update_scene(data, camera=cam, scene_option=self._opt)
+            if overlay is not None:
+                for centre, half, yaw, rgba in overlay.boxes:
+                    _add_box(r.scene, centre, half, yaw, rgba)
+                for line in overlay.lines:
+                    add_polyline(r.scene, line)
+                for xy, radius, rgba, *z in overlay.discs:
+                    _add_disc(r.scene, xy, radius, rgba, z[0] if z else OVERLAY_Z)
+                for a, b, rgba in overlay.beams:
+                    _add_segment(r.scene, np.asarray(a), np.asarray(b), 0.006, rgba,
+                                 mujoco.mjtGeom.mjGEOM_CAPSULE)
+            img = r.render()
+        finally:
+            hl.ambient[:], hl.diffuse[:] = saved
         if overlay is not None and overlay.text:
             img = draw_text(img, overlay.text)
         return img
@@ -225,12 +248,12 @@ def _add_box(scene, centre, half, yaw, rgba):
               _yaw_mat(np.cos(yaw), np.sin(yaw)), rgba, matte=True)
 
 
-def _add_disc(scene, xy, radius, rgba):
-    """A flat marker of `radius` on the floor at xy."""
+def _add_disc(scene, xy, radius, rgba, z: float = OVERLAY_Z):
+    """A flat marker of `radius` at xy, on the floor (or at height z)."""
     # A flat ellipsoid, not a cylinder: mujoco 4 reads a decor cylinder's size as (radius,
     # half-height), so (r, r, h) became a drum r tall, drawn off-place from above.
     _add_geom(scene, mujoco.mjtGeom.mjGEOM_ELLIPSOID, np.array([radius, radius, 0.002]),
-              np.array([xy[0], xy[1], OVERLAY_Z]), np.eye(3).ravel(), rgba)
+              np.array([xy[0], xy[1], z]), np.eye(3).ravel(), rgba)
 
 
 def add_polyline(scene, line: Polyline):
@@ -272,6 +295,11 @@ def beam_segments(model: mujoco.MjModel, data: mujoco.MjData, hit_rgba=BEAM_RGBA
             out.append((origin, origin + dist * axis, hit_rgba))
     return out
 
+
+
+def text_band_px(height: int) -> int:
+    """Rows the text band of draw_text covers in a frame `height` rows tall."""
+    return max(12, height // 32) + 12
 
 
 def draw_text(img: np.ndarray, text: str) -> np.ndarray:

@@ -15,7 +15,14 @@ from ..training.evaluate import SavedAgent
 from ..training.rollout import Rollout
 from ..training.rundir import RunDir, RunError
 from ..world.scenario import load_scenario
-from .arena import arena_look, heading_arrow, scenario_overlay
+from .arena import (
+    CHASE_OBSTACLE_RGBA,
+    OBSTACLE_RGBA,
+    arena_look,
+    heading_arrow,
+    robot_marker,
+    scenario_overlay,
+)
 from .frame import (
     OVERLAY_Z,
     TRAIL_RGBA,
@@ -274,6 +281,24 @@ class RunRenderer:
         ret = np.concatenate([[0.0], np.cumsum(ep.reward)])
         keep = simplify(ep.pose, 0.01)  # the trail, within 1 cm, with far fewer segments
         yaw = _smoothed_yaw(ep.pose[:, 2]) if camera == "chase" else None
+        if camera == "chase":  # seen from the side, OBSTACLE_RGBA boxes were near-black
+            yield from self._with_colours(m, OBSTACLE_RGBA, CHASE_OBSTACLE_RGBA, self._frames(
+                ep, camera, beams, text, hold, fr, m, d, base, T, ret, keep, yaw))
+        else:
+            yield from self._frames(ep, camera, beams, text, hold, fr, m, d, base, T, ret,
+                                    keep, yaw)
+
+    @staticmethod
+    def _with_colours(m, old_rgba, new_rgba, frames):
+        """Geoms coloured old_rgba drawn as new_rgba while `frames` runs."""
+        ids = np.flatnonzero(np.all(np.isclose(m.geom_rgba, old_rgba), axis=1))
+        m.geom_rgba[ids] = new_rgba
+        try:
+            yield from frames
+        finally:
+            m.geom_rgba[ids] = old_rgba
+
+    def _frames(self, ep, camera, beams, text, hold, fr, m, d, base, T, ret, keep, yaw):
         frame = None
         for t in range(T + 1):
             d.qpos[:] = ep.qpos[t]
@@ -286,9 +311,11 @@ class RunRenderer:
                 bw = 0.045 if camera == "top" else 0.012  # about 2 px at 640x480
                 lines += [Polyline(np.array([a, b]), rgba, bw, style="flat")
                           for a, b, rgba in beam_segments(m, d)]
+            discs = base.discs
             if camera == "top":
                 lines = lines + heading_arrow(ep.pose[t], self.scenario.bounds)
-            ov = Overlay(lines=lines, discs=base.discs, boxes=base.boxes)
+                discs = discs + robot_marker(ep.pose[t], self.scenario.bounds)
+            ov = Overlay(lines=lines, discs=discs, boxes=base.boxes)
             if text:
                 status = ep.outcome if t == T else "running"
                 ov.text = (f"{ep.title} | step {t}/{T} | return {ret[t]:+.1f} | {status}")
