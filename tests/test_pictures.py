@@ -117,8 +117,8 @@ def _orange(img):
 
 def test_top_view_shows_the_robot_and_frames_the_arena_clear_of_text_and_controls(run):
     """The robot is an orange disc of at least 2 % of the arena under its arrow (not a
-    7 px dot); the arena starts below the text band and ends above the bottom twelfth,
-    where a paused browser video draws its controls."""
+    7 px dot); the arena starts below the text band and ends above the bottom seventh,
+    where a paused browser video draws its controls (1/7 of the height)."""
     from qoselm_mj.media.frame import text_band_px
 
     with RunRenderer(run, (640, 480)) as rr:
@@ -136,7 +136,7 @@ def test_top_view_shows_the_robot_and_frames_the_arena_clear_of_text_and_control
     orange = _orange(img)
     assert orange[near].sum() > 0.5 * np.pi * r_px ** 2, (orange[near].sum(), r_px)
     assert orange[~near].sum() < 20  # nothing else is that orange
-    assert r0 >= text_band_px(480) and r1 <= 480 - 480 // 12, (r0, r1)
+    assert r0 >= text_band_px(480) and r1 <= 480 - 480 // 7, (r0, r1)
     assert 0 <= c0 and c1 <= 640
 
 

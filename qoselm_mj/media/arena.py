@@ -60,7 +60,7 @@ def preview_scenario(scenario, path, size=(640, 480)) -> None:
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     with FrameRenderer(model, *size, samples=STILL_SAMPLES) as fr:
-        fr.frame_arena(scenario.bounds)
+        fr.frame_arena(scenario.bounds)  # framed as the replays are
         ov = scenario_overlay(scenario)
         ov.boxes = floor
         ov.lines += heading_arrow(scenario.start, scenario.bounds)

@@ -101,12 +101,13 @@ class FrameRenderer:
                     bottom_px: int | None = None) -> None:
         """Make camera "top" a straight-down view that fits `bounds` in this frame size,
         clear of the text band at the top (top_px rows, default text_band_px) and of a
-        video player's controls at the bottom (bottom_px, default 1/12 of the height:
-        a paused browser video draws its controls over the bottom of the picture)."""
+        video player's controls at the bottom (bottom_px, default 1/7 of the height:
+        a paused browser video draws its controls, about 60 px, over the bottom of the
+        picture)."""
         xmin, ymin, xmax, ymax = bounds
         h = self.height
         top_px = text_band_px(h) if top_px is None else top_px
-        bottom_px = h // 12 if bottom_px is None else bottom_px
+        bottom_px = h // 7 if bottom_px is None else bottom_px
         free = max(0.2, 1.0 - (top_px + bottom_px) / h)  # share of the rows for the arena
         cam = mujoco.MjvCamera()
         cam.type = mujoco.mjtCamera.mjCAMERA_FREE
