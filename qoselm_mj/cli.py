@@ -76,6 +76,7 @@ def _user_errors():
     from .fileio import OutputError
     from .media.gl import RenderError
     from .media.report import ReportError
+    from .studio.document import StudioError
     from .training.rundir import RunError
     from .training.trace import TraceError
     from .training.train import TrainError
@@ -85,7 +86,7 @@ def _user_errors():
 
     errs = [UsageError, ScenarioError, EditError, GenerationError, OutputError, RenderError,
             TrainError, ConfigError, RunError, ReportError, ExperimentError, GridError,
-            ExecutorError, TraceError]
+            ExecutorError, TraceError, StudioError]
     return tuple(errs)
 
 
@@ -404,9 +405,10 @@ def _register_extra(sub):
     experiments, sweeps, the viewer, traces)."""
     from .experiments import reproduce, sweep
     from .media import render, report, viewer
+    from .studio import command as studio
     from .training import evaluate, trace, train
 
-    for module in (train, evaluate, render, report, reproduce, sweep, viewer, trace):
+    for module in (train, evaluate, render, report, reproduce, sweep, viewer, trace, studio):
         module.register_cli(sub, _Parser)
 
 

@@ -1,4 +1,5 @@
-"""The package's folders are its layers: world -> learn -> training -> media -> experiments.
+"""The package's folders are its layers: world -> learn -> training -> media -> experiments
+-> studio.
 
 A module imports only from its own layer, the layers before it and the ground modules
 (config, statefile, fileio, argtypes); the ground imports no layer.  The entry points
@@ -13,7 +14,7 @@ from pathlib import Path
 import qoselm_mj
 
 PKG = Path(qoselm_mj.__file__).parent
-LAYERS = ("world", "learn", "training", "media", "experiments")
+LAYERS = ("world", "learn", "training", "media", "experiments", "studio")
 GROUND = ("config", "statefile", "fileio", "argtypes")
 ENTRY = ("cli", "__init__", "__main__", "gym")
 # config.validate asks, when it runs, which action sets, activations and physics step

@@ -137,6 +137,29 @@ class ScenarioEditor:
             raise EditError(f"{self.path}: not UTF-8 text") from None
         self._reparse()
 
+    @classmethod
+    def from_bytes(cls, path, data: bytes) -> "ScenarioEditor":
+        """An editor over `data`, the text of the file at `path` as read earlier (the
+        studio edits the bytes it opened, not what is on disk now); `path` places the
+        temporary file of save()'s check, so <include>s resolve."""
+        ed = cls.__new__(cls)
+        ed.path = Path(path)
+        ed.data = bytes(data)
+        try:
+            ed.data.decode("utf-8")
+        except UnicodeDecodeError:
+            raise EditError(f"{ed.path}: not UTF-8 text") from None
+        ed._reparse()
+        return ed
+
+    def editable(self, name: str) -> str | None:
+        """None if `name` is a geom or site this editor can edit, else why not (one line)."""
+        try:
+            self._find(name)
+        except EditError as e:
+            return str(e)
+        return None
+
     def _reparse(self):
         try:
             self.els = _elements(self.data)
