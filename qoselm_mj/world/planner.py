@@ -60,12 +60,13 @@ def plan(bounds, boxes, start, goal, goal_radius, radius, arc_step=ARC_STEP):
         return PlannedPath(0.0, np.stack([start]), radius)
 
     polys = [inflated_box_polygon(c, h, y, radius, arc_step) for c, h, y in boxes]
-    if any(_inside_any(p[None], polys, skip=None)[0] for p in (start, goal)):
+    halfplanes = [polygon_halfplanes(p) for p in polys]
+    if _inside_any(np.stack([start, goal]), halfplanes, skip=None).any():
         return None
     if not (point_in_rect(start, bounds, radius - _TOL)[0]
             and point_in_rect(goal, bounds, radius - _TOL)[0]):
         return None
-    g = _VisibilityGraph(bounds, polys, goal, goal_radius, radius, start[None])
+    g = _VisibilityGraph(bounds, polys, goal, goal_radius, radius, start[None], halfplanes)
     nodes, graph, entry, sink = g.nodes, g.graph, g.entry, g.sink
     dist, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)
     if not np.isfinite(dist[sink]):
@@ -83,24 +84,25 @@ class _VisibilityGraph:
     with no polygon, e.g. the start), then the polygon vertices in free space; the goal disc
     is the sink `n` reached along the radial segment to its nearest disc point."""
 
-    def __init__(self, bounds, polys, goal, goal_radius, radius, sources):
+    def __init__(self, bounds, polys, goal, goal_radius, radius, sources, halfplanes=None):
         sources = np.asarray(sources, float).reshape(-1, 2)
         ns = len(sources)
+        if halfplanes is None:
+            halfplanes = [polygon_halfplanes(p) for p in polys]
         # Nodes: the sources, then polygon vertices that lie in free space; the goal disc is a
         # sink reached from any node along the radial segment to its nearest disc point.
-        verts, owner, prev, nxt = [], [], [], []
-        for k, p in enumerate(polys):
-            verts.append(p)
-            owner.append(np.full(len(p), k))
-            prev.append(np.roll(p, 1, axis=0))
-            nxt.append(np.roll(p, -1, axis=0))
         if polys:
-            verts = np.concatenate(verts)
-            owner = np.concatenate(owner)
-            prev = np.concatenate(prev)
-            nxt = np.concatenate(nxt)
+            sizes = np.array([len(p) for p in polys])
+            first = np.cumsum(sizes) - sizes
+            verts = np.concatenate(polys)
+            owner = np.repeat(np.arange(len(polys)), sizes)
+            local = np.arange(len(verts)) - first[owner]
+            base = first[owner]
+            # Each vertex's neighbours on its polygon (what np.roll by +-1 gives per polygon).
+            prev = verts[base + (local - 1) % sizes[owner]]
+            nxt = verts[base + (local + 1) % sizes[owner]]
             keep = point_in_rect(verts, bounds, radius - _TOL)
-            keep &= ~_inside_any(verts, polys, skip=owner)
+            keep &= ~_inside_any(verts, halfplanes, skip=owner)
             verts, owner, prev, nxt = verts[keep], owner[keep], prev[keep], nxt[keep]
         else:
             verts = np.zeros((0, 2))
@@ -113,24 +115,18 @@ class _VisibilityGraph:
         node_next = np.concatenate([sources, nxt])
         node_owner = np.concatenate([np.full(ns, -1), owner])
 
-        halfplanes = [polygon_halfplanes(p) for p in polys]
         aabbs = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()]
                           for p in polys]) if polys else np.zeros((0, 4))
 
         rows, cols, weights = [], [], []
-        chunk = max(1, 2_000_000 // max(n, 1))
+        tangent = _TangentTest(nodes, node_prev, node_next, node_owner >= 0)
+        chunk = max(1, 500_000 // max(n, 1))
         for i0 in range(0, n, chunk):
             i1 = min(n, i0 + chunk)
-            ii, jj = np.meshgrid(np.arange(i0, i1), np.arange(n), indexing="ij")
-            m = jj > ii
-            ii, jj = ii[m], jj[m]
+            ii, jj = tangent.pairs(i0, i1)
             if not len(ii):
                 continue
             a, b = nodes[ii], nodes[jj]
-            d = b - a
-            ok = _tangent(d, a, node_prev[ii], node_next[ii], node_owner[ii] >= 0)
-            ok &= _tangent(-d, b, node_prev[jj], node_next[jj], node_owner[jj] >= 0)
-            ii, jj, a, b = ii[ok], jj[ok], a[ok], b[ok]
             free = _segments_free(a, b, halfplanes, aabbs)
             ii, jj, a, b = ii[free], jj[free], a[free], b[free]
             rows.append(ii)
@@ -193,7 +189,7 @@ class DistanceField:
         q = np.atleast_2d(np.asarray(points, float))
         out = np.full(len(q), np.inf)
         ok = point_in_rect(q, self.bounds, self.radius - _TOL) & \
-            ~_inside_any(q, self.polys, skip=None)
+            ~_inside_any(q, self.halfplanes, skip=None)
         idx = np.flatnonzero(ok)
         if not len(idx):
             return out
@@ -237,19 +233,50 @@ def _disc_entries(points, goal, goal_radius):
     return entry, np.where(inside, 0.0, d - goal_radius)
 
 
-def _tangent(d, a, prev, nxt, constrained):
-    """Mask: direction d leaves vertex a without entering its (convex) polygon."""
-    c1 = d[:, 0] * (prev[:, 1] - a[:, 1]) - d[:, 1] * (prev[:, 0] - a[:, 0])
-    c2 = d[:, 0] * (nxt[:, 1] - a[:, 1]) - d[:, 1] * (nxt[:, 0] - a[:, 0])
-    scale = np.hypot(*d.T) * np.maximum(np.hypot(*(nxt - a).T), 1e-12)
-    return ~constrained | (c1 * c2 >= -1e-12 * scale * scale)
+class _TangentTest:
+    """Which node pairs (i, j) leave both ends without entering their own (convex)
+    polygons: the segment's direction d = b - a must not point into the polygon at a
+    (cross(d, prev - a) and cross(d, next - a) of one sign, or zero), nor -d at b.
+
+    Each cross product is linear in the other end: cross(b - a, u) = b . w - a . w with
+    w = (u_y, -u_x), so a block of rows of the n x n test is a few matrix products, and
+    only the pairs that pass it are gathered for the segment checks."""
+
+    def __init__(self, nodes, prev, nxt, constrained):
+        self.nodes = nodes
+        u1, u2 = prev - nodes, nxt - nodes
+        self.w1 = np.stack([u1[:, 1], -u1[:, 0]], axis=1)
+        self.w2 = np.stack([u2[:, 1], -u2[:, 0]], axis=1)
+        self.k1 = np.einsum("ij,ij->i", nodes, self.w1)
+        self.k2 = np.einsum("ij,ij->i", nodes, self.w2)
+        self.l2 = np.maximum(np.hypot(u2[:, 0], u2[:, 1]), 1e-12) ** 2
+        self.sq = np.einsum("ij,ij->i", nodes, nodes)
+        self.free = ~np.asarray(constrained, bool)  # a source: every direction is tangent
+
+    def pairs(self, i0, i1):
+        """The pairs i < j, i in [i0, i1), that pass at both ends."""
+        nd = self.nodes
+        a = nd[i0:i1]
+        r = slice(i0, i1)
+        d2 = np.maximum(self.sq[r, None] + self.sq[None, :] - 2.0 * (a @ nd.T), 0.0)
+        # At a_i toward b_j: cross(b_j - a_i, u_i) = b_j . w_i - k_i.
+        c1 = self.w1[r] @ nd.T - self.k1[r, None]
+        c2 = self.w2[r] @ nd.T - self.k2[r, None]
+        ok = (c1 * c2 >= -1e-12 * d2 * self.l2[r, None]) | self.free[r, None]
+        # At b_j toward a_i: cross(a_i - b_j, u_j) = a_i . w_j - k_j.
+        c1 = a @ self.w1.T - self.k1[None, :]
+        c2 = a @ self.w2.T - self.k2[None, :]
+        ok &= (c1 * c2 >= -1e-12 * d2 * self.l2[None, :]) | self.free[None, :]
+        ok &= np.arange(len(nd))[None, :] > np.arange(i0, i1)[:, None]
+        ii, jj = np.nonzero(ok)
+        return ii + i0, jj
 
 
-def _inside_any(points, polys, skip):
-    """Mask of points strictly inside any polygon (other than their own, `skip`)."""
+def _inside_any(points, halfplanes, skip):
+    """Mask of points strictly inside any polygon, given by its half-planes
+    (polygon_halfplanes), other than their own (`skip`)."""
     inside = np.zeros(len(points), bool)
-    for k, p in enumerate(polys):
-        nrm, off = polygon_halfplanes(p)
+    for k, (nrm, off) in enumerate(halfplanes):
         s = points @ nrm.T - off  # (P, M): < 0 inside each half-plane
         hit = np.all(s < -_TOL, axis=1)
         if skip is not None:
