@@ -175,7 +175,7 @@ class Studio:
             raise StudioError(" ".join(str(e).split())) from None
         self.saves += 1
         out = {"message": f"wrote {target}: {sc.summary()}", "target": str(target),
-               "unchanged": data == self.doc.data}
+               "unchanged": data == self.doc.data, "number": self.saves}
         if self.output is None:  # the file as saved is what the next save starts from
             self.doc = Document.open(self.source, data)
             out["state"] = self.doc.state
@@ -368,8 +368,10 @@ class Server:
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
         server = tornado.httpserver.HTTPServer(make_app(self.studio, self._port),
-                                               max_body_size=MAX_REQUEST,
-                                               max_buffer_size=4 * MAX_REQUEST)
+                                               # beyond this the connection is cut;
+                                               # up to it, the handler's message
+                                               max_body_size=4 * MAX_REQUEST,
+                                               max_buffer_size=8 * MAX_REQUEST)
         server.add_sockets(self.sockets)
         if ready is not None:
             ready.set()
