@@ -47,6 +47,10 @@ window.studio = {
   get result() { return evalResult; },
   get agent() { return agentResult; },
   select(kind, name) { select(kind ? { kind, name } : null); },
+  screen(x, y) { // a world point's position on the screen (CSS pixels)
+    const p = new DOMPoint(x, y).matrixTransform(world.getScreenCTM());
+    return { x: p.x, y: p.y };
+  },
 };
 
 // ------------------------------------------------------------------ layers
@@ -368,10 +372,11 @@ function select(sel) {
 
 const gridStep = () => Number($("grid").value);
 const snapOn = () => $("snap").checked;
-function snapLen(v) { return snapOn() ? Math.round(v / gridStep()) * gridStep() : Math.round(v * 1e4) / 1e4; }
+const tidy = (v) => Math.round(v * 1e6) / 1e6; // 5.6, not 56 * 0.1 = 5.6000000000000005
+function snapLen(v) { return tidy(snapOn() ? Math.round(v / gridStep()) * gridStep() : Math.round(v * 1e4) / 1e4); }
 function snapHalf(v) {
   const s = snapOn() ? Math.round(v / (gridStep() / 2)) * (gridStep() / 2) : Math.round(v * 1e4) / 1e4;
-  return Math.max(MIN_HALF, s);
+  return Math.max(MIN_HALF, tidy(s));
 }
 function snapAngle(a) {
   let d = snapOn() ? Math.round(a / 15) * 15 : Math.round(a * 10) / 10;
@@ -483,8 +488,8 @@ svg.addEventListener("pointermove", (ev) => {
   } else if (drag.mode === "heading") {
     obj.heading = snapAngle(deg(Math.atan2(p.y - obj.y, p.x - obj.x)));
   } else if (drag.mode === "radius") {
-    obj.r = Math.max(0.01, snapOn() ? Math.round(Math.hypot(p.x - obj.x, p.y - obj.y) / 0.05) * 0.05
-      : Math.round(Math.hypot(p.x - obj.x, p.y - obj.y) * 1e4) / 1e4);
+    obj.r = Math.max(0.01, tidy(snapOn() ? Math.round(Math.hypot(p.x - obj.x, p.y - obj.y) / 0.05) * 0.05
+      : Math.round(Math.hypot(p.x - obj.x, p.y - obj.y) * 1e4) / 1e4));
   }
   if (!same(drag.last, obj)) {
     drag.last = clone(obj);
