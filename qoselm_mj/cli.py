@@ -262,6 +262,12 @@ def cmd_bench(args):
         raise UsageError("bench: --engine and --address apply to bench sweep")
     if args.seeds is not None and which != "cartpole":
         raise UsageError("bench: --seeds applies to bench cartpole")
+    if which == "studio":  # the studio's page in headless Chromium (qoselm_mj.studio.bench)
+        from .studio.bench import bench_studio, format_studio
+
+        res = bench_studio(progress=not args.json)
+        print(json.dumps(res, indent=2) if args.json else format_studio(res))
+        return 0
     if which == "cartpole":  # the learner API beside SB3 DQN (qoselm_mj.experiments.bench_cartpole)
         from .experiments.bench_cartpole import bench_cartpole, format_cartpole
 
@@ -384,9 +390,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
-    s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "all"],
+    s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "studio",
+                                     "all"],
                    help="which benchmark: env, learn, render, sweep, cartpole (QOSELM vs SB3 "
-                        "DQN on CartPole-v1) or all")
+                        "DQN on CartPole-v1), studio (the studio page's redraw times in "
+                        "headless Chromium) or all")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--steps", type=_positive_int, default=2000, help="control steps (env)")
     s.add_argument("--seeds", type=_nonneg_int, nargs="+", metavar="SEED",

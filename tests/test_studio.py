@@ -99,16 +99,18 @@ def test_evaluate_gives_the_planners_path_and_the_rules_live(arena, serve):
     st = c.api("state")[1]
     state = st["state"]
     status, ev = c.api("evaluate", {"state": state})
-    assert status == 200 and ev["problems"] == [] and ev["check"]["ok"]
+    assert status == 200 and ev["problems"] == [] and c.api("check", {"state": state})[1][
+        "check"]["ok"]
     assert ev["path"]["length"] == pytest.approx(load_scenario(arena).shortest.length, rel=1e-9)
     # A box over the start: marked, the check says why, the edit is not blocked.
     s = state["start"]
     state["boxes"].append({"name": "crate", "x": s["x"], "y": s["y"], "hx": 0.3, "hy": 0.3,
                            "yaw": 0})
     status, ev = c.api("evaluate", {"state": state})
-    assert status == 200 and not ev["check"]["ok"]
+    check = c.api("check", {"state": state})[1]["check"]
+    assert status == 200 and not check["ok"]
     assert any(p["what"] == "start" and p.get("box") == "crate" for p in ev["problems"])
-    assert "crate" in ev["check"]["message"] and str(arena) in ev["check"]["message"]
+    assert "crate" in check["message"] and str(arena) in check["message"]
     # A box off the floor and a goal walled in.
     state["boxes"][-1].update(x=30.0, y=30.0)
     g = state["goal"]
@@ -119,6 +121,11 @@ def test_evaluate_gives_the_planners_path_and_the_rules_live(arena, serve):
     whats = {p["what"] for p in ev["problems"]}
     assert {"crate", "goal"} <= whats and ev["path"] is None
     assert any("unreachable" in p["message"] for p in ev["problems"])
+    check = c.api("check", {"state": state})[1]["check"]
+    assert not check["ok"] and "crate" in check["message"]  # the first rule broken
+    state["boxes"][-5].update(x=5.0, y=5.0)  # the crate back on the floor, off the start
+    check = c.api("check", {"state": state})[1]["check"]
+    assert not check["ok"] and "unreachable" in check["message"], check
 
 
 def test_an_unchanged_arena_saves_byte_identical_and_an_edit_touches_one_line(arena, serve):
@@ -245,7 +252,7 @@ def test_bad_requests_get_one_line_and_change_nothing(arena, serve, capfd):
         ([1, 2], "lacks 'state'"),
     ]
     for body, words in cases:
-        for op in ("evaluate", "save"):
+        for op in ("evaluate", "check", "save"):
             status, res = c.api(op, body)
             assert status == 400 and words in res["error"], (op, words, res)
     assert c.api("evaluate", raw=b"{not json")[0] == 400

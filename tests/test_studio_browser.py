@@ -170,13 +170,15 @@ def test_walling_in_the_goal_shows_the_reachability_error_without_blocking(pso14
     assert page.problems() == ["no problems"]
     # ... and the goal dragged behind it.
     goal = page.state["goal"]
-    page.drag((goal["x"], goal["y"]), (8.0, 8.0))
+    page.drag((goal["x"], goal["y"]), (7.0, 9.0))
     page.wait_path()
     st = page.state
-    assert (st["goal"]["x"], st["goal"]["y"]) == pytest.approx((8.0, 8.0))  # not blocked
+    assert (st["goal"]["x"], st["goal"]["y"]) == pytest.approx((7.0, 9.0))  # not blocked
     assert page.length_text() == "unreachable"
     assert any("unreachable" in p for p in page.problems())
+    page.wait_check()
     assert "scenario check fails" in page.page.inner_text("#check")
+    assert "unreachable" in page.page.inner_text("#check")
     assert page.page.locator("circle.goal-disc.bad").count() == 1
     # Undo: reachable again.
     page.key("Control+z")

@@ -99,17 +99,23 @@ class StudioPage:
             "window.studio && window.studio.pathVersion === window.studio.version && "
             "document.body.dataset.pathVersion == window.studio.version", timeout=timeout)
 
+    def wait_check(self, timeout=30_000):
+        """Until `scenario check`'s verdict on the page's latest change is shown."""
+        self.page.wait_for_function(
+            "document.body.dataset.checkVersion == window.studio.version", timeout=timeout)
+
     def wait_agent(self, timeout=60_000):
         """Until the agent's path of the page's latest change is drawn."""
         self.page.wait_for_function(
             "window.studio.agentVersion === window.studio.version && "
             "document.body.dataset.agentVersion == window.studio.version", timeout=timeout)
 
-    def bench(self, key: str, version: int) -> float | None:
+    def bench(self, key: str, version: int, field: str = "ms") -> float | None:
         """Milliseconds from change `version` to its path ('path') or the agent's ('agent')
-        drawn, as the page measured them (performance.now, after the next frame)."""
+        drawn, as the page measured them (performance.now, after the next frame);
+        field 'response_ms': to the server's answer arriving, before drawing."""
         rows = self.js(f"window.studio.bench.{key}")
-        ms = [r["ms"] for r in rows if r["version"] == version]
+        ms = [r.get(field) for r in rows if r["version"] == version]
         return ms[-1] if ms else None
 
     # -- doing things -----------------------------------------------------------------

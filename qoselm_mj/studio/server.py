@@ -12,8 +12,8 @@ API (POST, JSON in and out; an error is {"error": one line}, status 400, or 409 
 "conflict": true for a file changed on disk):
 
 * ``state``: the arena as opened ({"info", "state", "check", "target", "save"}).
-* ``evaluate`` {"state"}: the shortest path, every rule it breaks, `scenario check`'s
-  verdict on the edited file.
+* ``evaluate`` {"state"}: the shortest path and every rule it breaks; ``check``
+  {"state"}: `scenario check`'s verdict on the file it would save.
 * ``save`` {"state"}: write the edited file; ``reload``: read the scenario from disk again.
 * ``agent`` {"state", "version"}: the saved agent's greedy episode (with --run).
 """
@@ -111,6 +111,7 @@ class Studio:
 
             self.agent = AgentDriver(run)
         self.saves = 0
+        self._last_plan = None  # (state, path) of the last evaluate, for its check
 
     @property
     def target(self) -> Path:
@@ -141,15 +142,23 @@ class Studio:
         out = {"path": None if path is None else
                {"length": path.length, "points": path.waypoints.round(5).tolist()},
                "problems": problems(state, info, path)}
+        self._last_plan = (state, path)
+        out["ms"] = {"plan": 1000 * (t1 - t0), "total": 1000 * (time.perf_counter() - t0)}
+        return out
+
+    def api_check(self, body) -> dict:
+        """`scenario check` on the file the state would save (the page asks after the path
+        is drawn); the plan of the last evaluate is reused when it was of this state."""
+        state = parse_state(_get(body, "state"))
+        last = self._last_plan
+        path = last[1] if last is not None and last[0] == state else \
+            shortest(state, self.doc.info())
         try:
             data = self.doc.edited_bytes(state)
         except StudioError as e:
-            out["check"] = {"ok": False, "message": str(e)}
-        else:
-            sc, verdict = self.doc.check(data, path)
-            out["check"] = {"ok": sc is not None, "message": verdict}
-        out["ms"] = {"plan": 1000 * (t1 - t0), "total": 1000 * (time.perf_counter() - t0)}
-        return out
+            return {"check": {"ok": False, "message": str(e)}}
+        sc, verdict = self.doc.check(data, path)
+        return {"check": {"ok": sc is not None, "message": verdict}}
 
     def api_save(self, body) -> dict:
         if self.read_only:
@@ -282,8 +291,8 @@ class _Static(_Handler):
 
 
 class _Api(_Handler):
-    OPS = {"state": "api_state", "evaluate": "api_evaluate", "save": "api_save",
-           "reload": "api_reload"}
+    OPS = {"state": "api_state", "evaluate": "api_evaluate", "check": "api_check",
+           "save": "api_save", "reload": "api_reload"}
 
     async def post(self, op):
         ctype = self.request.headers.get("Content-Type", "").split(";")[0].strip()

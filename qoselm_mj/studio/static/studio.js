@@ -68,6 +68,7 @@ function setupSvg() {
   const [xmin, ymin, xmax, ymax] = info.bounds;
   const pad = Math.max(0.4, 0.04 * Math.max(xmax - xmin, ymax - ymin));
   svg.replaceChildren();
+  gridKey = null;
   svg.setAttribute("viewBox", `${xmin - pad} ${ymin - pad} ${xmax - xmin + 2 * pad} ${ymax - ymin + 2 * pad}`);
   svg.setAttribute("preserveAspectRatio", "xMidYMid meet");
   // World coordinates, y up: (x, y) -> (x, ymin + ymax - y).
@@ -111,7 +112,11 @@ function badNames() {
   return bad;
 }
 
+let gridKey = null;
 function drawGrid() {
+  const key = `${$("snap").checked} ${gridStep()} ${info.bounds}`;
+  if (key === gridKey) return; // 200 lines on a 10 m arena: drawn again only when they change
+  gridKey = key;
   gGrid.replaceChildren();
   if (!$("snap").checked) return;
   const [xmin, ymin, xmax, ymax] = info.bounds;
@@ -551,15 +556,20 @@ async function evaluate() {
   evalBusy = true;
   evalAgain = false;
   const v = version;
-  const r = await call("evaluate", { state, version: v });
+  const sent = state;
+  const r = await call("evaluate", { state: sent, version: v });
+  const arrived = performance.now();
   evalBusy = false;
   if (r.ok) {
     if (v > evalVersion) {
+      const check = evalResult && evalResult.check;
       evalResult = r.data;
+      evalResult.check = check; // the last verdict, until this arena's comes
       evalVersion = v;
       render();
       requestAnimationFrame(() => {
-        bench.path.push({ version: v, ms: performance.now() - changedAt.get(v), server_ms: r.data.ms });
+        bench.path.push({ version: v, ms: performance.now() - changedAt.get(v),
+          response_ms: arrived - changedAt.get(v), server_ms: r.data.ms });
         document.body.dataset.pathVersion = v;
       });
     }
@@ -567,6 +577,17 @@ async function evaluate() {
     message(r.data.error || `error ${r.status}`, "error");
   }
   if (evalAgain) evaluate();
+  else if (r.ok) checkFile(v, sent);
+}
+
+// `scenario check` on the edited file, after the path is drawn, for the newest arena only.
+async function checkFile(v, sent) {
+  if (v !== version) return;
+  const r = await call("check", { state: sent });
+  if (!r.ok || v !== evalVersion || !evalResult) return;
+  evalResult.check = r.data.check;
+  drawPanel();
+  document.body.dataset.checkVersion = v;
 }
 
 function scheduleAgent() {
