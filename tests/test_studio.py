@@ -361,3 +361,27 @@ def test_the_command_refuses_bad_input_in_one_line(tmp_path, capsys, arena):
     assert main(["studio", str(arena), "-o", str(out), "--port", "0"]) == 2
     assert "--force" in capsys.readouterr().err
     assert Path(out).read_bytes() == arena.read_bytes()
+
+
+def test_a_bug_in_the_studio_is_one_line_on_the_page_and_in_the_terminal(arena, serve,
+                                                                          capfd, monkeypatch):
+    c = serve(arena)
+
+    def broken(self, body):
+        raise KeyError("boom")
+
+    monkeypatch.setattr(Studio, "api_evaluate", broken)
+    status, res = c.api("evaluate", {"state": {}})
+    assert status == 500 and "KeyError" in res["error"] and "boom" in res["error"]
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and err.count("\n") == 1 and "boom" in err
+
+
+def test_the_page_forbids_other_scripts_and_framing(arena, serve):
+    c = serve(arena)
+    req = urllib.request.Request(f"{c.base}/?token={c.token}")
+    with urllib.request.urlopen(req, timeout=30) as r:
+        csp = r.headers["Content-Security-Policy"]
+        assert "script-src 'self'" in csp and "frame-ancestors 'none'" in csp
+        assert r.headers["Referrer-Policy"] == "no-referrer"  # the token stays here
+        assert r.headers["Cache-Control"] == "no-store"

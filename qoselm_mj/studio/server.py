@@ -321,6 +321,10 @@ class _Api(_Handler):
             return self._fail(409, _one_line(e), conflict=True)
         except (StudioError, EditError, ScenarioError, RecursionError) as e:
             return self._fail(400, _one_line(e))
+        except Exception as e:  # noqa: BLE001 - a bug of ours: one line here and on the page
+            msg = f"{type(e).__name__}: {_one_line(e)[:300]}"
+            print(f"qoselm-mj studio: error in {op}: {msg}", file=sys.stderr)
+            return self._fail(500, f"internal error in the studio ({msg})")
         self.set_header("Content-Type", "application/json")
         self.finish(json.dumps(res, allow_nan=False))
 

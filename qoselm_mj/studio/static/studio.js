@@ -337,6 +337,8 @@ function message(text, kind = "") {
 function changed() {
   version += 1;
   changedAt.set(version, performance.now());
+  changedAt.delete(version - 2000); // answers older than that are never drawn
+  for (const k of ["path", "agent"]) if (bench[k].length > 1000) bench[k].splice(0, 500);
   render();
   evaluate();
   scheduleAgent();
