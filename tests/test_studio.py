@@ -187,7 +187,7 @@ def test_a_file_changed_on_disk_is_not_overwritten_and_can_be_reloaded(arena, se
     arena.write_text(theirs)
     state["goal"]["r"] = 0.45
     status, res = c.api("save", {"state": state})
-    assert status == 409 and res["conflict"] and "changed on disk" in res["error"]
+    assert status == 409 and res["conflict"] and res["reload"] and "changed on disk" in res["error"]
     assert arena.read_text() == theirs
     status, st = c.api("reload")
     assert status == 200
@@ -294,7 +294,7 @@ def test_a_shipped_scenario_is_read_only_unless_saved_elsewhere(tmp_path, serve)
     # ... but not over someone else's version of it.
     out.write_text(out.read_text() + "<!-- theirs -->\n")
     status, res = c2.api("save", {"state": state})
-    assert status == 409 and "theirs" in out.read_text()
+    assert status == 409 and not res["reload"] and "theirs" in out.read_text()
     with pytest.raises(StudioError, match="already exists"):
         Studio("paper_pso14", output=out)
     with pytest.raises(StudioError, match="end in .xml"):
@@ -385,3 +385,26 @@ def test_the_page_forbids_other_scripts_and_framing(arena, serve):
         assert "script-src 'self'" in csp and "frame-ancestors 'none'" in csp
         assert r.headers["Referrer-Policy"] == "no-referrer"  # the token stays here
         assert r.headers["Cache-Control"] == "no-store"
+
+
+def test_the_command_serves_the_printed_url_until_ctrl_c(arena):
+    import signal
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "qoselm_mj", "studio", str(arena), "--port",
+                          "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        lines = [p.stdout.readline() for _ in range(2)]
+        url = lines[1].split()[-1]
+        assert lines[1].startswith("open http://127.0.0.1:") and "?token=" in url
+        with urllib.request.urlopen(url, timeout=30) as r:
+            assert r.status == 200 and b"studio.js" in r.read()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0 and "studio stopped (0 saves)" in out
+    assert "Traceback" not in err

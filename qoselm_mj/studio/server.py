@@ -49,7 +49,12 @@ STATIC = {"studio.js": "text/javascript", "api.js": "text/javascript", "studio.c
 
 
 class Conflict(StudioError):
-    """The file to be written changed on disk since the studio read or wrote it."""
+    """The file to be written changed on disk since the studio read or wrote it; reload:
+    reading the scenario again would help (it is the file saves go to)."""
+
+    def __init__(self, message, reload: bool = False):
+        super().__init__(message)
+        self.reload = reload
 
 
 def _sha(data: bytes) -> str:
@@ -173,7 +178,8 @@ class Studio:
                                f"not saved")
             if _sha(on_disk) != _sha(self.doc.data):
                 raise Conflict(f"{target}: changed on disk since the studio opened it; not "
-                               f"overwritten (reload it from disk to edit what is there now)")
+                               f"overwritten (reload it from disk to edit what is there now)",
+                               reload=True)
         elif on_disk is not None and _sha(on_disk) != self._out_sha:
             raise Conflict(f"{target}: changed on disk since the studio last wrote it; not "
                            f"overwritten")
@@ -318,7 +324,7 @@ class _Api(_Handler):
             else:
                 return self._fail(404, f"no such call: {op[:40]}")
         except Conflict as e:
-            return self._fail(409, _one_line(e), conflict=True)
+            return self._fail(409, _one_line(e), conflict=True, reload=e.reload)
         except (StudioError, EditError, ScenarioError, RecursionError) as e:
             return self._fail(400, _one_line(e))
         except Exception as e:  # noqa: BLE001 - a bug of ours: one line here and on the page

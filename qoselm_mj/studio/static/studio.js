@@ -636,7 +636,7 @@ async function save() {
     document.body.dataset.saves = Number(document.body.dataset.saves || 0) + 1;
   } else {
     message(r.data.error || `error ${r.status}`, "error");
-    $("conflict").hidden = !r.data.conflict || !!$("conflict").dataset.never;
+    $("conflict").hidden = !r.data.reload;
   }
 }
 
@@ -666,7 +666,6 @@ async function start() {
   open(r.data);
   $("target").textContent = r.data.save ? r.data.save : `saves to ${r.data.target}`;
   $("target").title = $("target").textContent;
-  if (r.data.save) $("conflict").dataset.never = "1";
   agentOn = !!r.data.agent;
   $("agent-row").hidden = !agentOn;
   if (agentOn) $("agent-row").title = `${r.data.agent.algo}: ${r.data.agent.run}`;
