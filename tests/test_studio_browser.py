@@ -248,3 +248,28 @@ def test_the_agent_path_is_drawn_after_each_change(tmp_path, studio, capsys):
     assert "steps" in page.page.inner_text("#agent-info")
     _report(capsys, "change -> agent path drawn (paper_fig7, a 2-episode TD run)",
             [v for v in ms if v is not None])
+
+
+def test_the_readme_walkthrough_move_three_boxes_save_and_train(tmp_path, studio, monkeypatch):
+    from qoselm_mj.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    page = studio("paper_pso14", output="my_arena.xml")
+    assert "saves to my_arena.xml" in page.page.inner_text("#target")
+    moved = {"obstacle_01": (2.9, 2.6), "obstacle_03": (1.9, 4.4), "obstacle_14": (4.3, 8.4)}
+    for name, xy in moved.items():
+        b = _box(page.state, name)
+        page.drag((b["x"], b["y"]), xy)
+        page.wait_path()
+    assert page.problems() == ["no problems"]
+    page.page.click("#save")
+    page.page.wait_for_selector("body[data-saves='1']")
+    shipped = resolve("paper_pso14").read_bytes().splitlines()
+    mine = (tmp_path / "my_arena.xml").read_bytes().splitlines()
+    diff = [i for i, (x, y) in enumerate(zip(shipped, mine)) if x != y]
+    assert len(shipped) == len(mine) and len(diff) == 3
+    assert all(any(f'name="{n}"'.encode() in mine[i] for n in moved) for i in diff)
+    assert main(["scenario", "check", "my_arena.xml"]) == 0
+    assert main(["train", "--algo", "td", "--scenario", "my_arena.xml", "--episodes", "2",
+                 "--seed", "0", "--set", "env.time_limit=5", "--quiet"]) == 0
+    assert (tmp_path / "runs" / "td_my_arena_s0" / "config.toml").exists()
