@@ -408,3 +408,24 @@ def test_the_command_serves_the_printed_url_until_ctrl_c(arena):
             p.kill()
     assert p.returncode == 0 and "studio stopped (0 saves)" in out
     assert "Traceback" not in err
+
+
+def test_a_file_whose_start_breaks_the_rules_opens_and_can_be_fixed(arena, serve):
+    text = arena.read_text()
+    sc = load_scenario(arena)
+    box = sc.obstacles[0]
+    bad = text.replace('<site name="start" pos="1 1 0"',
+                       f'<site name="start" pos="{box.center[0]} {box.center[1]} 0"', 1)
+    assert bad != text
+    arena.write_text(bad)
+    c = serve(arena)
+    st = c.api("state")[1]
+    assert not st["check"]["ok"] and box.name in st["check"]["message"]
+    state = st["state"]
+    ev = c.api("evaluate", {"state": state})[1]
+    assert any(p["what"] == "start" and p.get("box") == box.name for p in ev["problems"])
+    assert c.api("save", {"state": state})[0] == 400  # not while it fails
+    state["start"].update(x=1.0, y=1.0)
+    assert c.api("save", {"state": state})[0] == 200
+    assert load_scenario(arena).start[:2] == pytest.approx((1.0, 1.0))
+    assert arena.read_text() == text  # the one attribute back as it was

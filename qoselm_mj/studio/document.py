@@ -58,7 +58,16 @@ class Document:
             data = ScenarioEditor(path).data
         ed = ScenarioEditor.from_bytes(path, data)
         with scratch_file(path, data) as tmp:
-            sc = load_scenario(tmp, name=path.stem)
+            try:
+                sc = load_scenario(tmp, name=path.stem)
+            except ScenarioError:
+                # A file whose start or goal breaks the rules opens (the page shows where);
+                # one MuJoCo or the floor and box rules refuse does not.
+                try:
+                    sc = load_scenario(tmp, name=path.stem, check_reachable=False,
+                                       check_placement=False)
+                except ScenarioError as e:
+                    raise ScenarioError(str(e).replace(str(tmp), str(path))) from None
         sc = _renamed(sc, path)
         locked = {}
         for b in sc.boxes:

@@ -131,7 +131,8 @@ class Studio:
 
     def api_state(self, body=None) -> dict:
         doc = self.doc
-        sc, verdict = doc.check(doc.data, doc.scenario.shortest)
+        planned = doc.scenario.shortest  # None: the file as opened breaks a rule
+        sc, verdict = doc.check(doc.data, planned if planned is not None else ...)
         return {"info": doc.info(), "state": doc.state,
                 "check": {"ok": sc is not None, "message": verdict},
                 "target": str(self.target), "save": self.read_only,

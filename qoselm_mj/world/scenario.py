@@ -287,11 +287,14 @@ def _geom_label(model, i, lines):
 
 
 def load_scenario(scenario: str | Path, *, check_reachable: bool = True,
-                  name: str | None = None) -> Scenario:
+                  name: str | None = None, check_placement: bool = True) -> Scenario:
     """Read, check and summarise a scenario file (or a shipped scenario name).
 
     name: the scenario's name (default: the file name without .xml), e.g. for a run's
     copy of a scenario.  Raises ScenarioError with a one-line message on any problem.
+    check_placement=False (with check_reachable=False): skip the rules on where the start
+    and goal are (clear of boxes and edges, start outside the goal), for an editor that
+    opens a file breaking them and shows where.
     """
     path = resolve(scenario)
     text = _read_text(path)
@@ -299,10 +302,11 @@ def load_scenario(scenario: str | Path, *, check_reachable: bool = True,
     _prescan(path, root)
     lines = _element_lines(text)
     spec, model = _compile(path)
-    return _extract(path, spec, model, lines, check_reachable, name)
+    return _extract(path, spec, model, lines, check_reachable, name, check_placement)
 
 
-def _extract(path, spec, model, lines, check_reachable, name=None) -> Scenario:
+def _extract(path, spec, model, lines, check_reachable, name=None,
+             check_placement=True) -> Scenario:
     robot = robot_info()
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
@@ -390,6 +394,8 @@ def _extract(path, spec, model, lines, check_reachable, name=None) -> Scenario:
     sc = Scenario(name=name or path.stem, path=path, bounds=bounds, boxes=tuple(boxes),
                   start=start, goal=goal, goal_radius=goal_radius,
                   robot_radius=robot.radius)
+    if not check_placement:
+        return sc
     _check_placement(path, sc, "start", start[:2])
     _check_placement(path, sc, "goal", goal)
     gap = math.hypot(start[0] - goal[0], start[1] - goal[1])
