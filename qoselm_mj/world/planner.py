@@ -120,7 +120,7 @@ class _VisibilityGraph:
 
         rows, cols, weights = [], [], []
         tangent = _TangentTest(nodes, node_prev, node_next, node_owner >= 0)
-        chunk = max(1, 500_000 // max(n, 1))
+        chunk = max(1, 250_000 // max(n, 1))
         for i0 in range(0, n, chunk):
             i1 = min(n, i0 + chunk)
             ii, jj = tangent.pairs(i0, i1)
@@ -238,38 +238,38 @@ class _TangentTest:
     polygons: the segment's direction d = b - a must not point into the polygon at a
     (cross(d, prev - a) and cross(d, next - a) of one sign, or zero), nor -d at b.
 
-    Each cross product is linear in the other end: cross(b - a, u) = b . w - a . w with
-    w = (u_y, -u_x), so a block of rows of the n x n test is a few matrix products, and
-    only the pairs that pass it are gathered for the segment checks."""
+    With w = (u_y, -u_x) for u = prev - a (and next - a), cross(d, u) = d . w; a block of
+    rows of the n x n test is a few broadcast products (no BLAS call, whose threads only
+    compete on a busy machine), and only the pairs that pass it are gathered for the
+    segment checks."""
 
     def __init__(self, nodes, prev, nxt, constrained):
         self.nodes = nodes
         u1, u2 = prev - nodes, nxt - nodes
         self.w1 = np.stack([u1[:, 1], -u1[:, 0]], axis=1)
         self.w2 = np.stack([u2[:, 1], -u2[:, 0]], axis=1)
-        self.k1 = np.einsum("ij,ij->i", nodes, self.w1)
-        self.k2 = np.einsum("ij,ij->i", nodes, self.w2)
         self.l2 = np.maximum(np.hypot(u2[:, 0], u2[:, 1]), 1e-12) ** 2
-        self.sq = np.einsum("ij,ij->i", nodes, nodes)
         self.free = ~np.asarray(constrained, bool)  # a source: every direction is tangent
 
     def pairs(self, i0, i1):
         """The pairs i < j, i in [i0, i1), that pass at both ends."""
-        nd = self.nodes
-        a = nd[i0:i1]
+        nd, w1, w2 = self.nodes, self.w1, self.w2
+        c0 = i0 + 1  # only columns j > i can pair with these rows
         r = slice(i0, i1)
-        d2 = np.maximum(self.sq[r, None] + self.sq[None, :] - 2.0 * (a @ nd.T), 0.0)
-        # At a_i toward b_j: cross(b_j - a_i, u_i) = b_j . w_i - k_i.
-        c1 = self.w1[r] @ nd.T - self.k1[r, None]
-        c2 = self.w2[r] @ nd.T - self.k2[r, None]
-        ok = (c1 * c2 >= -1e-12 * d2 * self.l2[r, None]) | self.free[r, None]
-        # At b_j toward a_i: cross(a_i - b_j, u_j) = a_i . w_j - k_j.
-        c1 = a @ self.w1.T - self.k1[None, :]
-        c2 = a @ self.w2.T - self.k2[None, :]
-        ok &= (c1 * c2 >= -1e-12 * d2 * self.l2[None, :]) | self.free[None, :]
-        ok &= np.arange(len(nd))[None, :] > np.arange(i0, i1)[:, None]
+        dx = nd[c0:, 0][None, :] - nd[r, 0][:, None]
+        dy = nd[c0:, 1][None, :] - nd[r, 1][:, None]
+        tol = -1e-12 * (dx * dx + dy * dy)
+        # At a_i toward b_j: cross(d, u_i) = d . w_i.
+        ok = ((dx * w1[r, 0, None] + dy * w1[r, 1, None])
+              * (dx * w2[r, 0, None] + dy * w2[r, 1, None]) >= tol * self.l2[r, None])
+        ok |= self.free[r, None]
+        # At b_j toward a_i: cross(-d, u_j) = -(d . w_j); the product keeps its sign.
+        ok_j = ((dx * w1[None, c0:, 0] + dy * w1[None, c0:, 1])
+                * (dx * w2[None, c0:, 0] + dy * w2[None, c0:, 1]) >= tol * self.l2[None, c0:])
+        ok &= ok_j | self.free[None, c0:]
+        ok &= np.arange(c0, len(nd))[None, :] > np.arange(i0, i1)[:, None]
         ii, jj = np.nonzero(ok)
-        return ii + i0, jj
+        return ii + i0, jj + c0
 
 
 def _inside_any(points, halfplanes, skip):
