@@ -222,6 +222,25 @@ def test_two_saves_at_once_lose_nothing(arena, serve):
                                         * 3.141592653589793 / 180)
 
 
+def test_of_two_saves_of_a_page_arriving_out_of_order_the_later_stays(arena, serve):
+    c = serve(arena)
+    state = c.api("state")[1]["state"]
+    a = json.loads(json.dumps(state))
+    a["goal"]["r"] = 0.4
+    b = json.loads(json.dumps(a))
+    b["start"]["heading"] = 10.0
+    assert c.api("save", {"state": b, "version": 7, "session": "p1"})[0] == 200
+    status, res = c.api("save", {"state": a, "version": 6, "session": "p1"})  # late
+    assert status == 200 and res["skipped"]
+    sc = load_scenario(arena)
+    assert sc.goal_radius == pytest.approx(0.4) and sc.start[2] == pytest.approx(0.17453293)
+    # another page (a reload) starts its own count
+    assert not c.api("save", {"state": a, "version": 1, "session": "p2"})[1].get("skipped")
+    assert load_scenario(arena).start[2] == pytest.approx(state["start"]["heading"]
+                                                          * 3.141592653589793 / 180)
+    assert c.api("save", {"state": a, "version": "x", "session": "p2"})[0] == 400
+
+
 def test_two_saves_in_a_row_of_different_edits(arena, serve):
     c = serve(arena)
     state = c.api("state")[1]["state"]

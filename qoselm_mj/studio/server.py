@@ -117,6 +117,7 @@ class Studio:
             self.agent = AgentDriver(run)
         self.saves = 0
         self._last_plan = None  # (state, path) of the last evaluate, for its check
+        self._saved = {}  # page session -> the newest change of it saved
 
     @property
     def target(self) -> Path:
@@ -170,6 +171,18 @@ class Studio:
         if self.read_only:
             raise StudioError(f"not saved: {self.read_only}")
         state = parse_state(_get(body, "state"))
+        page, version = body.get("session"), body.get("version")
+        if page is not None and (not isinstance(page, str) or len(page) > 64):
+            raise StudioError("session must be a short string")
+        if version is not None and (isinstance(version, bool) or not isinstance(version, int)):
+            raise StudioError("version must be an integer")
+        last = self._saved.get(page) if page is not None else None
+        if last is not None and version is not None and version <= last:
+            # Two quick saves may reach the server in either order: the later state of
+            # a page stays on disk, an earlier one that arrives after it is not written.
+            return {"message": f"not written again: this page's later state (change "
+                               f"{last}) is saved already", "skipped": True,
+                    "target": str(self.target), "number": self.saves}
         data = self.doc.edited_bytes(state)
         target = self.target
         on_disk = _read(target)
@@ -190,6 +203,10 @@ class Studio:
         except (EditError, ScenarioError) as e:
             raise StudioError(" ".join(str(e).split())) from None
         self.saves += 1
+        if page is not None and version is not None:
+            self._saved[page] = version
+            while len(self._saved) > 32:  # pages of this session, newest kept
+                self._saved.pop(next(iter(self._saved)))
         out = {"message": f"wrote {target}: {sc.summary()}", "target": str(target),
                "unchanged": data == self.doc.data, "number": self.saves}
         if self.output is None:  # the file as saved is what the next save starts from

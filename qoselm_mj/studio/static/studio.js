@@ -14,6 +14,9 @@ const same = (a, b) => JSON.stringify(a) === JSON.stringify(b);
 const rad = (d) => (d * Math.PI) / 180;
 const deg = (r) => (r * 180) / Math.PI;
 const AGENT_DEBOUNCE_MS = 150;
+// This page's id: its saves carry it with their change number, so the server keeps the
+// later of two quick saves on disk whichever order they arrive in.
+const SESSION = (crypto.randomUUID ? crypto.randomUUID() : String(Math.random()).slice(2));
 const MIN_HALF = 0.01;
 
 let info = null; // bounds, radii, walls, locked (from the server)
@@ -618,7 +621,11 @@ async function driveAgent() {
 async function save() {
   if (!canSave) return;
   const sent = clone(state);
-  const r = await call("save", { state: sent });
+  const r = await call("save", { state: sent, version, session: SESSION });
+  if (r.ok && r.data.skipped) {
+    document.body.dataset.saves = Number(document.body.dataset.saves || 0) + 1;
+    return;
+  }
   if (r.ok) {
     message(r.data.message, "ok");
     $("conflict").hidden = true;
