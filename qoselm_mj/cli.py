@@ -76,6 +76,7 @@ def _user_errors():
     from .fileio import OutputError
     from .media.gl import RenderError
     from .media.report import ReportError
+    from .studio.document import StudioError
     from .training.rundir import RunError
     from .training.trace import TraceError
     from .training.train import TrainError
@@ -85,7 +86,7 @@ def _user_errors():
 
     errs = [UsageError, ScenarioError, EditError, GenerationError, OutputError, RenderError,
             TrainError, ConfigError, RunError, ReportError, ExperimentError, GridError,
-            ExecutorError, TraceError]
+            ExecutorError, TraceError, StudioError]
     return tuple(errs)
 
 
@@ -281,6 +282,12 @@ def cmd_bench(args):
         raise UsageError("bench: --engine and --address apply to bench sweep")
     if args.seeds is not None and which != "cartpole":
         raise UsageError("bench: --seeds applies to bench cartpole")
+    if which == "studio":  # the studio's page in headless Chromium (qoselm_mj.studio.bench)
+        from .studio.bench import bench_studio, format_studio
+
+        res = bench_studio(progress=not args.json)
+        print(json.dumps(res, indent=2) if args.json else format_studio(res))
+        return 0
     if which == "cartpole":  # the learner API beside SB3 DQN (qoselm_mj.experiments.bench_cartpole)
         from .experiments.bench_cartpole import bench_cartpole, format_cartpole
 
@@ -407,9 +414,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
-    s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "all"],
+    s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "studio",
+                                     "all"],
                    help="which benchmark: env, learn, render, sweep, cartpole (QOSELM vs SB3 "
-                        "DQN on CartPole-v1) or all")
+                        "DQN on CartPole-v1), studio (the studio page's redraw times in "
+                        "headless Chromium) or all")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--steps", type=_positive_int, default=2000, help="control steps (env)")
     s.add_argument("--seeds", type=_nonneg_int, nargs="+", metavar="SEED",
@@ -428,9 +437,10 @@ def _register_extra(sub):
     experiments, sweeps, the viewer, traces)."""
     from .experiments import reproduce, sweep
     from .media import render, report, viewer
+    from .studio import command as studio
     from .training import evaluate, trace, train
 
-    for module in (train, evaluate, render, report, reproduce, sweep, viewer, trace):
+    for module in (train, evaluate, render, report, reproduce, sweep, viewer, trace, studio):
         module.register_cli(sub, _Parser)
 
 
