@@ -35,10 +35,12 @@ FULL = os.environ.get("QOSELM_MJ_README_FULL") == "1"
 # (pattern, reason): lines not run.
 SKIP = (
     (r"^python3 -m venv .*pytest", "the test suite itself (this test is part of it)"),
-    (r"^pip install", "installs into the environment this test runs in"),
+    (r"^(\.venv/bin/)?pip install", "installs into the environment this test runs in"),
     (r"^ray ", "starts or stops a Ray cluster (tests/test_executor.py runs a local Ray)"),
     (r"--address HEAD:6379", "needs a Ray cluster at HEAD"),
     (r"^tensorboard ", "a server that runs until stopped (tests/test_tblog.py reads its files)"),
+    (r"^qoselm-mj studio ", "a server that runs until stopped (tests/test_studio_browser.py "
+                            "drives it in Chromium, the README's walkthrough included)"),
 )
 # (pattern, replacement argv): the environment is what CI (.ci/run) set up; run the command.
 REPLACE = (
