@@ -28,4 +28,5 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
         terminalreporter.write_line(
             f"hostile inputs: {c['tried']} tried, {c['handled']} handled, "
             f"{c['traceback']} tracebacks, {c['silent wrong result']} silent wrong results, "
-            f"{c['data loss']} data loss, {c['code execution']} code execution")
+            f"{c['data loss']} data loss, {c['code execution']} code execution, "
+            f"{c['segfault']} segfaults, {c['hang']} hangs")

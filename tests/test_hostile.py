@@ -8,7 +8,9 @@ Every input is classified as one of
 * traceback -- an exception escaped, or more than one line of output for an error;
 * silent wrong result -- accepted when it must be refused, or the wrong outcome;
 * data loss -- a file that existed before is gone or changed;
-* code execution -- a marker file appeared (crafted pickles touch it).
+* code execution -- a marker file appeared (crafted pickles touch it);
+* segfault -- the process died of a signal (inputs that may crash run in a subprocess);
+* hang -- it ran past its time limit (likewise in a subprocess, killed after it).
 
 Each input is one test that must be "handled"; the counts are printed at the end of the
 session (tests/conftest.py) so CI's log shows them.
@@ -37,13 +39,18 @@ import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl)
 from qoselm_mj.cli import main
 from qoselm_mj.config import resolve
 
-CLASSES = ("handled", "traceback", "silent wrong result", "data loss", "code execution")
+CLASSES = ("handled", "traceback", "silent wrong result", "data loss", "code execution",
+           "segfault", "hang")
 PAPER = Path(qoselm_mj.__file__).parent.parent / "models" / "scenarios" / "paper_fig7.xml"
 T5 = ["--set", "env.time_limit=5.0"]
 
 
 class Wrong(Exception):
-    """Raised by an API check that found a wrong result."""
+    """Raised by an API check that found a wrong result (or, with cls, another class)."""
+
+    def __init__(self, why, cls="silent wrong result"):
+        super().__init__(why)
+        self.cls = cls
 
 
 @dataclass
@@ -122,7 +129,7 @@ def classify(case: Case, ctx: Ctx, capfd, monkeypatch) -> tuple[str, str]:
         if noise:  # a user would see these lines printed before the error
             return "traceback", f"RuntimeWarning: {noise[0]}"
     except Wrong as e:
-        return "silent wrong result", str(e)
+        return e.cls, str(e)
     except BaseException as e:  # noqa: BLE001 - anything that escapes is a traceback
         if isinstance(e, KeyboardInterrupt):
             raise
@@ -1118,8 +1125,233 @@ def flag_cases():
     ]
 
 
+# ------------------------------------------------------------------------------ round 2
+#
+# Issue 21: what an independent probe still broke (generator states, old pickles, links in
+# a run, hangs, zip bombs, the lock, physics options in scenarios, crafted counters, ...).
+
+def _cli(argv, timeout=90, env=None):
+    """A CLI call in its own process (it may crash or hang): a callable for classify."""
+    def go():
+        try:
+            p = subprocess.run([sys.executable, "-m", "qoselm_mj", *map(str, argv)],
+                               capture_output=True, text=True, timeout=timeout,
+                               env={**os.environ, **(env or {})})
+        except subprocess.TimeoutExpired:
+            raise Wrong(f"still running after {timeout} s", cls="hang") from None
+        if p.returncode < 0:
+            raise Wrong(f"killed by signal {-p.returncode}", cls="segfault")
+        if "Traceback" in p.stderr:
+            raise Wrong(p.stderr[-300:], cls="traceback")
+        if p.returncode == 0:
+            return
+        lines = p.stderr.strip().splitlines()
+        if p.returncode == 2 and len(lines) == 1 and lines[0].startswith("qoselm-mj"):
+            raise ValueError(lines[0])
+        raise Wrong(f"exit {p.returncode}: {p.stderr[-300:]!r}", cls="traceback")
+    return go
+
+
+def _edit_ckpt(run: Path, change) -> None:
+    """Rewrite run's checkpoint.npz with change(state) applied (statefile: no pickle)."""
+    from qoselm_mj import statefile
+
+    st = statefile.load(run / "checkpoint.npz")
+    change(st)
+    statefile.save(run / "checkpoint.npz", st)
+
+
+def _set(path: str, value):
+    def change(st):
+        node = st
+        *head, last = path.split(".")
+        for k in head:
+            node = node[k]
+        node[last] = value(node[last]) if callable(value) else value
+    return change
+
+
+GENERATOR_KINDS = {  # item 1: generator states numpy trusts (a crafted index crashes it)
+    "task-pos-2e31": _set("task_random.state.pos", 2**31 - 1),
+    "task-pos-1e6": _set("task_random.state.pos", 10**6),
+    "task-pos-negative": _set("task_random.state.pos", -5),
+    "task-key-short": _set("task_random.state.key", np.zeros(3, np.uint32)),
+    "task-gauss-nan": _set("task_random.gauss", float("nan")),
+    "agent-pcg-has-uint32-7": _set("agent.rng.has_uint32", 7),
+    "agent-pcg-state-negative": _set("agent.rng.state.state", -1),
+    "agent-mt-pos-huge": _set("agent.rng", {"bit_generator": "MT19937",
+                                            "state": {"key": np.ones(624, np.uint32),
+                                                      "pos": 2**31 - 1}}),
+    "agent-philox-buffer-pos": _set("agent.rng", {
+        "bit_generator": "Philox", "state": {"counter": np.zeros(4, np.uint64),
+                                             "key": np.zeros(2, np.uint64)},
+        "buffer": np.zeros(4, np.uint64), "buffer_pos": 2**40, "has_uint32": 0,
+        "uinteger": 0}),
+}
+
+
+def _generator_case(kind, command) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        _edit_ckpt(run, GENERATOR_KINDS[kind])
+        argv = {"resume": ["train", "--out", run, "--resume", "--episodes", "4", "--quiet"],
+                "evaluate": ["evaluate", run, "--episodes", "2"]}[command]
+        return _cli(argv)
+    return Case(f"r2-generator-{kind}-{command}", act, words="checkpoint")
+
+
+class _FakeDtype:
+    """Pickles as numpy.dtype(name) with a crafted dtype state (fields, flags)."""
+
+    def __init__(self, name, state):
+        self.name, self.state = name, state
+
+    def __reduce__(self):
+        return (np.dtype, (self.name, False, True), self.state)
+
+
+class _FakeArray:
+    """Pickles as numpy's _reconstruct(ndarray) with raw bytes over a crafted dtype."""
+
+    def __init__(self, dtype, raw, shape=(1,)):
+        self.dtype, self.raw, self.shape = dtype, raw, shape
+
+    def __reduce__(self):
+        from numpy._core.multiarray import _reconstruct
+
+        return (_reconstruct, (np.ndarray, (0,), b"b"),
+                (1, self.shape, self.dtype, False, self.raw))
+
+
+def _object_field_dtype():  # the probe's: an object field behind flags=0
+    return _FakeDtype("V8", (3, "|", None, ("x",), {"x": (np.dtype("O"), 0)}, 8, 1, 0))
+
+
+PICKLE_KINDS = {  # item 2: an old checkpoint.pkl is read without unpickling
+    "object-field-flags0": lambda: _FakeArray(_object_field_dtype(), b"\x41" * 8),
+    "f8-with-object-fields": lambda: _FakeArray(
+        _FakeDtype("f8", (3, "<", None, ("x",), {"x": (np.dtype("O"), 0)}, 8, 1, 0)),
+        b"\x41" * 8),
+    "object-array": lambda: np.array([None, 1], dtype=object),
+    "structured": lambda: np.zeros(2, dtype=[("x", "f8")]),
+    "raw-too-short": lambda: _FakeArray(_FakeDtype("f8", (3, "<", None, None, None, -1, -1,
+                                                          0)), b"\x00" * 4),
+    "huge-shape": lambda: _FakeArray(_FakeDtype("f8", (3, "<", None, None, None, -1, -1, 0)),
+                                     b"", shape=(2**39, 2**39)),
+    "os-system": lambda: _Evil("/nonexistent/PWNED"),
+}
+
+
+def _pickle_case(kind, command) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        st = _base_state(ctx)
+        st["agent"]["q"] = PICKLE_KINDS[kind]()
+        (run / "checkpoint.npz").unlink()
+        (run / "checkpoint.pkl").write_bytes(pickle.dumps(st, protocol=4))
+        return {"evaluate": _cli(["evaluate", run, "--episodes", "1"]),
+                "resume": ["train", "--out", run, "--resume", "--quiet"]}[command]
+    # the retired opt-in is set: it must make no difference
+    return Case(f"r2-pickle-{kind}-{command}", act, words="checkpoint.pkl",
+                env={"QOSELM_MJ_ALLOW_PICKLE": "1"})
+
+
+def _old_pickle_run(ctx, protocol):
+    """A run whose checkpoint is an old checkpoint.pkl of its own (plain data): read."""
+    run = ctx.run()
+    st = _base_state(ctx)
+    (run / "checkpoint.npz").unlink()
+    (run / "checkpoint.pkl").write_bytes(pickle.dumps(st, protocol=protocol))
+    return run
+
+
+def _old_pickle_evaluates(ctx, protocol):
+    run = _old_pickle_run(ctx, protocol)
+    return ["evaluate", run, "--episodes", "1"]
+
+
+def _old_pickle_resumes(ctx):
+    run = _old_pickle_run(ctx, 5)
+    return ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"]
+
+
+def _converted(ctx):
+    run = ctx.tmp / "run"
+    if (run / "checkpoint.pkl").exists() or not (run / "checkpoint.npz").is_file():
+        return "silent wrong result", "the old checkpoint.pkl was not replaced by .npz"
+    from qoselm_mj.training.rundir import RunDir
+
+    if len(RunDir(run).read_metrics()) != 3:
+        return "silent wrong result", "did not continue to 3 episodes"
+    return None
+
+
+ARRAY_SETTINGS = {  # item 12: a 2-element array where check_checkpoint compares a setting
+    "config-seed": "config.seed", "env-time-limit": "config.env.time_limit",
+    "agent-gamma": "config.agent.gamma", "scenario-sha256": "scenario_sha256",
+}
+
+
+def _array_setting_case(kind) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        _edit_ckpt(run, _set(ARRAY_SETTINGS[kind], np.zeros(2)))
+        return ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"]
+    return Case(f"r2-checkpoint-array-{kind}", act, words="checkpoint")
+
+
+def _pkl_other_seed(ctx):  # item 13: errors about an old .pkl name the .pkl
+    run = ctx.run()
+    st = _base_state(ctx)
+    st["config"]["seed"] = 7
+    (run / "checkpoint.npz").unlink()
+    (run / "checkpoint.pkl").write_bytes(pickle.dumps(st))
+    return ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"]
+
+
+def _resume_same_set(ctx):  # item 13: a --set equal to the saved value is no change
+    return ["train", "--out", ctx.run(), "--resume", "--episodes", "3", "--quiet",
+            "--set", "env.time_limit=5.0"]
+
+
+def _noisy_run_pos(ctx):
+    """The probe's segfault: a run whose task draws start noise, its MT19937 pos crafted."""
+    run = ctx.tmp / "noisy"
+    cfg = resolve("td", None, ["env.time_limit=5.0", "env.start_noise=0.2"],
+                  scenario="paper_fig7", episodes=2, seed=0)
+    from qoselm_mj.training.train import train
+
+    train(cfg, run, quiet=True)
+    _edit_ckpt(run, _set("task_random.state.pos", 2**31 - 1))
+    return _cli(["train", "--out", run, "--resume", "--episodes", "4", "--quiet"])
+
+
+def round2_checkpoint_cases():
+    out = [Case("r2-generator-start-noise-pos-2e31-resume", _noisy_run_pos, words="pos")]
+    out += [_generator_case(k, c) for k in GENERATOR_KINDS for c in ("resume", "evaluate")]
+    out += [_pickle_case(k, c) for k in PICKLE_KINDS for c in ("evaluate", "resume")]
+    out += [Case(f"r2-old-pickle-protocol-{p}-evaluates",
+                 lambda c, p=p: _old_pickle_evaluates(c, p), refuse=False) for p in (2, 4, 5)]
+    out += [Case("r2-old-pickle-resumes-and-converts", _old_pickle_resumes, refuse=False,
+                 check=_converted)]
+    out += [_array_setting_case(k) for k in ARRAY_SETTINGS]
+    out += [Case("r2-checkpoint-seed-list", lambda c: (_edit_ckpt(c.run(), _set(
+        "config.seed", [0])), ["train", "--out", c.run(), "--resume", "--quiet"])[1],
+        words="seed")]
+    out += [Case("r2-pkl-errors-name-the-pkl", _pkl_other_seed, words="checkpoint.pkl"),
+            Case("r2-resume-set-same-value", _resume_same_set, refuse=False),
+            Case("r2-resume-set-other-value", lambda c: _resume_same_set(c)[:-1]
+                 + ["env.time_limit=6.0"], words="env.time_limit")]
+    return out
+
+
+def round2_cases():
+    return round2_checkpoint_cases()
+
+#@@ROUND2@@
+
 ALL = (checkpoint_cases() + damage_cases() + force_cases() + lock_cases() + scenario_cases()
-       + edit_cases() + api_cases() + flag_cases())
+       + edit_cases() + api_cases() + flag_cases() + round2_cases())
 
 
 @pytest.fixture(scope="module")

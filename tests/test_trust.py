@@ -109,7 +109,8 @@ def test_defect1_a_crafted_checkpoint_runs_no_code(base, tmp_path, capsys, monke
         line = _one_line_error(capsys, rc)
         assert not marker.exists(), f"code ran under {argv}"
         assert "checkpoint.pkl" in line
-        assert ("QOSELM_MJ_ALLOW_PICKLE" in line) != bool(allow_pickle), line
+        # Never unpickled (also with the retired opt-in set): its os.system is named.
+        assert "system object" in line and "QOSELM_MJ_ALLOW_PICKLE" not in line, line
 
 
 def test_defect1_checkpoints_are_arrays_and_json_and_round_trip_bit_exactly(base, tmp_path):

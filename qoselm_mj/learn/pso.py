@@ -425,6 +425,9 @@ class ParticleSwarm:
         for k, v in state.pop("params").items():
             setattr(self, k, v)
         rng_state = state.pop("rng_state")
+        from ..statefile import check_generator_state
+
+        check_generator_state(rng_state, "swarm.rng_state")  # before numpy reads it
         bg = getattr(np.random, rng_state["bit_generator"])()
         bg.state = rng_state
         self._rng = np.random.Generator(bg)

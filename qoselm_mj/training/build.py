@@ -43,28 +43,52 @@ def restore_agent(cfg: dict, state: dict, where):
     return agent
 
 
+def _same(a, b) -> bool:
+    """Equal settings (a crafted checkpoint's value may be an array or another type:
+    different, never an error)."""
+    import numpy as np
+
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return False
+    if isinstance(a, (list, tuple)) or isinstance(b, (list, tuple)):
+        return (isinstance(a, (list, tuple)) and isinstance(b, (list, tuple))
+                and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b)))
+    if isinstance(a, dict) or isinstance(b, dict):
+        return isinstance(a, dict) and isinstance(b, dict) and a.keys() == b.keys() \
+            and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, bool) != isinstance(b, bool) or isinstance(a, str) != isinstance(b, str):
+        return False
+    try:
+        return bool(a == b)
+    except (TypeError, ValueError):
+        return False
+
+
 def check_checkpoint(run: RunDir, cfg: dict, state: dict) -> None:
     """Refuse a checkpoint that was not written by this run (its configuration and
     scenario must be the run's; the agent's shapes are checked by restore_agent)."""
-    where = run.checkpoint_path if run.checkpoint_path.exists() else run.legacy_checkpoint_path
+    where = run.checkpoint_file
     saved = state["config"]
-    if saved.get("algo") != cfg["algo"]:
-        raise RunError(f"{where}: holds a {saved.get('algo')!r} run's state, this run trains "
-                       f"{cfg['algo']}")
+    if not _same(saved.get("algo"), cfg["algo"]):
+        raise RunError(f"{where}: holds a {repr(saved.get('algo'))[:40]} run's state, this "
+                       f"run trains {cfg['algo']}")
     for key, value in cfg.items():
         if key == "episodes" or key not in saved:
             continue
         if isinstance(value, dict):
             other = saved[key] if isinstance(saved[key], dict) else {}
             for k, v in value.items():
-                if k in other and other[k] != v:
-                    raise RunError(f"{where}: written by a run with {key}.{k} = {other[k]!r}, "
-                                   f"this run has {v!r}; it is not this run's checkpoint")
-        elif saved[key] != value:
-            raise RunError(f"{where}: written by a run with {key} = {saved[key]!r}, this run "
-                           f"has {value!r}; it is not this run's checkpoint")
+                if k in other and not _same(other[k], v):
+                    raise RunError(f"{where}: written by a run with {key}.{k} = "
+                                   f"{repr(other[k])[:40]}, this run has {v!r}; it is not "
+                                   f"this run's checkpoint")
+        elif not _same(saved[key], value):
+            raise RunError(f"{where}: written by a run with {key} = {repr(saved[key])[:40]}, "
+                           f"this run has {value!r}; it is not this run's checkpoint")
     info = run.scenario_info()
     digest = state.get("scenario_sha256")
+    if digest is not None and not isinstance(digest, str):
+        raise RunError(f"{where}: damaged checkpoint: scenario_sha256 is not a string")
     if info is not None and digest is not None and digest != info["sha256"]:
         raise RunError(f"{where}: written for another scenario file than the run's "
                        f"{run.scenario_path.name}")

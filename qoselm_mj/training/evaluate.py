@@ -36,7 +36,7 @@ class SavedAgent:
             raise RunError(f"{self.run.path}: no checkpoint (the run has not finished an "
                            f"episode)")
         check_checkpoint(self.run, self.cfg, state)
-        self.agent = restore_agent(self.cfg, state, self.run.checkpoint_path)
+        self.agent = restore_agent(self.cfg, state, self.run.checkpoint_file)
         self.trained_episodes = len(state["rows"])
 
     @property

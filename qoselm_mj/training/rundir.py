@@ -19,8 +19,8 @@ temporary file renamed into place, so after a kill (even -9) every file is whole
 checkpoint is the truth: resuming rewrites metrics.csv from it and redoes anything after.
 
 Nothing read from a run directory can run code: no pickle (an old checkpoint.pkl is read
-only with QOSELM_MJ_ALLOW_PICKLE=1, and even then only arrays, numbers and strings are
-unpickled), every file is checked (type, size, structure) and refused with a one-line
+by statefile.read_plain_pickle, which interprets the pickle's opcodes itself and rebuilds
+only plain data and arrays of plain dtypes; nothing is unpickled), every file is checked (type, size, structure) and refused with a one-line
 RunError naming it, and links inside a run are not followed.
 """
 
@@ -33,7 +33,6 @@ import hashlib
 import io
 import json
 import os
-import pickle
 import re
 from pathlib import Path
 
@@ -49,7 +48,6 @@ METRIC_FIELDS = (
     "fit_r2", "wall_s",
 )
 CHECKPOINT_VERSION = 2
-LEGACY_PICKLE_ENV = "QOSELM_MJ_ALLOW_PICKLE"
 MAX_TEXT_BYTES = 256 * 2**20  # metrics.csv, config.toml, status.json, scenario.json
 MAX_EPISODE_BYTES = 2**30
 OUTCOMES = ("success", "collision", "timeout")
@@ -97,6 +95,15 @@ class RunDir:
     @property
     def legacy_checkpoint_path(self):
         return self.path / "checkpoint.pkl"
+
+    @property
+    def checkpoint_file(self) -> Path:
+        """The checkpoint a reader takes: checkpoint.npz, else an old checkpoint.pkl."""
+        p = self.checkpoint_path
+        if p.exists() or p.is_symlink() or not (self.legacy_checkpoint_path.exists()
+                                                or self.legacy_checkpoint_path.is_symlink()):
+            return p
+        return self.legacy_checkpoint_path
 
     @property
     def status_path(self):
@@ -572,20 +579,17 @@ class RunDir:
         return self._check_checkpoint(state, p if p.exists() else self.legacy_checkpoint_path)
 
     def _load_legacy(self):
+        """An old checkpoint.pkl, read without unpickling (statefile.read_plain_pickle:
+        plain data and numpy arrays of plain dtypes, nothing that runs code)."""
+        from ..statefile import StateFileError, read_plain_pickle
+
         p = self.legacy_checkpoint_path
-        if os.environ.get(LEGACY_PICKLE_ENV) != "1":
-            raise RunError(f"{p}: an old pickle checkpoint, which could run code when read; "
-                           f"if you trust where it came from, set {LEGACY_PICKLE_ENV}=1 to "
-                           f"read it (arrays, numbers and strings only)")
         self._regular(p, "checkpoint", 64 * 2**30)
         try:
-            with open(p, "rb") as f:
-                return _PlainUnpickler(f).load()
-        except RunError as e:
-            raise RunError(f"{p}: {e}") from None
-        except Exception as e:  # noqa: BLE001 - any failure of a damaged pickle
-            raise RunError(f"{p}: unreadable checkpoint: {type(e).__name__}: "
-                           f"{_one_line(e)[:160]}") from None
+            return read_plain_pickle(p)
+        except StateFileError as e:
+            raise RunError(f"{_one_line(e)} (an old or foreign checkpoint; this version "
+                           f"cannot restore it: train again)") from None
 
     def _check_checkpoint(self, state, p: Path) -> dict:
         if not isinstance(state, dict):
@@ -607,6 +611,12 @@ class RunDir:
                 raise RunError(f"{p}: damaged checkpoint: metrics row {i + 1}: {problem}")
         tr = state["task_random"]
         if tr is not None:
+            from ..statefile import StateFileError, check_generator_state
+
+            try:  # numpy trusts the index `pos`: a crafted one crashes the process
+                check_generator_state(tr, "task_random", legacy=True)
+            except StateFileError as e:
+                raise RunError(f"{p}: damaged checkpoint: {e}") from None
             try:
                 np.random.RandomState().set_state(tr)
             except (TypeError, ValueError, KeyError, IndexError) as e:
@@ -734,26 +744,6 @@ def _episode_problem(z: dict) -> str | None:
                 or str(a["outcome"]) not in OUTCOMES:
             return f"{kind}_outcome is not one of {', '.join(OUTCOMES)}"
     return None
-
-
-class _PlainUnpickler(pickle.Unpickler):
-    """Unpickles numpy arrays, dtypes and scalars, and builtin containers -- nothing else
-    (an explicit opt-in for old checkpoint.pkl files; even then no code runs)."""
-
-    ALLOWED = {
-        ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-        ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-        ("numpy", "ndarray"), ("numpy", "dtype"), ("collections", "OrderedDict"),
-    }
-
-    def find_class(self, module, name):
-        if (module, name) in self.ALLOWED or (module == "numpy" and re.fullmatch(
-                r"dtypes\.\w+DType", name)):
-            return super().find_class(module, name)
-        raise RunError(f"holds a {module}.{name} object; only arrays, numbers and strings "
-                       f"are read from an old checkpoint (this one was written by an older "
-                       f"qoselm-mj whose agent states this version cannot restore: train "
-                       f"again)")
 
 
 def _plain(v):

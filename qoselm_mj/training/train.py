@@ -76,7 +76,7 @@ def _init_source(cfg: dict, path) -> dict:
             if k in cfg[sec] and src_cfg.get(sec, {}).get(k) != cfg[sec][k]:
                 raise RunError(f"{src.path}: its agent has {sec}.{k} = "
                                f"{src_cfg.get(sec, {}).get(k)!r}, this run {cfg[sec][k]!r}")
-    restore_agent(cfg, state, src.checkpoint_path)  # the shapes fit this run's agent
+    restore_agent(cfg, state, src.checkpoint_file)  # the shapes fit this run's agent
     return state["agent"]
 
 
@@ -252,7 +252,7 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         state = run.load_checkpoint()
         if state is not None:  # checked whole before anything is written
             check_checkpoint(run, cfg, state)
-            restored = restore_agent(cfg, state, run.checkpoint_path)
+            restored = restore_agent(cfg, state, run.checkpoint_file)
         if run.scenario_info() is None:  # a run from before runs kept their scenario
             run.keep_scenario(cfg["scenario"], scenario_file)
         scenario = run.load_scenario()
@@ -387,8 +387,19 @@ def _merge_saved(saved: dict, args) -> dict:
         v = getattr(args, flag)
         if v is not None and v != out[key]:
             raise TrainError(f"--{flag} {v} conflicts with the run's saved {key} {out[key]!r}")
-    if args.config or args.set:
-        raise TrainError("--config/--set cannot change a run being resumed")
+    if args.config:
+        raise TrainError("--config cannot change a run being resumed")
+    if args.set:  # a --set that repeats the saved value changes nothing: allowed
+        asked = resolve(saved.get("algo"), None, args.set)
+        for item in args.set:
+            path = item.split("=", 1)[0].strip().split(".")
+            have, want = out, asked
+            for part in path:
+                have = have.get(part) if isinstance(have, dict) else None
+                want = want.get(part) if isinstance(want, dict) else None
+            if have != want or type(have) is not type(want):
+                raise TrainError(f"--set {item} cannot change a run being resumed (it has "
+                                 f"{'.'.join(path)} = {have!r})")
     if args.episodes is not None:
         out["episodes"] = args.episodes
     validate(out)

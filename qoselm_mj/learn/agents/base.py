@@ -176,10 +176,10 @@ def rng_state(rng: np.random.Generator) -> dict:
 
 def make_rng(state: dict) -> np.random.Generator:
     """The Generator whose state is `state` (from rng_state); only numpy's bit generators."""
-    name = state.get("bit_generator") if isinstance(state, dict) else None
-    if name not in ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64"):
-        raise ValueError(f"unknown random generator state {name!r}")
-    bg = getattr(np.random, name)()
+    from ...statefile import check_generator_state
+
+    check_generator_state(state, "agent.rng")  # a crafted index crashes numpy (no error)
+    bg = getattr(np.random, state["bit_generator"])()
     try:
         bg.state = state
     except (TypeError, ValueError, KeyError) as e:
