@@ -32,6 +32,13 @@ NUMERIC_KINDS = "biufc"
 MAX_DEPTH = 64
 MAX_TREE_BYTES = 64 * 2**20
 MAX_ARRAY_BYTES = 8 * 2**30  # all arrays of one file together
+MAX_MEMBERS = 4096  # a state file has tens of arrays, an episode file 14
+# A member may expand to at most MAX_RATIO times the archive's compressed bytes (beyond
+# MAX_PLAIN_BYTES): checkpoints are stored uncompressed (ratio 1), trajectories compress
+# about 3.5x; a zip bomb (8 MB that inflate to 8 GB) is refused from the zip directory,
+# before a byte of it is decompressed.
+MAX_RATIO = 200
+MAX_PLAIN_BYTES = 64 * 2**20
 
 
 class StateFileError(ValueError):
@@ -96,7 +103,17 @@ def _members(zf: zipfile.ZipFile, where: str, kinds: str = NUMERIC_KINDS,
     """{name without .npy: ZipInfo}, after checking each member's .npy header."""
     out = {}
     total = 0
-    for info in zf.infolist():
+    infos = zf.infolist()
+    if len(infos) > MAX_MEMBERS:
+        raise StateFileError(f"{where}: {len(infos)} members, more than the {MAX_MEMBERS} a "
+                             f"state or trajectory file has")
+    declared = sum(i.file_size for i in infos)
+    packed = sum(i.compress_size for i in infos)
+    if declared > max_bytes + 2**20 * len(infos) or \
+            declared > max(MAX_PLAIN_BYTES, MAX_RATIO * packed):
+        raise StateFileError(f"{where}: its members expand to {declared / 1e6:.0f} MB from "
+                             f"{packed / 1e6:.1f} MB (a zip bomb?); not read")
+    for info in infos:
         name = info.filename
         if not name.endswith(".npy") or "/" in name or name[:-4] in out:
             raise StateFileError(f"{where}: unexpected member {name!r}")
@@ -117,7 +134,11 @@ def _members(zf: zipfile.ZipFile, where: str, kinds: str = NUMERIC_KINDS,
         if dtype.hasobject or dtype.kind not in kinds or dtype.fields is not None:
             raise StateFileError(f"{where}: member {name} has dtype {dtype}; only numeric "
                                  f"arrays are read")
-        total += int(np.prod(shape, dtype=object)) * dtype.itemsize
+        size = int(np.prod(shape, dtype=object)) * dtype.itemsize
+        if size > info.file_size:
+            raise StateFileError(f"{where}: member {name} claims {size} bytes of data but "
+                                 f"holds {info.file_size}")
+        total += size
         if total > max_bytes:
             raise StateFileError(f"{where}: arrays larger than {max_bytes >> 20} MiB")
         out[name[:-4]] = info

@@ -1346,7 +1346,136 @@ def round2_checkpoint_cases():
 
 
 def round2_cases():
-    return round2_checkpoint_cases()
+    return round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
+
+# -- item 3: links inside a run (a real symlinked folder)
+
+def _linked_episodes(ctx, to_other_run):
+    run = ctx.run()
+    if to_other_run:
+        other = ctx.run("other")
+        target = other / "episodes"
+    else:
+        target = ctx.tmp / "outside"
+        target.mkdir()
+        (target / "keep.txt").write_text("a user's folder")
+    shutil.rmtree(run / "episodes")
+    (run / "episodes").symlink_to(target, target_is_directory=True)
+    return run
+
+
+def _linked_arenas(ctx):
+    run = ctx.run()
+    (ctx.tmp / "elsewhere").mkdir()
+    (run / "arenas").symlink_to(ctx.tmp / "elsewhere", target_is_directory=True)
+    return run
+
+
+def round2_link_cases():
+    out = []
+    for other in (True, False):
+        name = "other-run" if other else "outside"
+        out += [
+            Case(f"r2-episodes-link-to-{name}-resume", lambda c, o=other: [
+                "train", "--out", _linked_episodes(c, o), "--resume", "--episodes", "3",
+                "--quiet"], words="symbolic link"),
+            Case(f"r2-episodes-link-to-{name}-render", lambda c, o=other: [
+                "render", _linked_episodes(c, o), "--episode", "1", "-o", c.tmp / "v.mp4"],
+                words="symbolic link"),
+            Case(f"r2-episodes-link-to-{name}-force", lambda c, o=other: [
+                "train", "--out", _linked_episodes(c, o), "--force", "--episodes", "1",
+                "--quiet"] + T5, words="symbolic link"),
+        ]
+    out += [Case("r2-arenas-link-resume", lambda c: ["train", "--out", _linked_arenas(c),
+                                                       "--resume", "--episodes", "3",
+                                                       "--quiet"], words="symbolic link")]
+    return out
+
+
+# -- item 5: zip bombs and member counts (refused from the zip directory)
+
+_BOMBS: dict = {}
+
+
+def _bomb(kind) -> bytes:
+    """A real zip bomb: one .npy member of 512 MiB of zeros (about 0.5 MB deflated), or
+    100,000 tiny members."""
+    import io
+    import zipfile
+
+    if kind in _BOMBS:
+        return _BOMBS[kind]
+    buf = io.BytesIO()
+    if kind == "inflate":
+        n = 2**29
+        hdr = io.BytesIO()
+        np.lib.format.write_array_header_1_0(hdr, {"descr": "<f8", "fortran_order": False,
+                                                   "shape": (n // 8,)})
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as zf:
+            zf.writestr("tree.npy", _npy(_tree_bytes({"format": "qoselm-mj-state",
+                                                      "version": 1, "tree": {"$array": "a0"}})))
+            with zf.open("a0.npy", "w", force_zip64=True) as f:
+                f.write(b"\x93NUMPY\x01\x00" + hdr.getvalue()[8:])
+                zeros = bytes(2**24)
+                for _ in range(n // 2**24):
+                    f.write(zeros)
+    else:
+        with zipfile.ZipFile(buf, "w") as zf:
+            for i in range(100_000):
+                zf.writestr(f"a{i}.npy", _npy(np.zeros(1)))
+    _BOMBS[kind] = buf.getvalue()
+    return _BOMBS[kind]
+
+
+_PEAK = ("import resource, sys\nfrom qoselm_mj import statefile\n"
+         "try:\n    statefile.{fn}(sys.argv[1])\n"
+         "except statefile.StateFileError as e:\n    print(e, file=sys.stderr)\n"
+         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+
+
+def _bomb_api(ctx, kind, fn):
+    p = ctx.file(f"bomb-{kind}.npz", _bomb(kind))
+
+    def go():
+        t0 = __import__("time").perf_counter()
+        try:
+            r = subprocess.run([sys.executable, "-c", _PEAK.format(fn=fn), str(p)],
+                               capture_output=True, text=True, timeout=30)
+        except subprocess.TimeoutExpired:
+            raise Wrong("still reading after 30 s", cls="hang") from None
+        peak_mb = int(r.stdout.split()[-1]) / 1024
+        if peak_mb > 300:  # the bomb was inflated: resource exhaustion
+            raise Wrong(f"peak RSS {peak_mb:.0f} MB after "
+                        f"{__import__('time').perf_counter() - t0:.0f} s", cls="hang")
+        if r.stderr.strip():
+            raise ValueError(r.stderr.strip())
+    return go
+
+
+def _bomb_checkpoint(ctx, kind):
+    run = ctx.run()
+    (run / "checkpoint.npz").write_bytes(_bomb(kind))
+    return _cli(["evaluate", run, "--episodes", "1"], timeout=40)
+
+
+def _bomb_episode(ctx, kind):
+    run = ctx.run()
+    (run / "episodes" / "000001.npz").write_bytes(_bomb(kind))
+    return _cli(["render", run, "--episode", "1", "-o", ctx.tmp / "v.mp4"], timeout=40)
+
+
+def round2_bomb_cases():
+    out = []
+    for kind, words in (("inflate", "zip bomb"), ("members", "members")):
+        out += [Case(f"r2-zip-{kind}-statefile-load", lambda c, k=kind: _bomb_api(c, k, "load"),
+                     words=words),
+                Case(f"r2-zip-{kind}-read-arrays", lambda c, k=kind: _bomb_api(
+                    c, k, "read_arrays"), words=words),
+                Case(f"r2-zip-{kind}-evaluate", lambda c, k=kind: _bomb_checkpoint(c, k),
+                     words=words),
+                Case(f"r2-zip-{kind}-render", lambda c, k=kind: _bomb_episode(c, k),
+                     words=words)]
+    return out
 
 #@@ROUND2@@
 

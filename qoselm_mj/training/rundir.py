@@ -162,8 +162,39 @@ class RunDir:
 
     # -- reading files safely ------------------------------------------------------------------
 
+    def check_folders(self) -> None:
+        """Raise RunError if a folder of the run (episodes/, arenas/) is a symbolic link or
+        not a folder: nothing is read or written through a link inside a run (lstat)."""
+        import stat
+
+        for d in (self.episodes_dir, self.arenas_dir):
+            try:
+                mode = os.lstat(d).st_mode
+            except FileNotFoundError:
+                continue
+            except OSError as e:
+                raise RunError(f"{d}: cannot read: {e.strerror or e}") from None
+            if stat.S_ISLNK(mode):
+                raise RunError(f"{d}: is a symbolic link; a run's folders are its own "
+                               f"(nothing is read or written through a link in a run)")
+            if not stat.S_ISDIR(mode):
+                raise RunError(f"{d}: not a folder")
+
+    def _folder(self, d: Path) -> Path:
+        """Make a folder of the run (episodes/, arenas/) if it is not there; refuse a link."""
+        try:
+            d.mkdir(exist_ok=True)
+        except FileExistsError:
+            pass
+        except OSError as e:
+            raise RunError(f"{d}: cannot create: {e.strerror or e}") from None
+        self.check_folders()
+        return d
+
     def _regular(self, p: Path, what: str, max_bytes: int) -> int:
         """Raise RunError unless p is a regular file (not a link) of at most max_bytes."""
+        if p.parent != self.path:
+            self.check_folders()
         try:
             st = os.lstat(p)
         except FileNotFoundError:
@@ -233,7 +264,7 @@ class RunDir:
         try:
             # config.toml first: a directory killed right here is still a (resumable) run.
             write_text(self.config_path, to_toml({**cfg, PROVENANCE_TABLE: _provenance()}))
-            self.episodes_dir.mkdir(exist_ok=True)
+            self._folder(self.episodes_dir)
         except OSError as e:
             raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
 
@@ -334,6 +365,7 @@ class RunDir:
             os.pwrite(fd, f"{os.getpid()} {command}\n".encode(), 0)
             RunDir._held[key] = [fd, 1]
             try:
+                self.check_folders()
                 self.remove_stale_parts()
                 yield self
             finally:
@@ -466,7 +498,7 @@ class RunDir:
     def record_arena(self, episode: int, text: str) -> None:
         """Write RUN/arenas/NNNNNN.xml and record its sha256 in scenario.json."""
         p = self.arena_path(episode)
-        self.arenas_dir.mkdir(exist_ok=True)
+        self._folder(self.arenas_dir)
         write_text(p, text)
         info = self.scenario_info() or {"name": None, "sha256": "", "arenas": {}}
         info.setdefault("arenas", {})[p.name] = hashlib.sha256(text.encode()).hexdigest()
@@ -501,7 +533,7 @@ class RunDir:
                 continue
             for k, v in r.arrays().items():
                 arrays[f"{kind}_{k}"] = v
-        self.episodes_dir.mkdir(exist_ok=True)
+        self._folder(self.episodes_dir)
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         write_bytes(self.episode_path(episode), buf.getvalue(), suffix=".npz")
@@ -527,6 +559,7 @@ class RunDir:
     def stored_episodes(self) -> list[int]:
         """The episodes with a stored file (names the project writes: NNNNNN.npz; a killed
         writer's leftover .part file is not one)."""
+        self.check_folders()
         d = self.episodes_dir
         if not d.is_dir():
             return []
