@@ -1346,7 +1346,9 @@ def round2_checkpoint_cases():
 
 
 def round2_cases():
-    return round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
+    return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
+            + round2_hang_cases()
+            + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
 
 # -- item 3: links inside a run (a real symlinked folder)
 
@@ -1476,6 +1478,114 @@ def round2_bomb_cases():
                 Case(f"r2-zip-{kind}-render", lambda c, k=kind: _bomb_episode(c, k),
                      words=words)]
     return out
+
+# -- item 4: hangs (a real FIFO as an asset; seed and grid caps; big observations)
+
+def _paper_with(ctx, inner: str, where: str = "worldbody", name="s.xml") -> Path:
+    """paper_fig7 with `inner` added as the first child of <where> (or of <mujoco>)."""
+    text = PAPER.read_text()
+    if where == "mujoco":
+        text = text.replace("<mujoco", "<!---->\n<mujoco", 1)
+        i = text.index(">", text.index("<mujoco")) + 1
+    else:
+        i = text.index(">", text.index(f"<{where}")) + 1
+    return ctx.file(name, text[:i] + "\n" + inner + "\n" + text[i:])
+
+
+def _fifo_asset(ctx, tag):
+    fifo = ctx.tmp / "pipe.png"
+    os.mkfifo(fifo)
+    asset = {"texture": '<texture name="t" type="2d" file="pipe.png"/>',
+             "mesh": '<mesh name="m" file="pipe.png"/>',
+             "hfield": '<hfield name="h" file="pipe.png"/>',
+             "model": '<model name="mm" file="pipe.png"/>',
+             "skybox": '<texture name="sky" type="skybox" fileup="pipe.png" '
+                       'filedown="pipe.png" fileleft="pipe.png" fileright="pipe.png" '
+                       'filefront="pipe.png" fileback="pipe.png"/>'}[tag]
+    p = _paper_with(ctx, f"<asset>{asset}</asset>", "mujoco")
+    return _cli(["scenario", "check", p], timeout=30)
+
+
+def _dev_zero_asset(ctx):
+    p = _paper_with(ctx, '<asset><texture name="t" type="2d" file="/dev/zero"/></asset>',
+                    "mujoco")
+    return _cli(["scenario", "check", p], timeout=30)
+
+
+def _big_obs(ctx, cls_name, shape):
+    def go():
+        import gymnasium as gym
+        from gymnasium import spaces
+
+        from qoselm_mj.learn import learners
+
+        class Img(gym.Env):
+            observation_space = spaces.Box(0, 255, shape, np.uint8)
+            action_space = spaces.Discrete(3)
+
+            def reset(self, seed=None, options=None):
+                return np.zeros(shape, np.uint8), {}
+
+            def step(self, a):
+                return np.zeros(shape, np.uint8), 0.0, False, True, {}
+
+        getattr(learners, cls_name)(Img(), seed=0)
+    return go
+
+
+def round2_hang_cases():
+    out = [Case(f"r2-fifo-{tag}-asset-check", lambda c, t=tag: _fifo_asset(c, t),
+                words="not a regular file")
+           for tag in ("texture", "mesh", "hfield", "model", "skybox")]
+    out += [Case("r2-dev-zero-texture-check", _dev_zero_asset, words="not a regular file")]
+    out += [
+        Case("r2-sweep-seeds-1e8", lambda c: _cli(["sweep", "--seeds", "1-100000000", "--out",
+                                                     c.tmp / "sw", "--quiet"], timeout=30),
+             words="seeds"),
+        Case("r2-sweep-seed-list-long", lambda c: _cli(
+            ["sweep", "--seeds", ",".join(map(str, range(12000))), "--out", c.tmp / "sw",
+             "--quiet"], timeout=30), words="seeds"),
+        Case("r2-sweep-grid-huge", lambda c: _cli(
+            ["sweep", "--seeds", "1"] + sum((["--grid", f"agent.{k}=" + ",".join(
+                str(0.01 * i + 0.01) for i in range(40))] for k in ("gamma", "kappa",
+                                                                    "epsilon")), [])
+            + ["--out", c.tmp / "sw", "--quiet"], timeout=30), words="sweep runs at most"),
+        Case("r2-sweep-grid-duplicate-value", lambda c: [
+            "sweep", "--seeds", "1", "--grid", "agent.n_hidden=32,32", "--out", c.tmp / "sw",
+            "--quiet"], words="listed twice"),
+        Case("r2-sweep-grid-values-one-name", lambda c: [
+            "sweep", "--seeds", "1", "--grid", "agent.gamma=0.9,0_9", "--out", c.tmp / "sw",
+            "--quiet"], words="gamma"),
+    ]
+    out += [Case(f"r2-{cls.lower()}-image-84x84x3", lambda c, k=cls: _big_obs(c, k, (84, 84, 3)),
+                 words="inputs") for cls in ("PSOELM", "PSOELMBatch", "QOSELM")]
+    return out
+
+
+# -- item 9: a scenario's <option> / <size> (refused, one line naming the attribute)
+
+PHYSICS = {
+    "gravity": '<option gravity="0 0 10"/>', "wind": '<option wind="5 0 0"/>',
+    "density": '<option density="1000"/>', "viscosity": '<option viscosity="3"/>',
+    "iterations": '<option iterations="1"/>', "timestep": '<option timestep="0.1"/>',
+    "contact-disable": '<option><flag contact="disable"/></option>',
+    "nconmax": '<size nconmax="1"/>', "memory": '<size memory="1M"/>',
+}
+
+
+def _physics_case(kind, how) -> Case:
+    def act(ctx):
+        p = _paper_with(ctx, PHYSICS[kind], "mujoco")
+        if how == "check":
+            return ["scenario", "check", p]
+        if how == "include":
+            inc = ctx.file("opt.xml", f"<mujoco>{PHYSICS[kind]}</mujoco>")
+            q = _paper_with(ctx, f'<include file="{inc.name}"/>', "mujoco", name="inc.xml")
+            return ["scenario", "check", q]
+        return ["train", "--scenario", p, "--episodes", "1", "--out", ctx.tmp / "r",
+                "--quiet"] + T5
+    attr = PHYSICS[kind].split()[1].split("=")[0] if " " in PHYSICS[kind] else "flag"
+    return Case(f"r2-scenario-{kind}-{how}", act, words=attr.strip("<>"))
 
 #@@ROUND2@@
 

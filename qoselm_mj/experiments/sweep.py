@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import re
 import time
 from pathlib import Path
@@ -41,8 +42,12 @@ def _local_only(algos, engine):
 SWEEP_ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "dqn")
 
 
+MAX_SEEDS = 10_000  # seeds of one sweep (a range is checked before it is expanded)
+MAX_RUNS = 20_000  # runs of one sweep: algorithms x cells x seeds
+
+
 def parse_seeds(text: str) -> list[int]:
-    """'100-111' or '0,3,5' or '7' -> list of seeds."""
+    """'100-111' or '0,3,5' or '7' -> list of seeds (at most MAX_SEEDS)."""
     seeds: list[int] = []
     for part in str(text).split(","):
         part = part.strip()
@@ -51,9 +56,15 @@ def parse_seeds(text: str) -> list[int]:
             lo, hi = int(m.group(1)), int(m.group(2))
             if hi < lo:
                 raise GridError(f"--seeds {text!r}: {part} is an empty range")
+            if hi - lo + 1 + len(seeds) > MAX_SEEDS:
+                raise GridError(f"--seeds {text!r}: {hi - lo + 1 + len(seeds)} seeds; a sweep "
+                                f"takes at most {MAX_SEEDS}")
             seeds.extend(range(lo, hi + 1))
         elif part.isdigit():
             seeds.append(int(part))
+            if len(seeds) > MAX_SEEDS:
+                raise GridError(f"--seeds {text[:40]!r}...: more than {MAX_SEEDS} seeds; a "
+                                f"sweep takes at most {MAX_SEEDS}")
         else:
             raise GridError(f"--seeds {text!r}: expected N, N-M or a comma list of them")
     if len(set(seeds)) != len(seeds):
@@ -74,7 +85,13 @@ def parse_grid(items) -> list[tuple[str, list[str]]]:
             raise GridError(f"--grid {item!r}: no values")
         if key in (k for k, _ in axes):
             raise GridError(f"--grid {key}: given twice")
+        twice = sorted({v for v in vals if vals.count(v) > 1})
+        if twice:  # two cells would be one run directory
+            raise GridError(f"--grid {key}: value {twice[0]} listed twice")
         axes.append((key, vals))
+    n = math.prod(len(v) for _, v in axes)
+    if n > MAX_RUNS:
+        raise GridError(f"--grid: {n} cells; a sweep runs at most {MAX_RUNS} runs")
     return axes
 
 
@@ -93,6 +110,11 @@ def cell_label(cell: list[str]) -> str:
 def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budget: int):
     """One spec per (algo, cell, seed), each checked by resolving its configuration."""
     specs = []
+    total = len(algos) * len(grid_cells(axes)) * len(seeds)
+    if total > MAX_RUNS:
+        raise GridError(f"{total} runs ({len(algos)} algorithms x {len(grid_cells(axes))} "
+                        f"cells x {len(seeds)} seeds); a sweep runs at most {MAX_RUNS}")
+    names: dict = {}
     for algo in algos:
         if algo not in SWEEP_ALGOS:
             raise GridError(f"--algo {algo!r}: choose from {', '.join(SWEEP_ALGOS)}")
@@ -112,6 +134,10 @@ def make_specs(algos, scenario, episodes, seeds, axes, sets, out: Path, dqn_budg
                                 seed=seed)
                     except ConfigError as e:
                         raise GridError(f"{algo}, {label}: {e}") from None
+                if name in names:
+                    raise GridError(f"cells {names[name]} and {label} would share the run "
+                                    f"directory {name}; give values that differ")
+                names[name] = label
                 specs.append(spec)
     return specs
 

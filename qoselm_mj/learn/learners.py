@@ -170,6 +170,13 @@ class EpisodeInfo:
 
 # ------------------------------------------------------------------------------ learners
 
+# The most inputs (a generic Box observation's size) a learner takes: an ELM's hidden layer
+# and PSO's particles grow with it.  Measured on 2 EPYC cores, 30 steps: PSO-ELM 5 s with
+# 4 inputs, 34 s with 1024; Q-OSELM 0.09 s with 1024.
+MAX_BOX_INPUTS = {"pso-elm": 128, "pso-elm-batch": 128}
+MAX_BOX_INPUTS_DEFAULT = 4096
+
+
 class Learner:
     """An SB3-shaped learner around one of the project's agents (see the module docstring).
 
@@ -247,6 +254,14 @@ class Learner:
         )
 
         if spec["kind"] == "box":
+            n_in = int(np.prod(spec["shape"]))
+            top = MAX_BOX_INPUTS.get(self.algo, MAX_BOX_INPUTS_DEFAULT)
+            if n_in > top:
+                raise ConfigError(f"{type(self).__name__}: an observation of shape "
+                                  f"{tuple(spec['shape'])} is {n_in} inputs; it takes at most "
+                                  f"{top} (its search grows with the inputs: 30 steps took "
+                                  f"PSO-ELM 34 s at 1024 inputs); give it features or a "
+                                  f"downsampling wrapper")
             self.scaler = BoxScaler(spec["low"], spec["high"])
             try:
                 inputs = (BoxDiscretizer(self.scaler, cfg["bearing_bins"]) if self.algo == "td"

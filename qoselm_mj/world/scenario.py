@@ -18,6 +18,7 @@ one-line message naming the file, and the line or element where one is known.
 from __future__ import annotations
 
 import math
+import os
 import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -210,12 +211,25 @@ def _prescan(path: Path, root: ET.Element) -> int:
     main_dir = path.parent
     total = path.stat().st_size
     count = 0
+    dirs = [main_dir / d for c in root.iter("compiler")
+            for d in (c.get("assetdir"), c.get("meshdir"), c.get("texturedir")) if d]
     stack = [(root, 1, 0, path, 0)]  # element, replicate multiplier, depth, file, include depth
     while stack:
         el, mult, depth, src, idepth = stack.pop()
         if depth > MAX_XML_DEPTH:
             _fail(src, f"elements nested more than {MAX_XML_DEPTH} levels deep")
+        if el.tag in _PHYSICS_TAGS:
+            def show(e):
+                attrs = " ".join(f'{k}="{v}"' for k, v in e.attrib.items())[:60]
+                return f"<{e.tag} {attrs}>" if attrs else f"<{e.tag}>"
+
+            what = show(el) + "".join(show(c) for c in list(el)[:2])
+            _fail(src, f"{what}: a scenario may not set physics options (<option>, <size>: "
+                       f"gravity, timestep, solver, contacts, ...); they come from the "
+                       f"robot file")
         for k, v in el.attrib.items():
+            if k in _FILE_ATTRS and el.tag != "include":
+                _check_asset(src, main_dir, dirs, el.tag, k, v)
             if k in _NUMERIC_ATTRS and _NUMERIC_BAD.search(v):
                 name = el.get("name")
                 what = f"<{el.tag} name='{name}'>" if name else f"<{el.tag}>"
@@ -240,6 +254,26 @@ def _prescan(path: Path, root: ET.Element) -> int:
             stack.extend((child, m, depth + 1, sub[2], idepth + 1) for child in sub[0])
         stack.extend((child, m, depth + 1, src, idepth) for child in el)
     return count
+
+
+_PHYSICS_TAGS = ("option", "size")  # MuJoCo's global physics settings: the robot file's
+
+
+def _check_asset(src: Path, main_dir: Path, dirs, tag: str, attr: str, name: str) -> None:
+    """Refuse an asset file (<texture file>, <mesh file>, <hfield file>, <model file>, ...)
+    that is there but not a regular file: MuJoCo would block for ever reading a FIFO or
+    a device.  A missing one is left to MuJoCo's own error."""
+    import stat
+
+    p = Path(name)
+    for cand in [p] if p.is_absolute() else [main_dir / p, *(d / p for d in dirs)]:
+        try:
+            mode = os.stat(cand).st_mode
+        except OSError:
+            continue
+        if not stat.S_ISREG(mode):
+            _fail(src, f"<{tag} {attr}=\"{name}\">: not a regular file (a FIFO, device or "
+                       f"folder); asset files must be regular files")
 
 
 def _read_include(src: Path, main_dir: Path, name, idepth: int):
