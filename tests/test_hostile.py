@@ -1347,7 +1347,7 @@ def round2_checkpoint_cases():
 
 def round2_cases():
     return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
-            + round2_hang_cases()
+            + round2_hang_cases() + round2_lock_cases()
             + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
 
 # -- item 3: links inside a run (a real symlinked folder)
@@ -1586,6 +1586,71 @@ def _physics_case(kind, how) -> Case:
                 "--quiet"] + T5
     attr = PHYSICS[kind].split()[1].split("=")[0] if " " in PHYSICS[kind] else "flag"
     return Case(f"r2-scenario-{kind}-{how}", act, words=attr.strip("<>"))
+
+# -- item 8: the lock cannot be removed from under its holder; a run killed while its first
+# file was written starts again
+
+_API_HOLDER = """
+import sys, time
+from qoselm_mj.training.rundir import RunDir
+with RunDir(sys.argv[1]).lock("train"):
+    print("locked", flush=True)
+    time.sleep(120)
+"""
+
+
+def _held_then_unlinked(ctx, argv_of):
+    run = ctx.run()
+    proc = subprocess.Popen([sys.executable, "-c", _API_HOLDER, str(run)],
+                            stdout=subprocess.PIPE, text=True)
+    ctx.holder = proc
+    assert proc.stdout.readline().strip() == "locked"
+    (run / ".lock").unlink()  # the probe: rm RUN/.lock while a trainer holds it
+    return argv_of(ctx, run)
+
+
+def _first_file_killed(ctx, with_lock=True):
+    run = ctx.tmp / "killed"
+    run.mkdir()
+    (run / ".config.toml.k3j9x0ab.part").write_text("algo = 'td'\n[env")
+    if with_lock:
+        (run / ".lock").write_text("")
+    return run
+
+
+def _started(ctx):
+    from qoselm_mj.training.rundir import RunDir
+
+    run = RunDir(ctx.tmp / "killed")
+    if len(run.read_metrics()) != 1:
+        return "silent wrong result", "not started"
+    if any(".part" in p.name for p in run.path.iterdir()):
+        return "silent wrong result", "the stale part file is still there"
+    return None
+
+
+def round2_lock_cases():
+    return [
+        Case("r2-lock-unlinked-force", lambda c: _held_then_unlinked(
+            c, lambda c, r: FORCE + ["--out", r]), words="being written by another process"),
+        Case("r2-lock-unlinked-resume", lambda c: _held_then_unlinked(
+            c, lambda c, r: ["train", "--out", r, "--resume", "--quiet"]),
+            words="being written by another process"),
+        Case("r2-lock-unlinked-render-into-run", lambda c: _held_then_unlinked(
+            c, lambda c, r: ["render", r, "--episode", "1", "--size", "160x128", "-o",
+                             r / "video_1.mp4"]), words="being written by another process"),
+        Case("r2-killed-at-first-file-resume", lambda c: [
+            "train", "--out", _first_file_killed(c), "--resume", "--algo", "td",
+            "--episodes", "1", "--quiet"] + T5, refuse=False, check=_started),
+        Case("r2-killed-at-first-file-train", lambda c: [
+            "train", "--out", _first_file_killed(c, False), "--algo", "td", "--episodes", "1",
+            "--quiet"] + T5, refuse=False, check=_started),
+        Case("r2-foreign-part-file-not-empty", lambda c: (
+            c.file("killed/.config.toml.k3j9x0ab.part", "mine"),
+            c.file("killed/notes.txt", "mine"), [
+                "train", "--out", c.tmp / "killed", "--algo", "td", "--episodes", "1",
+                "--quiet"] + T5)[-1], words="already exists"),
+    ]
 
 #@@ROUND2@@
 

@@ -12,7 +12,8 @@
     RUN/checkpoint.npz      agent state, random state, counters, metrics rows, config
                             (qoselm_mj.statefile: arrays + JSON, no pickle)
     RUN/status.json         episodes done / planned, complete or not (JSON)
-    RUN/.lock               held (fcntl.flock) by the one process writing the run
+    RUN/.lock               held (fcntl.flock, with the run directory itself) by the one
+                            process writing the run; it names that process
 
 Order of writes after each episode: trajectories, checkpoint, metrics, status.  Each is a
 temporary file renamed into place, so after a kill (even -9) every file is whole, and the
@@ -149,8 +150,25 @@ class RunDir:
                                  + r"(_\d+)?\.mp4", name))
 
     def is_empty(self) -> bool:
-        """Not there, or a directory holding nothing but a writer's lock file."""
-        return not self.path.is_dir() or all(e.name == ".lock" for e in self.path.iterdir())
+        """Not there, or a directory holding nothing but a writer's lock file and the
+        temporary files of a writer killed before its first file landed (a run killed
+        while writing config.toml is started afresh, not "not a run directory")."""
+        import stat
+
+        if not self.path.is_dir():
+            return True
+        for e in self.path.iterdir():
+            if e.name == ".lock":
+                continue
+            m = _PART.fullmatch(e.name)
+            try:
+                st = os.lstat(e)
+            except OSError:
+                return False
+            if not (m and stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
+                    and self._is_project_name(e.name)):
+                return False
+        return True
 
     def is_run(self) -> bool:
         """A directory whose config.toml is a run configuration (not any config.toml)."""
@@ -344,15 +362,22 @@ class RunDir:
             finally:
                 RunDir._held[key][1] -= 1
             return
+        try:  # the lock is on the directory itself: `rm RUN/.lock` cannot take it away
+            dfd = os.open(self.path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+        except OSError as e:
+            raise RunError(f"{self.path}: cannot take the run's lock: "
+                           f"{e.strerror or e}") from None
         try:
             fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
                          0o644)
         except OSError as e:
+            os.close(dfd)
             what = "is a symbolic link" if e.errno == errno.ELOOP else (e.strerror or str(e))
             raise RunError(f"{self.path}: cannot take the run's lock {self.lock_path.name}: "
                            f"{what}") from None
         try:
             try:
+                fcntl.flock(dfd, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 holder = os.pread(fd, 512, 0).decode("utf-8", "replace").strip()
@@ -373,7 +398,8 @@ class RunDir:
                 with contextlib.suppress(OSError):
                     os.ftruncate(fd, 0)
         finally:
-            os.close(fd)  # releases the flock
+            os.close(fd)  # releases the flocks
+            os.close(dfd)
 
     # -- configuration ------------------------------------------------------------------------
 
