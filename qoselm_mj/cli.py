@@ -332,7 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "python -m mujoco.viewer --mjcf FILE.")
     s.add_argument("file", help="scenario: a shipped name or an MJCF file")
     s.add_argument("-o", "--output", required=True, help="the MJCF file to write (required)")
-    s.add_argument("--n-beams", type=_positive_int, default=16, help="rangefinder beams")
+    s.add_argument("--n-beams", type=argtypes.integer(1, 360), default=16,
+                   help="rangefinder beams (1-360)")
     s.add_argument("--fov", type=_positive, default=360.0, help="field of view of the fan (deg)")
     s.add_argument("--cutoff", type=_positive, default=4.0, help="rangefinder cutoff (m)")
     s.add_argument("--force", action="store_true", help="overwrite an existing file")
@@ -422,7 +423,16 @@ def _main(argv=None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # glfw warns without a display; render says why
             import mujoco  # noqa: F401
+    except KeyboardInterrupt:  # Ctrl-C while MuJoCo loads: an interrupt, not a GL problem
+        print("qoselm-mj: interrupted", file=sys.stderr)
+        return 130
     except (ImportError, RuntimeError, AttributeError, OSError) as e:
+        cause = e
+        while cause is not None and not isinstance(cause, KeyboardInterrupt):
+            cause = cause.__cause__ or cause.__context__
+        if cause is not None:  # the interrupt surfaced as an import error
+            print("qoselm-mj: interrupted", file=sys.stderr)
+            return 130
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"qoselm-mj: error: cannot load MuJoCo with MUJOCO_GL="
               f"{os.environ.get('MUJOCO_GL', '(unset)')}: {msg} (unset it, or MUJOCO_GL=egl "

@@ -1347,7 +1347,7 @@ def round2_checkpoint_cases():
 
 def round2_cases():
     return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
-            + round2_hang_cases() + round2_lock_cases()
+            + round2_hang_cases() + round2_lock_cases() + round2_api_cases()
             + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
 
 # -- item 3: links inside a run (a real symlinked folder)
@@ -1651,6 +1651,171 @@ def round2_lock_cases():
                 "train", "--out", c.tmp / "killed", "--algo", "td", "--episodes", "1",
                 "--quiet"] + T5)[-1], words="already exists"),
     ]
+
+# -- items 11 and 12: API inputs that gave tracebacks or silent wrong results
+
+def _api(f):
+    return lambda ctx: f
+
+
+def _load_call(**kw):
+    def go():
+        from qoselm_mj.world.task import load
+
+        load("paper_fig7", **kw)
+    return go
+
+
+def _load_text():
+    from qoselm_mj.world.task import load
+
+    load(PAPER.read_text())
+
+
+def _gym_make(**kw):
+    def go():
+        import gymnasium
+
+        import qoselm_mj.gym  # noqa: F401
+
+        env = gymnasium.make("QoselmMJ-v0", **kw)
+        env.reset(seed=0)
+        img = env.render()
+        if img is None or 0 in getattr(img, "shape", (0,)):
+            raise Wrong(f"render gave {None if img is None else img.shape}")
+    return go
+
+
+def _gym_step(action):
+    def go():
+        from qoselm_mj.gym import make_env
+
+        env = make_env()
+        env.reset(seed=0)
+        env.step(action)
+    return go
+
+
+class _Box4:
+    """A 4-input Gymnasium env whose reward and observations can be set."""
+
+    def __new__(cls, reward=0.0, obs=None):
+        import gymnasium as gym
+        from gymnasium import spaces
+
+        class Env(gym.Env):
+            observation_space = spaces.Box(-1.0, 1.0, (4,), np.float64)
+            action_space = spaces.Discrete(3)
+
+            def reset(self, seed=None, options=None):
+                super().reset(seed=seed)
+                self.t = 0
+                return np.zeros(4), {}
+
+            def step(self, a):
+                self.t += 1
+                return (np.zeros(4) if obs is None else obs), reward, False, self.t >= 5, {}
+        return Env()
+
+
+def _learn_reward(cls_name, reward):
+    def go():
+        from qoselm_mj.learn import learners
+
+        m = getattr(learners, cls_name)(_Box4(reward=reward), seed=0)
+        m.learn(total_timesteps=12)
+        q = m.q_values(np.zeros(4))
+        if not np.all(np.isfinite(q)):
+            raise Wrong(f"learned Q values {q}")
+    return go
+
+
+def _predict(cls_name, obs):
+    def go():
+        from qoselm_mj.learn import learners
+
+        m = getattr(learners, cls_name)(_Box4(), seed=0)
+        a, _ = m.predict(obs)
+        raise Wrong(f"predict gave action {a} for {obs!r}")
+    return go
+
+
+def _saved_before_learning(ctx, cls_name):
+    def go():
+        from qoselm_mj.learn import learners
+
+        cls = getattr(learners, cls_name)
+        m = cls(_Box4(), seed=0)
+        p = m.save(ctx.tmp / "m.npz")
+        again = cls.load(p)
+        if not np.array_equal(again.q_values(np.zeros(4)), m.q_values(np.zeros(4))):
+            raise Wrong("the loaded learner predicts other Q values")
+    return go
+
+
+_CTRL_C_AT_IMPORT = """
+import sys
+class Interrupt:
+    def find_spec(self, name, path=None, target=None):
+        if name == "mujoco":
+            raise KeyboardInterrupt
+sys.meta_path.insert(0, Interrupt())
+from qoselm_mj.cli import main
+sys.exit(main(["list"]))
+"""
+
+
+def _ctrl_c_at_import():
+    r = subprocess.run([sys.executable, "-c", _CTRL_C_AT_IMPORT], capture_output=True,
+                       text=True, timeout=60)
+    if "Traceback" in r.stderr:
+        raise Wrong(r.stderr[-300:], cls="traceback")
+    if r.returncode != 130 or "interrupted" not in r.stderr:
+        raise Wrong(f"exit {r.returncode}: {r.stderr.strip()[-200:]}")
+
+
+def round2_api_cases():
+    out = [
+        Case("r2-load-time-limit-str", _api(_load_call(time_limit="10")), words="time_limit"),
+        Case("r2-load-control-timestep-1e9", _api(_load_call(control_timestep=1e9)),
+             words="control_timestep"),
+        Case("r2-load-seed-1.5", _api(_load_call(seed=1.5)), words="seed"),
+        Case("r2-load-seed-str", _api(_load_call(seed="s")), words="seed"),
+        Case("r2-load-seed-nan", _api(_load_call(seed=float("nan"))), words="seed"),
+        Case("r2-load-seed-bool", _api(_load_call(seed=True)), words="seed"),
+        Case("r2-load-xml-text", _api(_load_text), words="MJCF text"),
+        Case("r2-gym-render-mode-human", _api(_gym_make(render_mode="human")),
+             words="render_mode"),
+        Case("r2-gym-render-size-0", _api(_gym_make(render_mode="rgb_array",
+                                                   render_size=(0, 0))), words="render_size"),
+        Case("r2-gym-render-size-negative", _api(_gym_make(render_mode="rgb_array",
+                                                          render_size=(-5, 10))),
+             words="render_size"),
+        Case("r2-gym-render-size-ok", _api(_gym_make(render_mode="rgb_array",
+                                                    render_size=(64, 48))), refuse=False),
+        Case("r2-gym-step-str", _api(_gym_step("0")), words="action"),
+        Case("r2-gym-step-float", _api(_gym_step(1.7)), words="action"),
+        Case("r2-gym-step-numpy-int", _api(_gym_step(np.int64(1))), refuse=False),
+        Case("r2-ctrl-c-during-import-mujoco", _api(_ctrl_c_at_import), refuse=False),
+        Case("r2-set-weight-scale-1e308", lambda c: [
+            "train", "--set", "agent.weight_scale=1e308", "--out", c.tmp / "r", "--quiet"],
+            words="weight_scale"),
+        Case("r2-export-n-beams-100000", lambda c: [
+            "scenario", "export", PAPER, "--n-beams", "100000", "-o", c.tmp / "m.xml"],
+            words="n-beams"),
+    ]
+    for cls in ("QOSELM", "PSOELM", "TabularTD"):
+        out += [Case(f"r2-{cls.lower()}-reward-{name}", _api(_learn_reward(cls, r)),
+                     words="reward")
+                for name, r in (("nan", float("nan")), ("inf", float("inf")),
+                                ("1e308", 1e308))]
+        out += [Case(f"r2-{cls.lower()}-predict-{name}", _api(_predict(cls, o)),
+                     words="observation")
+                for name, o in (("nan", np.full(4, np.nan)), ("inf", np.full(4, np.inf)),
+                                ("complex", np.full(4, 1 + 1j)))]
+        out += [Case(f"r2-{cls.lower()}-saved-before-learning-loads",
+                     lambda c, k=cls: _saved_before_learning(c, k), refuse=False)]
+    return out
 
 #@@ROUND2@@
 

@@ -153,6 +153,28 @@ class RobotDmEnv:
         return self.env.task.outcome or "timeout"
 
 
+MAX_REWARD = 1e12  # |reward|: beyond it gamma * Q sums overflow to inf and then NaN
+
+
+def checked_reward(reward) -> float:
+    """An environment's reward as a float; LearnerError for NaN, inf, a huge or complex
+    one (each would leave the learner's Q values NaN without a word)."""
+    if type(reward) is float and abs(reward) <= MAX_REWARD:  # the usual case, fast
+        return reward
+    if isinstance(reward, (bool, np.bool_)) or np.iscomplexobj(reward):
+        raise LearnerError(f"the environment returned a reward of {reward!r}; expected a "
+                           f"real number")
+    try:
+        r = float(reward)
+    except (TypeError, ValueError):
+        raise LearnerError(f"the environment returned a reward of {reward!r}; expected a "
+                           f"number") from None
+    if not (abs(r) <= MAX_REWARD):
+        raise LearnerError(f"the environment returned a reward of {r!r}; rewards must be "
+                           f"finite and within +-{MAX_REWARD:g}")
+    return r
+
+
 class GymEnv:
     """A Gymnasium environment as the episode loop sees it; the first reset is seeded."""
 
@@ -175,6 +197,7 @@ class GymEnv:
 
     def step(self, action):
         obs, reward, terminated, truncated, self.info = self.env.step(action)
+        checked_reward(reward)  # (passed on as it is: a float32 reward stays one)
         return obs, reward, bool(terminated), bool(terminated or truncated)
 
     def outcome(self, terminal: bool, last: bool):

@@ -395,6 +395,8 @@ class Learner:
                 raise LearnerError("predict: expected the task's observation (a dict with "
                                    "'ranges' and 'goal')") from None
             n = spec["n_beams"]
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(g))):
+                raise LearnerError("predict: the observation holds NaN or infinite values")
             if r.shape == (n,) and g.shape == (3,):
                 return False, [{"ranges": r, "goal": g}]
             if r.ndim == 2 and r.shape[1:] == (n,) and g.shape == (len(r), 3):
@@ -402,10 +404,14 @@ class Learner:
             raise LearnerError(f"predict: 'ranges' of shape {r.shape} and 'goal' of shape "
                                f"{g.shape} do not fit {n} beams")
         shape = (spec["n_beams"] + 3,) if spec["kind"] == "robot" else tuple(spec["shape"])
+        if np.iscomplexobj(observation):
+            raise LearnerError("predict: the observation is complex; expected real numbers")
         try:
             x = np.asarray(observation, np.float64)
         except (TypeError, ValueError):
             raise LearnerError(f"predict: expected an array of shape {shape}") from None
+        if not np.all(np.isfinite(x)):
+            raise LearnerError("predict: the observation holds NaN or infinite values")
         if x.shape == shape:
             return False, [x]
         if x.ndim == len(shape) + 1 and x.shape[1:] == shape:

@@ -89,7 +89,18 @@ class QoselmEnv(gymnasium.Env):
     = (width, height)).  Every other keyword is an env option (config [env] keys).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    METADATA = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    # An instance property (as wrappers have), not a class dict: gymnasium.make then hands
+    # render_mode="human" to __init__, which refuses it in one line, instead of wrapping
+    # the env in HumanRendering, which fails with pygame's import error when it is called.
+    @property
+    def metadata(self):
+        return self.__dict__.get("_metadata", self.METADATA)
+
+    @metadata.setter
+    def metadata(self, value):
+        self._metadata = value
 
     def __init__(self, scenario="paper_fig7", actions: str = "arc3",
                  render_mode: str | None = None, render_size=(640, 480), **env_options):
@@ -97,7 +108,19 @@ class QoselmEnv(gymnasium.Env):
         from .task import env_kwargs, load
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}"
+                             + (" (this env renders off-screen; show its rgb_array frames "
+                                "with gymnasium.wrappers.HumanRendering, which needs pygame)"
+                                if render_mode == "human" else ""))
+        try:
+            w, h = (int(v) for v in render_size)
+        except (TypeError, ValueError):
+            raise ValueError(f"render_size must be (width, height), got {render_size!r}") \
+                from None
+        if not (1 <= w <= 8192 and 1 <= h <= 8192) or any(
+                isinstance(v, (bool, float)) and not float(v).is_integer() for v in render_size):
+            raise ValueError(f"render_size must be two whole numbers of pixels in 1..8192, "
+                             f"got {render_size!r}")
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.env_options = {**ENV_DEFAULTS, **env_options}
         self._env = load(self.scenario, **env_kwargs(env_options))
@@ -153,6 +176,11 @@ class QoselmEnv(gymnasium.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("step() called on a finished episode; call reset() first")
+        if isinstance(action, np.ndarray) and action.ndim == 0:
+            action = action[()]
+        if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
+            raise ValueError(f"action {action!r}: expected an integer index of "
+                             f"Discrete({self.action_space.n})")
         a = int(action)
         if not 0 <= a < self.action_space.n:
             raise ValueError(f"action {action!r} outside Discrete({self.action_space.n})")

@@ -371,6 +371,14 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
     progress_step metres) or "geodesic" (the same along the shortest path around the
     obstacles); see qoselm_mj.world.reward.
     """
+    if isinstance(scenario, str) and scenario.lstrip().startswith("<"):
+        raise ValueError("scenario: got MJCF text; give a shipped scenario name or the path "
+                         "of a scenario file (write the text to a file first)")
+    if not (seed is None or isinstance(seed, np.random.RandomState)
+            or (isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_))
+                and 0 <= seed < 2**32)):
+        raise ValueError(f"seed must be None, an integer in 0..2**32-1 or a "
+                         f"numpy.random.RandomState, got {seed!r}")
     _check_options(time_limit=time_limit, control_timestep=control_timestep, n_beams=n_beams,
                    fov=fov, cutoff=cutoff, influence=influence, dead_band=dead_band,
                    goal_cone=goal_cone, obstacle_cone=obstacle_cone, start_noise=start_noise,
@@ -393,7 +401,7 @@ def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_L
 # option: (low, high, low open, high open, inf allowed)
 _OPTIONS = {
     "time_limit": (0, math.inf, True, False, True),  # inf: no time limit (dm_control's)
-    "control_timestep": (0, math.inf, True, False, False),
+    "control_timestep": (0, 10.0, True, False, False),  # 1e9 s: 2e11 physics steps a step
     "fov": (0, 360, True, False, False),
     "cutoff": (0, math.inf, True, False, False),
     "influence": (0, math.inf, True, False, False),
@@ -414,6 +422,9 @@ def _check_options(**opts) -> None:
         raise ValueError(f"n_beams must be an integer in 1..360, got {n!r}")
     for name, v in opts.items():
         lo, hi, lo_open, hi_open, inf_ok = _OPTIONS[name]
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
+                                                                 np.floating)):
+            raise ValueError(f"{name} must be a number, got {v!r}")
         try:
             f = float(v)
         except (TypeError, ValueError):

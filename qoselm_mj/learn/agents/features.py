@@ -204,7 +204,8 @@ class BoxScaler:
 
     def get_state(self) -> dict:
         return {"count": int(self.count), "mean": self.mean.copy(), "m2": self.m2.copy(),
-                "pending": np.array(self._pending, np.float64).reshape(-1, len(self._free))}
+                "pending": np.array(self._pending, np.float64).reshape(len(self._pending),
+                                                                 len(self._free))}
 
     def set_state(self, state: dict) -> None:
         """Restore get_state() output (ValueError if it does not fit)."""
