@@ -1348,6 +1348,7 @@ def round2_checkpoint_cases():
 def round2_cases():
     return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
             + round2_hang_cases() + round2_lock_cases() + round2_api_cases()
+            + round2_counter_cases()
             + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
 
 # -- item 3: links inside a run (a real symlinked folder)
@@ -1816,6 +1817,32 @@ def round2_api_cases():
         out += [Case(f"r2-{cls.lower()}-saved-before-learning-loads",
                      lambda c, k=cls: _saved_before_learning(c, k), refuse=False)]
     return out
+
+# -- item 11: crafted counters and weights in a checkpoint
+
+COUNTER_KINDS = {
+    "agent-episode-negative": _set("agent.episode", -5),
+    "agent-episode-1e40": _set("agent.episode", 10**40),
+    "agent-episode-float": _set("agent.episode", 1.5),
+    "agent-steps-negative": _set("agent.steps", -1),
+    "rows-emptied": _set("rows", []),
+    "q-nan": _set("agent.q", lambda q: np.full_like(q, np.nan)),
+    "q-inf": _set("agent.q", lambda q: np.full_like(q, np.inf)),
+    "td-abs-nan": _set("agent.td_abs", float("nan")),
+}
+
+
+def _counter_case(kind, command) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        _edit_ckpt(run, COUNTER_KINDS[kind])
+        return {"resume": ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"],
+                "evaluate": ["evaluate", run, "--episodes", "1"]}[command]
+    return Case(f"r2-checkpoint-{kind}-{command}", act, words="checkpoint")
+
+
+def round2_counter_cases():
+    return [_counter_case(k, c) for k in COUNTER_KINDS for c in ("resume", "evaluate")]
 
 #@@ROUND2@@
 

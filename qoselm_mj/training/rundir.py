@@ -668,6 +668,17 @@ class RunDir:
             problem = _row_problem(row, i + 1)
             if problem:
                 raise RunError(f"{p}: damaged checkpoint: metrics row {i + 1}: {problem}")
+        episode = state["agent"].get("episode")
+        if isinstance(episode, bool) or not isinstance(episode, int) or episode < len(rows):
+            raise RunError(f"{p}: damaged checkpoint: agent.episode = {episode!r} with "
+                           f"{len(rows)} episodes in its metrics rows")
+        done = 0
+        if self.status_path.is_file() and not self.status_path.is_symlink():
+            with contextlib.suppress(RunError):  # a damaged status.json is said elsewhere
+                done = self.status()["episodes_done"]
+        if done > len(rows):  # status.json is written after the checkpoint, never ahead
+            raise RunError(f"{p}: damaged checkpoint: it holds {len(rows)} episodes, "
+                           f"{self.status_path.name} says {done} were done")
         tr = state["task_random"]
         if tr is not None:
             from ..statefile import StateFileError, check_generator_state

@@ -142,6 +142,15 @@ class Agent:
         for k in self.VARIABLE:  # entries whose length varies: the agent checks them
             template[k] = None
         check_state(template, state)
+        for k in ("episode", "steps", "td_n"):  # counters: whole numbers, not 1.5 or -5
+            v = state[k]
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) \
+                    or not 0 <= v < 2**62:
+                raise ValueError(f"agent.{k}: {v!r} is not a count")
+        bad = _not_finite(state, "agent") or (
+            "agent.td_abs" if not np.isfinite(float(state["td_abs"])) else None)
+        if bad:
+            raise ValueError(f"{bad}: holds NaN or infinite values")
         self.episode = int(state["episode"])
         self.steps = int(state["steps"])
         self.rng = make_rng(state["rng"])
@@ -167,6 +176,25 @@ class Agent:
         self.gamma = float(cfg["gamma"])
         self.kappa = float(cfg["kappa"])
         self.sarsa = cfg.get("target") == "sarsa"
+
+
+def _not_finite(node, where: str) -> str | None:
+    """Where a state tree's arrays (weights, tables, buffers) hold a NaN or an infinity
+    (None if nowhere)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            bad = _not_finite(v, f"{where}.{k}")
+            if bad:
+                return bad
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            bad = _not_finite(v, f"{where}[{i}]")
+            if bad:
+                return bad
+    elif isinstance(node, np.ndarray):
+        if node.dtype.kind in "fc" and not np.all(np.isfinite(node)):
+            return where
+    return None  # (scalars may be NaN: a statistic not computed yet, e.g. fit_r2)
 
 
 def rng_state(rng: np.random.Generator) -> dict:
