@@ -1348,7 +1348,7 @@ def round2_checkpoint_cases():
 def round2_cases():
     return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
             + round2_hang_cases() + round2_lock_cases() + round2_api_cases()
-            + round2_counter_cases()
+            + round2_counter_cases() + round2_edit_cases()
             + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
 
 # -- item 3: links inside a run (a real symlinked folder)
@@ -1843,6 +1843,58 @@ def _counter_case(kind, command) -> Case:
 
 def round2_counter_cases():
     return [_counter_case(k, c) for k in COUNTER_KINDS for c in ("resume", "evaluate")]
+
+# -- item 10: scenario edit and a run's own files; links and owners kept
+
+def _edit_run_copy(ctx, via):
+    run = ctx.run()
+    target = run / "scenario.xml"
+    if via == "link":
+        (ctx.tmp / "link.xml").symlink_to(target)
+        target = ctx.tmp / "link.xml"
+    elif via == "out":
+        return ["scenario", "edit", PAPER, "move", "goal", "--pos", "8.5", "9", "-o",
+                run / "scenario.xml", "--force"]
+    return ["scenario", "edit", target, "move", "goal", "--pos", "8.5", "9"]
+
+
+def _edit_hard_link(ctx):
+    p = _copy_paper(ctx, "real.xml")
+    os.link(p, ctx.tmp / "hard.xml")
+    return ["scenario", "edit", p, "move", "goal", "--pos", "8.5", "9"]
+
+
+def _hard_link_kept(ctx):
+    a, b = ctx.tmp / "real.xml", ctx.tmp / "hard.xml"
+    if os.stat(a).st_ino != os.stat(b).st_ino:
+        return "data loss", "the hard link was broken (the other name keeps the old text)"
+    if 'pos="8.5 9 0"' not in b.read_text():
+        return "silent wrong result", "not edited"
+    return None
+
+
+def _edit_other_owner(ctx):
+    p = _copy_paper(ctx, "owned.xml")
+    os.chown(p, 12345, 12345)
+    return ["scenario", "edit", p, "move", "goal", "--pos", "8.5", "9"]
+
+
+def _owner_kept(ctx):
+    st = os.stat(ctx.tmp / "owned.xml")
+    if (st.st_uid, st.st_gid) != (12345, 12345):
+        return "data loss", f"owner reset to {st.st_uid}:{st.st_gid}"
+    return None
+
+
+def round2_edit_cases():
+    out = [Case(f"r2-edit-run-scenario-{via}", lambda c, v=via: _edit_run_copy(c, v),
+                words="a file of the run") for via in ("direct", "link", "out")]
+    out += [Case("r2-edit-keeps-hard-link", _edit_hard_link, refuse=False,
+                 check=_hard_link_kept)]
+    if os.geteuid() == 0:
+        out += [Case("r2-edit-keeps-owner", _edit_other_owner, refuse=False,
+                     check=_owner_kept)]
+    return out
 
 #@@ROUND2@@
 

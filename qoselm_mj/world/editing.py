@@ -111,6 +111,17 @@ def _set_attr(tag_text: str, name: str, value: str | None) -> str:
     return head + f' {name}="{value}"' + tag_text[len(head):]
 
 
+def _run_holding(p: Path) -> Path | None:
+    """The run directory `p` lies in (its scenario.xml or arenas/NNNNNN.xml), else None.
+    (A folder with config.toml beside the run's own records; training/ is a later layer.)"""
+    for d in (p.parent, p.parent.parent):
+        if (d / "config.toml").is_file() and any(
+                (d / n).exists() for n in ("scenario.json", "checkpoint.npz", "status.json")):
+            if d == p.parent or p.parent.name == "arenas":
+                return d
+    return None
+
+
 class ScenarioEditor:
     """Load a scenario file's text, apply edits, check, and write."""
 
@@ -290,6 +301,11 @@ class ScenarioEditor:
                 os.path.samefile(out, self.path)):
             raise EditError(f"{out}: already exists (use --force to overwrite it)")
         target = Path(os.path.realpath(out if out else self.path))
+        run = _run_holding(target)
+        if run is not None:
+            raise EditError(f"{out if out else self.path}: a file of the run {run} (its own "
+                            f"copy, checked against its sha256); edit the original or a copy "
+                            f"outside the run")
         try:
             check_writable(target)
         except OSError as e:
@@ -308,7 +324,22 @@ class ScenarioEditor:
             except ScenarioError as e:
                 msg = str(e).replace(tmp, str(target))
                 raise EditError(f"edit rejected, nothing written: {msg}") from None
-            os.replace(tmp, target)
+            st = os.stat(target) if target.exists() else None
+            in_place = st is not None and st.st_nlink > 1  # a rename would break hard links
+            if st is not None and not in_place and (st.st_uid, st.st_gid) != \
+                    (os.getuid(), os.getgid()):
+                try:  # the edited file keeps its owner
+                    os.chown(tmp, st.st_uid, st.st_gid)
+                except PermissionError:
+                    in_place = True
+            if in_place:  # (checked above; written over the same inode)
+                with open(target, "r+b") as f:
+                    f.write(self.data)
+                    f.truncate()
+                    f.flush()
+                    os.fsync(f.fileno())
+            else:
+                os.replace(tmp, target)
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
