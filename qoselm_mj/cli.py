@@ -118,14 +118,14 @@ def cmd_scenario_check(args):
 def cmd_scenario_new(args):
     from pathlib import Path
 
-    from .fileio import check_writable, write_text
+    from .fileio import check_output, write_text
     from .world.generator import generate
     from .world.scenario import load_scenario
 
     out = Path(args.output)
     if out.exists() and not args.force:
         raise UsageError(f"{out}: already exists (use --force to overwrite)")
-    check_writable(out)
+    check_output(out, force=True)  # (a run's records never)
     text = generate(args.obstacles, args.seed, arena=tuple(args.arena),
                     clearance=args.clearance, name=args.name or out.stem)
     write_text(out, text)
@@ -135,7 +135,7 @@ def cmd_scenario_new(args):
 
 
 def cmd_scenario_preview(args):
-    from .fileio import check_writable
+    from .fileio import check_output
     from .media.arena import preview_scenario
     from .media.frame import parse_size
     from .world.scenario import load_scenario
@@ -144,7 +144,7 @@ def cmd_scenario_preview(args):
         size = parse_size(args.size)
     except ValueError as e:
         raise UsageError(f"--size: {e}") from None
-    check_writable(args.output)
+    check_output(args.output, force=args.force)
     sc = load_scenario(args.file)
     preview_scenario(sc, args.output, size)
     print(f"wrote {args.output}")
@@ -154,7 +154,7 @@ def cmd_scenario_preview(args):
 def cmd_scenario_export(args):
     from pathlib import Path
 
-    from .fileio import check_writable
+    from .fileio import check_output
     from .world.export import export_mjcf
     from .world.scenario import load_scenario
 
@@ -163,7 +163,7 @@ def cmd_scenario_export(args):
         raise UsageError(f"{out}: already exists (use --force to overwrite)")
     if out.suffix.lower() != ".xml":
         raise UsageError(f"{out}: an MJCF file must end in .xml")
-    check_writable(out)
+    check_output(out, force=True)  # (a run's records never)
     sc = load_scenario(args.file)
     res = export_mjcf(sc, out, args.n_beams, args.fov, args.cutoff)
     note = (f"; asset files by absolute path: {', '.join(res['asset_files'])}"
@@ -323,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file", help="scenario: a shipped name or an MJCF file")
     s.add_argument("-o", "--output", required=True, help="the PNG file to write (required)")
     s.add_argument("--size", default="640x480", help="WxH, multiples of 16")
+    s.add_argument("--force", action="store_true", help="replace an existing output file")
     s.set_defaults(func=cmd_scenario_preview)
 
     s = ssub.add_parser("export", help="one self-contained MJCF file: the arena with the robot",

@@ -29,6 +29,37 @@ def check_writable(path) -> Path:
     return p
 
 
+# A run directory's records (training.rundir writes them): never a command's output.
+RUN_RECORDS = ("config.toml", "metrics.csv", "checkpoint.npz", "checkpoint.pkl",
+               "status.json", "scenario.xml", "scenario.json", ".lock")
+
+
+def run_holding(path) -> Path | None:
+    """The run directory whose record `path` is (RUN/config.toml, RUN/metrics.csv, ...,
+    RUN/episodes/*, RUN/arenas/*), else None.  A run: a folder with config.toml beside
+    status.json, checkpoint.npz or scenario.json."""
+    p = Path(os.path.realpath(path))
+    for d, rec in ((p.parent, p.name in RUN_RECORDS),
+                   (p.parent.parent, p.parent.name in ("episodes", "arenas"))):
+        if rec and (d / "config.toml").is_file() and any(
+                (d / n).exists() for n in ("status.json", "checkpoint.npz", "scenario.json")):
+            return d
+    return None
+
+
+def check_output(path, force: bool = False) -> Path:
+    """check_writable, and: a run's own record is never an output (OutputError); an
+    existing file is replaced only with force."""
+    p = check_writable(path)
+    run = run_holding(p)
+    if run is not None:
+        raise OutputError(f"{p}: a record of the run {run}; a command's output never "
+                          f"replaces it")
+    if (p.exists() or p.is_symlink()) and not force:
+        raise OutputError(f"{p}: already exists (use --force to overwrite it)")
+    return p
+
+
 @contextlib.contextmanager
 def atomic_path(path, suffix: str | None = None):
     """Yield a temporary path next to `path`; on success rename it to `path`."""

@@ -1348,7 +1348,7 @@ def round2_checkpoint_cases():
 def round2_cases():
     return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
             + round2_hang_cases() + round2_lock_cases() + round2_api_cases()
-            + round2_counter_cases() + round2_edit_cases()
+            + round2_counter_cases() + round2_edit_cases() + round2_output_cases()
             + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
 
 # -- item 3: links inside a run (a real symlinked folder)
@@ -1894,6 +1894,52 @@ def round2_edit_cases():
     if os.geteuid() == 0:
         out += [Case("r2-edit-keeps-owner", _edit_other_owner, refuse=False,
                      check=_owner_kept)]
+    return out
+
+# -- item 6: outputs replace an existing file only with --force; a run's records never
+
+def _mine(ctx, name, data="a user's file"):
+    return ctx.file(name, data)
+
+
+def round2_output_cases():
+    out = []
+    for rec in ("checkpoint.npz", "metrics.csv", "scenario.xml", "config.toml",
+                "episodes/000001.npz"):
+        for force in ((), ("--force",)):
+            out.append(Case(f"r2-trace-o-run-{rec.replace('/', '-')}{'-force' if force else ''}",
+                            lambda c, r=rec, f=force: ["trace", c.run(), "-o", c.run() / r,
+                                                       *f], words="a record of the run"))
+    out += [
+        Case("r2-trace-o-existing", lambda c: ["trace", c.run(), "-o", _mine(c, "t.json")],
+             words="already exists"),
+        Case("r2-trace-o-existing-force", lambda c: ["trace", c.run(), "-o",
+                                                     _mine(c, "t.json"), "--force"],
+             refuse=False),
+        Case("r2-render-o-existing", lambda c: ["render", c.base, "--episode", "1", "--size",
+                                                "160x128", "-o", _mine(c, "v.mp4")],
+             words="already exists"),
+        Case("r2-render-still-existing", lambda c: ["render", c.base, "--still", "-o",
+                                                    _mine(c, "p.png")], words="already exists"),
+        Case("r2-render-gif-existing", lambda c: ["render", c.base, "--episode", "1", "--gif",
+                                                  "--size", "160x128", "-o",
+                                                  _mine(c, "v.gif")], words="already exists"),
+        Case("r2-report-o-existing", lambda c: ["report", c.base, "--no-video", "-o",
+                                                _mine(c, "r.html")], words="already exists"),
+        Case("r2-report-o-run-status", lambda c: ["report", c.base, "--no-video", "-o",
+                                                  c.run() / "status.html"], refuse=False),
+        Case("r2-preview-o-existing", lambda c: ["scenario", "preview", PAPER, "-o",
+                                                 _mine(c, "p.png")], words="already exists"),
+        Case("r2-preview-o-run-record", lambda c: ["scenario", "preview", PAPER, "-o",
+                                                   c.run() / "scenario.xml", "--force"],
+             words="a record of the run"),
+        Case("r2-export-o-run-scenario", lambda c: ["scenario", "export", PAPER, "-o",
+                                                    c.run() / "scenario.xml", "--force"],
+             words="a record of the run"),
+        Case("r2-new-o-run-scenario", lambda c: ["scenario", "new", "--obstacles", "2", "--seed", "1", "-o",
+                                                 c.run() / "scenario.xml", "--force"],
+             words="a record of the run"),
+    ]
     return out
 
 #@@ROUND2@@

@@ -14,7 +14,7 @@ import contextlib
 from pathlib import Path
 
 from .. import argtypes
-from ..fileio import check_writable
+from ..fileio import check_output
 from .frame import STILL_SAMPLES, VIDEO_SAMPLES, parse_size, write_png
 from .gl import RenderError
 from .replay import KINDS, RunRenderer, parse_episode
@@ -53,9 +53,10 @@ def _cmd_render(args):
     samples = args.msaa if args.msaa is not None else (STILL_SAMPLES if args.still
                                                       else VIDEO_SAMPLES)
     with RunRenderer(args.run, size, samples=samples) as rr, contextlib.ExitStack() as hold:
-        if out is None:
+        explicit = out is not None
+        if out is None:  # the project's own output name in the run: rewritten as it is
             out = default_output(rr.run.path, which, args.kind, args.still, args.gif)
-        check_writable(out)
+        check_output(out, force=args.force or not explicit)
         into_run = out.resolve().parent == rr.run.path.resolve()
         if args.still:
             img = rr.still(args.kind)
@@ -114,6 +115,8 @@ def register_cli(sub, parser_class):
     p.add_argument("--beams", action="store_true", help="draw the rangefinder beams")
     p.add_argument("--no-text", action="store_true", help="no text line")
     p.add_argument("--gif", action="store_true", help="write a GIF instead of an MP4")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing -o file (a run's records never)")
     p.add_argument("--msaa", type=int, choices=(0, 2, 4, 8), default=None,
                    help=f"anti-aliasing samples (default {VIDEO_SAMPLES} for videos: "
                         f"fastest; {STILL_SAMPLES} for --still)")

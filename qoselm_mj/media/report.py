@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import OutputError, check_writable, write_text
+from ..fileio import OutputError, check_output, check_writable, write_text
 from ..training.rundir import VIDEO_NAME, RunDir, RunError
 from .curves import config_groups, curves_png, flatten_config
 
@@ -368,7 +368,7 @@ def _comparison(loaded: list[_Run]) -> list[str]:
 
 
 def write_report(runs, out=None, video: bool = True, size=(640, 480),
-                 embed_limit_mb: float = EMBED_LIMIT_MB) -> dict:
+                 embed_limit_mb: float = EMBED_LIMIT_MB, force: bool = True) -> dict:
     """Write one HTML page about `runs` (paths of run directories) to `out` (default
     RUN/report.html for one run, ./report.html for several).  video: include a video of
     each run's best episode (rendered into RUN/video_best.mp4 if it has none).
@@ -383,12 +383,13 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
     for i, r in enumerate(loaded):  # distinct names for sections and beside-files
         if names.count(r.name) > 1:
             r.name = f"{r.name}_{i + 1}"
+    in_run = out is None and len(loaded) == 1  # RUN/report.html: the project's own output
     if out is None:
         out = loaded[0].run.path / "report.html" if len(loaded) == 1 else Path("report.html")
     out = Path(out)
     if out.suffix.lower() not in (".html", ".htm"):
         raise ReportError(f"{out}: the report must end in .html")
-    check_writable(out)
+    check_output(out, force=force or in_run)  # (a run's records never; others: --force)
 
     body, hows = [], []
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as hold:
@@ -436,7 +437,7 @@ def _cmd_report(args):
     except ValueError as e:
         raise RenderError(f"--size: {e}") from None
     res = write_report(args.runs, args.output, video=not args.no_video, size=size,
-                       embed_limit_mb=args.embed_limit)
+                       embed_limit_mb=args.embed_limit, force=args.force)
     vids = ", ".join(res["videos"])
     print(f"wrote {res['path']} ({res['bytes'] / 1e6:.1f} MB; {len(res['runs'])} run(s); "
           f"video: {vids})")
@@ -460,6 +461,8 @@ def register_cli(sub, parser_class):
                    help="HTML file (default RUN/report.html for one run, ./report.html for "
                         "several)")
     p.add_argument("--no-video", action="store_true", help="leave the videos out")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing -o file or ./report.html (a run's records never)")
     p.add_argument("--size", default="640x480", help="still and video size (default 640x480)")
     p.add_argument("--embed-limit", type=limit, default=EMBED_LIMIT_MB, metavar="MB",
                    help=f"videos larger than this are written beside the page instead of "

@@ -372,6 +372,10 @@ def _cmd_trace(args):
         return 0 if d["identical"] else 1
     if len(items) != 1:
         raise TraceError("trace: give one run directory (or: trace diff A B)")
+    if args.output:  # checked before the work: a run's records never, others with --force
+        from ..fileio import check_output
+
+        check_output(args.output, force=args.force)
     t = trace_run(items[0])
     if args.output:
         write_text(args.output, json.dumps(t.to_json()) + "\n")
@@ -402,5 +406,6 @@ def register_cli(sub, parser_class):
                     "values; exit status 1 when they differ.")
     p.add_argument("items", nargs="+", metavar="RUN", help="a run directory, or: diff A B")
     p.add_argument("-o", "--output", help="write the full per-step trace (JSON) here (default: none)")
+    p.add_argument("--force", action="store_true", help="replace an existing -o file")
     p.add_argument("--json", action="store_true", help="print the digests as JSON")
     p.set_defaults(func=_cmd_trace)
