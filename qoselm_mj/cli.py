@@ -446,6 +446,10 @@ def _main(argv=None) -> int:
             args = build_parser().parse_args(argv)
         except SystemExit as e:  # --help, --version
             return int(e.code or 0)
+        for name in ("out", "output", "config", "tensorboard"):  # '' is no path (and no default)
+            if getattr(args, name, None) == "":
+                flag = {"out": "--out", "output": "-o/--output"}.get(name, f"--{name}")
+                raise UsageError(f"{flag}: an empty path; give a file or folder name")
         rc = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe or a full disk is handled below, like any write
         return rc

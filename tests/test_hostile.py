@@ -1349,6 +1349,7 @@ def round2_cases():
     return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
             + round2_hang_cases() + round2_lock_cases() + round2_api_cases()
             + round2_counter_cases() + round2_edit_cases() + round2_output_cases()
+            + round2_empty_path_cases() + round2_force_cases()
             + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
 
 # -- item 3: links inside a run (a real symlinked folder)
@@ -1941,6 +1942,32 @@ def round2_output_cases():
              words="a record of the run"),
     ]
     return out
+
+def round2_empty_path_cases():
+    return [
+        Case("r2-train-out-empty", lambda c: ["train", "--out", "", "--quiet"] + T5,
+             words="empty path"),
+        Case("r2-render-o-empty", lambda c: ["render", c.base, "-o", ""], words="empty path"),
+        Case("r2-report-o-empty", lambda c: ["report", c.base, "-o", ""], words="empty path"),
+        Case("r2-trace-o-empty", lambda c: ["trace", c.base, "-o", ""], words="empty path"),
+        Case("r2-sweep-out-empty", lambda c: ["sweep", "--seeds", "1", "--out", ""],
+             words="empty path"),
+    ]
+
+# -- item 7: --force deletes only what the run's records say it wrote
+
+def _force_with(rel):
+    def act(ctx):
+        run = ctx.run()
+        ctx.file(f"run/{rel}", _npz({"x": np.zeros(2)}) if rel.endswith(".npz") else "mine")
+        return FORCE + ["--out", run]
+    return act
+
+
+def round2_force_cases():
+    return [Case(f"r2-force-keeps-{rel.replace('/', '-')}", _force_with(rel),
+                 words="holds files a run does not write")
+            for rel in ("episodes/000099.npz", "episodes/0000001.npz", "arenas/000001.xml")]
 
 #@@ROUND2@@
 

@@ -92,3 +92,18 @@ def check_checkpoint(run: RunDir, cfg: dict, state: dict) -> None:
     if info is not None and digest is not None and digest != info["sha256"]:
         raise RunError(f"{where}: written for another scenario file than the run's "
                        f"{run.scenario_path.name}")
+
+
+def check_progress(run: RunDir, state: dict) -> None:
+    """Refuse a checkpoint holding fewer episodes than the run's status.json says were
+    done (status.json is written after the checkpoint, never ahead of it)."""
+    where = run.checkpoint_file
+    done = 0
+    if run.status_path.is_file() and not run.status_path.is_symlink():
+        try:
+            done = run.status()["episodes_done"]
+        except RunError:  # a damaged status.json is said where it is read
+            pass
+    if done > len(state["rows"]):  # status.json is written after the checkpoint, never ahead
+        raise RunError(f"{where}: damaged checkpoint: it holds {len(state['rows'])} "
+                       f"episodes, {run.status_path.name} says {done} were done")

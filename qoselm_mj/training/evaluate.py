@@ -14,7 +14,7 @@ import numpy as np
 from .. import argtypes
 from ..learn.learners import one_blas_thread
 from ..world.scenario import load_scenario
-from .build import check_checkpoint, make_env, restore_agent
+from .build import check_checkpoint, check_progress, make_env, restore_agent
 from .rollout import Rollout, episode_metrics, run_episode
 from .rundir import RunDir, RunError
 from .train import TrainError
@@ -37,6 +37,7 @@ class SavedAgent:
                            f"episode)")
         check_checkpoint(self.run, self.cfg, state)
         self.agent = restore_agent(self.cfg, state, self.run.checkpoint_file)
+        check_progress(self.run, state)
         self.trained_episodes = len(state["rows"])
 
     @property

@@ -286,17 +286,49 @@ class RunDir:
         except OSError as e:
             raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
 
+    def recorded_episodes(self) -> int:
+        """How many episodes the run's own records say it wrote (the most of status.json,
+        metrics.csv and the checkpoint; each read if it can be), plus the one a killed
+        writer may have stored before its checkpoint."""
+        n = 0
+        with contextlib.suppress(RunError, ConfigError, OSError, ValueError):
+            n = max(n, self.status()["episodes_done"])
+        with contextlib.suppress(RunError, ConfigError, OSError, ValueError):
+            n = max(n, len(self.read_metrics()))
+        with contextlib.suppress(RunError, ConfigError, OSError, ValueError):
+            st = self.load_checkpoint()
+            n = max(n, len(st["rows"]) if st else 0)
+        return n + 1
+
+    def _recorded(self, sub: str, name: str, upto: int, arenas: dict) -> bool:
+        """Is RUN/<sub>/<name> one the run's records say it wrote?"""
+        m = _PART.fullmatch(name)
+        base = m.group("name") if m else name
+        if not re.fullmatch(r"\d{6}\." + ("npz" if sub == "episodes" else "xml"), base):
+            return False
+        if sub == "arenas" and not m and base not in arenas:
+            return False
+        return 1 <= int(base[:6]) <= upto
+
     def foreign_files(self) -> list[str]:
-        """Paths (relative to the run) of everything the project did not write."""
+        """Paths (relative to the run) of everything the project did not write: in
+        episodes/ and arenas/ only the files of the episodes its records name."""
         import stat
 
         foreign = []
+        upto = None
         for e in sorted(self.path.iterdir()):
             st = os.lstat(e)
             if e.name in _SUBDIRS and stat.S_ISDIR(st.st_mode):
+                if upto is None:
+                    upto = self.recorded_episodes()
+                    arenas = {}
+                    with contextlib.suppress(RunError, OSError, ValueError):
+                        arenas = (self.scenario_info() or {}).get("arenas", {})
                 for f in sorted(e.iterdir()):
                     if not (os.path.isfile(f) and not os.path.islink(f)
-                            and self._is_project_name(f.name, e.name)):
+                            and self._is_project_name(f.name, e.name)
+                            and self._recorded(e.name, f.name, upto, arenas)):
                         foreign.append(f"{e.name}/{f.name}")
             elif not (stat.S_ISREG(st.st_mode) and self._is_project_name(e.name)):
                 foreign.append(e.name)
@@ -328,7 +360,8 @@ class RunDir:
                 continue
             for f in d.iterdir():
                 if _PART.fullmatch(f.name) and os.path.isfile(f) and not os.path.islink(f) \
-                        and self._is_project_name(f.name, sub):
+                        and self._is_project_name(f.name, sub) \
+                        and os.lstat(f).st_uid == os.getuid():  # ours: not another user's
                     with contextlib.suppress(OSError):
                         f.unlink()
                         removed.append(str(f.relative_to(self.path)))
@@ -672,13 +705,6 @@ class RunDir:
         if isinstance(episode, bool) or not isinstance(episode, int) or episode < len(rows):
             raise RunError(f"{p}: damaged checkpoint: agent.episode = {episode!r} with "
                            f"{len(rows)} episodes in its metrics rows")
-        done = 0
-        if self.status_path.is_file() and not self.status_path.is_symlink():
-            with contextlib.suppress(RunError):  # a damaged status.json is said elsewhere
-                done = self.status()["episodes_done"]
-        if done > len(rows):  # status.json is written after the checkpoint, never ahead
-            raise RunError(f"{p}: damaged checkpoint: it holds {len(rows)} episodes, "
-                           f"{self.status_path.name} says {done} were done")
         tr = state["task_random"]
         if tr is not None:
             from ..statefile import StateFileError, check_generator_state

@@ -19,7 +19,8 @@ from ..config import ConfigError, resolve
 from ..fileio import deferred_interrupt
 from ..learn.learners import from_config, one_blas_thread
 from ..world.scenario import load_scenario
-from .build import STRUCTURAL, build_agent, check_checkpoint, make_env, restore_agent
+from .build import (STRUCTURAL, build_agent, check_checkpoint, check_progress, make_env,
+                    restore_agent)
 from .rollout import Rollout, episode_metrics
 from .rundir import RunDir, RunError
 from .tblog import episode_logger
@@ -253,6 +254,7 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         if state is not None:  # checked whole before anything is written
             check_checkpoint(run, cfg, state)
             restored = restore_agent(cfg, state, run.checkpoint_file)
+            check_progress(run, state)
         if run.scenario_info() is None:  # a run from before runs kept their scenario
             run.keep_scenario(cfg["scenario"], scenario_file)
         scenario = run.load_scenario()
