@@ -385,9 +385,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
-    s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "all"],
+    s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "trust",
+                                     "all"],
                    help="which benchmark: env, learn, render, sweep, cartpole (QOSELM vs SB3 "
-                        "DQN on CartPole-v1) or all")
+                        "DQN on CartPole-v1), trust (what the run-directory checks cost a "
+                        "training run) or all")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--steps", type=_positive_int, default=2000, help="control steps (env)")
     s.add_argument("--seeds", type=_nonneg_int, nargs="+", metavar="SEED",

@@ -130,3 +130,16 @@ def test_bench_env_reports_measured_parts_never_a_negative_overhead(capsys):
     assert not any(isinstance(v, float) and v < 0 for v in r.values())
     assert "overhead" not in " ".join(r)
     assert "bench env" in capsys.readouterr().err  # the progress bar
+
+
+def test_bench_trust_counts_the_checks_of_a_real_run():
+    """Issue 21: the run-directory checks' cost is shown beside the run's own time."""
+    from qoselm_mj.experiments.bench import bench_trust
+
+    r = bench_trust(episodes=2, time_limit=5.0, algo="td")
+    c = r["checks"]
+    assert c["lstat of episodes/, arenas/"]["calls"] >= 3  # one a stored episode at least
+    assert c["zip directory and .npy headers"]["calls"] >= 2  # the resume reads .npz files
+    assert c["generator-state checks"]["calls"] >= 2  # task and agent generators restored
+    assert 0 < r["checks_total_ms"] and 0 < r["checks_fraction_of_run"] < 1
+    assert math.isfinite(r["run_wall_s"]) and r["run_wall_s"] > 0

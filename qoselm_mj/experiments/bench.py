@@ -533,6 +533,65 @@ def bench_sweep(runs: int = 20, episodes: int = 8, engine: str = "local",
     }
 
 
+def bench_trust(episodes: int = 3, time_limit: float = 8.0, algo: str = "q-oselm") -> dict:
+    """What issue 21's checks cost a normal run, beside the run's own time: a real training
+    run of `episodes` episodes, then a --resume of one more, with each new check wrapped
+    to count its calls and their time (lstat of a run's folders, the zip-directory scan of
+    every .npz read, the generator-state checks, the agent state's counter/finite checks).
+    (The .npy headers were read before issue 21 too; the zip directory scan is new.)
+    """
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from .. import statefile
+    from ..config import resolve
+    from ..learn.agents import base
+    from ..training import rundir
+    from ..training.train import train
+
+    spent: dict = {}
+
+    def wrap(owner, name, label):
+        fn = getattr(owner, name)
+
+        def timed(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                c = spent.setdefault(label, [0, 0.0])
+                c[0] += 1
+                c[1] += time.perf_counter() - t0
+        setattr(owner, name, timed)
+        return owner, name, fn
+
+    saved = [wrap(rundir.RunDir, "check_folders", "lstat of episodes/, arenas/"),
+             wrap(statefile, "check_generator_state", "generator-state checks"),
+             wrap(base, "_not_finite", "agent arrays finite")]
+    d = Path(tempfile.mkdtemp(prefix="qoselm_trust_"))
+    try:
+        # the zip-directory scan is the head of statefile._members: time _members whole
+        saved.append(wrap(statefile, "_members", "zip directory and .npy headers"))
+        cfg = resolve(algo, None, [f"env.time_limit={time_limit}"], scenario="paper_fig7",
+                      episodes=episodes, seed=0)
+        t0 = time.perf_counter()
+        train(cfg, d / "run", quiet=True)
+        cfg2 = dict(cfg, episodes=episodes + 1)
+        train(cfg2, d / "run", resume=True, quiet=True)
+        wall = time.perf_counter() - t0
+    finally:
+        for owner, name, fn in saved:
+            setattr(owner, name, fn)
+        shutil.rmtree(d, ignore_errors=True)
+    checks = {k: {"calls": n, "total_ms": 1e3 * t, "per_call_us": 1e6 * t / max(n, 1)}
+              for k, (n, t) in spent.items()}
+    total = sum(t for _, t in spent.values())
+    return {"benchmark": "trust", "algo": algo, "episodes": episodes + 1,
+            "run_wall_s": wall, "checks": checks, "checks_total_ms": 1e3 * total,
+            "checks_fraction_of_run": total / wall}
+
+
 def bench_all() -> dict:
     """env, learn, render and sweep scaling, in one JSON."""
     return {"env": bench_env_substeps(), "learn": bench_learn(), "render": bench_render(),
