@@ -2009,3 +2009,64 @@ def test_hostile_input(case, base, tmp_path, capfd, monkeypatch, counts):
 def test_every_input_id_is_unique():
     ids = [c.id for c in ALL]
     assert len(ids) == len(set(ids)) and len(ids) > 300
+
+
+# ------------------------------------------------------------------------------ a full disk
+
+@pytest.fixture
+def full_tmpfs(tmp_path):
+    """A real full file system: a 64 KiB tmpfs filled up (root only; skipped otherwise)."""
+    mnt = tmp_path / "full"
+    mnt.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a full tmpfs needs root to mount one")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()[:80]}")
+    try:
+        fd = os.open(mnt / "fill", os.O_WRONLY | os.O_CREAT)
+        with contextlib_suppress(OSError):
+            while True:
+                os.write(fd, b"\0" * 4096)
+        os.close(fd)
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def contextlib_suppress(*exc):
+    import contextlib
+
+    return contextlib.suppress(*exc)
+
+
+@pytest.mark.parametrize("what", ["preview", "still", "trace"])
+def test_hostile_full_disk(what, base, full_tmpfs, capfd, counts):
+    """Issue 21 item 12: writing to a full disk is one line (exit 1), no traceback, nothing
+    half-written left on the full file system."""
+    out = full_tmpfs / {"preview": "p.png", "still": "s.png", "trace": "t.json"}[what]
+    argv = {"preview": ["scenario", "preview", str(PAPER), "-o", str(out)],
+            "still": ["render", str(base), "--still", "-o", str(out)],
+            "trace": ["trace", str(base), "-o", str(out)]}[what]
+    import gc
+
+    capfd.readouterr()
+    unraisable = []  # a writer whose __del__ fails: Python prints its traceback
+    hook, sys.unraisablehook = sys.unraisablehook, unraisable.append
+    try:
+        rc = main(argv)
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    err = capfd.readouterr().err
+    lines = err.strip().splitlines()
+    cls = "handled"
+    if "Traceback" in err or len(lines) != 1 or unraisable:
+        cls = "traceback"
+    elif rc == 0 or "No space left" not in lines[0] or sorted(
+            p.name for p in full_tmpfs.iterdir()) != ["fill"]:
+        cls = "silent wrong result"
+    counts["tried"] += 1
+    counts[cls] += 1
+    assert cls == "handled", f"{what}: {cls}: rc {rc}: {err[-400:]}"

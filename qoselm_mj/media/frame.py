@@ -301,8 +301,9 @@ def write_png(path, img: np.ndarray) -> None:
     """Write a PNG atomically (temporary file in the same directory, then rename)."""
     import imageio.v3 as iio
 
-    from ..fileio import atomic_path
+    from ..fileio import write_bytes
 
-    with atomic_path(path) as tmp:
-        iio.imwrite(tmp, img, extension=".png")
+    # Encoded in memory, then written atomically: an encoder writing to a file on a full
+    # disk failed again in its __del__ and printed a traceback after the error line.
+    write_bytes(path, iio.imwrite("<bytes>", img, extension=".png"), suffix=".png")
 
