@@ -1431,10 +1431,13 @@ def _bomb(kind) -> bytes:
     return _BOMBS[kind]
 
 
-_PEAK = ("import resource, sys\nfrom qoselm_mj import statefile\n"
+# The child's own peak (VmHWM, kB): getrusage's ru_maxrss keeps the forking parent's peak
+# across exec, which is pytest's hundreds of MB in a full run.
+_PEAK = ("import sys\nfrom qoselm_mj import statefile\n"
          "try:\n    statefile.{fn}(sys.argv[1])\n"
          "except statefile.StateFileError as e:\n    print(e, file=sys.stderr)\n"
-         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+         "print([ln.split()[1] for ln in open('/proc/self/status') "
+         "if ln.startswith('VmHWM')][0])\n")
 
 
 def _bomb_api(ctx, kind, fn):
