@@ -1349,7 +1349,7 @@ def round2_cases():
     return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
             + round2_hang_cases() + round2_lock_cases() + round2_api_cases()
             + round2_counter_cases() + round2_edit_cases() + round2_output_cases()
-            + round2_empty_path_cases() + round2_force_cases()
+            + round2_empty_path_cases() + round2_force_cases() + round2_reproduce_cases()
             + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
 
 # -- item 3: links inside a run (a real symlinked folder)
@@ -1971,6 +1971,26 @@ def round2_force_cases():
     return [Case(f"r2-force-keeps-{rel.replace('/', '-')}", _force_with(rel),
                  words="holds files a run does not write")
             for rel in ("episodes/000099.npz", "episodes/0000001.npz", "arenas/000001.xml")]
+
+def _reproduce_into(ctx, what):
+    o = ctx.tmp / "O"
+    if what == "user-results":
+        ctx.file("O/results.json", '{"my": "numbers"}')
+    elif what == "user-report":
+        ctx.file("O/REPORT.md", "# my notes")
+    else:  # reproduce's own results of another budget (e.g. the full one)
+        ctx.file("O/results.json", json.dumps({"definitions": {}, "settings": {"runs": 50},
+                                               "experiments": {"table1": {}}}))
+    return ["reproduce", "table1", "--quick", "--runs", "1", "--out", o, "--quiet"]
+
+
+def round2_reproduce_cases():  # item 6 (and issue 22's hand-over): reproduce's --out
+    return [Case("r2-reproduce-over-user-results-json", lambda c: _reproduce_into(
+                 c, "user-results"), words="not a results.json"),
+            Case("r2-reproduce-over-user-report-md", lambda c: _reproduce_into(
+                 c, "user-report"), words="REPORT.md"),
+            Case("r2-reproduce-over-another-budget", lambda c: _reproduce_into(
+                 c, "other-budget"), words="other settings")]
 
 #@@ROUND2@@
 

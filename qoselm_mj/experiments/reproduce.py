@@ -255,9 +255,37 @@ RUNNERS = {"table1": exp_table1, "pso10": exp_pso10, "pso14": exp_pso14, "adapt"
            "ablate": exp_ablate}
 
 
+def _check_out(out: Path, st: dict, force: bool) -> None:
+    """Refuse to overwrite what OUT holds unless it is reproduce's own output of the same
+    settings (or force: reproduce's own output of other settings, e.g. --quick's)."""
+    rp, md = out / "results.json", out / "REPORT.md"
+    if not (rp.exists() or rp.is_symlink()):
+        if (md.exists() or md.is_symlink()) and not force:
+            raise ExperimentError(f"{md}: already exists without a results.json beside it "
+                                  f"(not reproduce's output?); use another --out, or --force "
+                                  f"to replace it")
+        return
+    old = None
+    if rp.is_file() and not rp.is_symlink() and rp.stat().st_size < 256 * 2**20:
+        try:
+            old = json.loads(rp.read_text())
+        except (OSError, ValueError, UnicodeDecodeError):
+            old = None
+    if not (isinstance(old, dict) and "definitions" in old and isinstance(
+            old.get("settings"), dict) and isinstance(old.get("experiments", {}), dict)):
+        raise ExperimentError(f"{rp}: not a results.json of qoselm-mj reproduce; refusing to "
+                              f"overwrite it (use another --out)")
+    if old["settings"] != st and not force:
+        raise ExperimentError(f"{rp}: holds results of other settings (another budget: "
+                              f"--quick, --runs or a version's defaults); use another --out, "
+                              f"or --force to replace them")
+
+
 def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True,
-              engine="local", address=None) -> dict:
-    """Run one experiment (or all) into `out`; engine/address: see run_many."""
+              engine="local", address=None, force: bool = False) -> dict:
+    """Run one experiment (or all) into `out`; engine/address: see run_many.  An `out`
+    holding reproduce's results of other settings is replaced only with force; anything
+    else named results.json or REPORT.md is never overwritten."""
     from .executor import session
 
     out = Path(out)
@@ -269,11 +297,12 @@ def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True,
     jobs = jobs or os.cpu_count() or 1
     if jobs < 1:
         raise ExperimentError(f"--jobs must be at least 1, got {jobs}")
+    st = settings(quick, runs)
+    _check_out(out, st, force)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise ExperimentError(f"{out}: cannot create: {e.strerror or e}") from None
-    st = settings(quick, runs)
     results_path = out / "results.json"
     results = {}
     if results_path.is_file():
@@ -322,7 +351,7 @@ def _cmd_reproduce(args):
 
     try:
         res = reproduce(args.which, args.out, args.runs, args.jobs, args.quick, not args.quiet,
-                        engine=args.engine, address=args.address)
+                        engine=args.engine, address=args.address, force=args.force)
     except SweepError as e:
         print(f"qoselm-mj: error: {e}; the finished runs are kept under "
               f"{Path(args.out) / 'runs'}: run the same command again to retry the others",
@@ -350,4 +379,6 @@ def register_cli(sub, parser_class):
     p.add_argument("--out", default="runs/reproduce", help="output folder")
     p.add_argument("--quick", action="store_true", help="a few runs with small budgets")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--force", action="store_true",
+                   help="replace reproduce's results of other settings in --out")
     p.set_defaults(func=_cmd_reproduce)
