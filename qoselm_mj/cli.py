@@ -119,14 +119,14 @@ def cmd_scenario_check(args):
 def cmd_scenario_new(args):
     from pathlib import Path
 
-    from .fileio import check_writable, write_text
+    from .fileio import check_output, write_text
     from .world.generator import generate
     from .world.scenario import load_scenario
 
     out = Path(args.output)
     if out.exists() and not args.force:
         raise UsageError(f"{out}: already exists (use --force to overwrite)")
-    check_writable(out)
+    check_output(out, force=True)  # (a run's records never)
     text = generate(args.obstacles, args.seed, arena=tuple(args.arena),
                     clearance=args.clearance, name=args.name or out.stem)
     write_text(out, text)
@@ -136,7 +136,7 @@ def cmd_scenario_new(args):
 
 
 def cmd_scenario_preview(args):
-    from .fileio import check_writable
+    from .fileio import check_output
     from .media.arena import preview_scenario
     from .media.frame import parse_size
     from .world.scenario import load_scenario
@@ -145,7 +145,7 @@ def cmd_scenario_preview(args):
         size = parse_size(args.size)
     except ValueError as e:
         raise UsageError(f"--size: {e}") from None
-    check_writable(args.output)
+    check_output(args.output, force=args.force)
     sc = load_scenario(args.file)
     preview_scenario(sc, args.output, size)
     print(f"wrote {args.output}")
@@ -155,7 +155,7 @@ def cmd_scenario_preview(args):
 def cmd_scenario_export(args):
     from pathlib import Path
 
-    from .fileio import check_writable
+    from .fileio import check_output
     from .world.export import export_mjcf
     from .world.scenario import load_scenario
 
@@ -164,7 +164,7 @@ def cmd_scenario_export(args):
         raise UsageError(f"{out}: already exists (use --force to overwrite)")
     if out.suffix.lower() != ".xml":
         raise UsageError(f"{out}: an MJCF file must end in .xml")
-    check_writable(out)
+    check_output(out, force=True)  # (a run's records never)
     sc = load_scenario(args.file)
     res = export_mjcf(sc, out, args.n_beams, args.fov, args.cutoff)
     note = (f"; asset files by absolute path: {', '.join(res['asset_files'])}"
@@ -286,7 +286,9 @@ def cmd_bench(args):
         from .studio.bench import bench_studio, format_studio
 
         res = bench_studio(progress=not args.json)
-        print(json.dumps(res, indent=2) if args.json else format_studio(res))
+        res["machine"] = _bench_machine(load_before)
+        print(json.dumps(res, indent=2) if args.json
+              else format_studio(res) + "\n" + _machine_line(res["machine"]))
         return 0
     if which == "cartpole":  # the learner API beside SB3 DQN (qoselm_mj.experiments.bench_cartpole)
         from .experiments.bench_cartpole import bench_cartpole, format_cartpole
@@ -354,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file", help="scenario: a shipped name or an MJCF file")
     s.add_argument("-o", "--output", required=True, help="the PNG file to write (required)")
     s.add_argument("--size", default="640x480", help="WxH, multiples of 16")
+    s.add_argument("--force", action="store_true", help="replace an existing output file")
     s.set_defaults(func=cmd_scenario_preview)
 
     s = ssub.add_parser("export", help="one self-contained MJCF file: the arena with the robot",
@@ -363,7 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "python -m mujoco.viewer --mjcf FILE.")
     s.add_argument("file", help="scenario: a shipped name or an MJCF file")
     s.add_argument("-o", "--output", required=True, help="the MJCF file to write (required)")
-    s.add_argument("--n-beams", type=_positive_int, default=16, help="rangefinder beams")
+    s.add_argument("--n-beams", type=argtypes.integer(1, 360), default=16,
+                   help="rangefinder beams (1-360)")
     s.add_argument("--fov", type=_positive, default=360.0, help="field of view of the fan (deg)")
     s.add_argument("--cutoff", type=_positive, default=4.0, help="rangefinder cutoff (m)")
     s.add_argument("--force", action="store_true", help="overwrite an existing file")
@@ -415,10 +419,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
     s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "studio",
-                                     "all"],
+                                     "trust", "all"],
                    help="which benchmark: env, learn, render, sweep, cartpole (QOSELM vs SB3 "
                         "DQN on CartPole-v1), studio (the studio page's redraw times in "
-                        "headless Chromium) or all")
+                        "headless Chromium), trust (what the run-directory checks cost a "
+                        "training run) or all")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--steps", type=_positive_int, default=2000, help="control steps (env)")
     s.add_argument("--seeds", type=_nonneg_int, nargs="+", metavar="SEED",
@@ -456,7 +461,16 @@ def _main(argv=None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # glfw warns without a display; render says why
             import mujoco  # noqa: F401
+    except KeyboardInterrupt:  # Ctrl-C while MuJoCo loads: an interrupt, not a GL problem
+        print("qoselm-mj: interrupted", file=sys.stderr)
+        return 130
     except (ImportError, RuntimeError, AttributeError, OSError) as e:
+        cause = e
+        while cause is not None and not isinstance(cause, KeyboardInterrupt):
+            cause = cause.__cause__ or cause.__context__
+        if cause is not None:  # the interrupt surfaced as an import error
+            print("qoselm-mj: interrupted", file=sys.stderr)
+            return 130
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"qoselm-mj: error: cannot load MuJoCo with MUJOCO_GL="
               f"{os.environ.get('MUJOCO_GL', '(unset)')}: {msg} (unset it, or MUJOCO_GL=egl "
@@ -469,6 +483,10 @@ def _main(argv=None) -> int:
             args = build_parser().parse_args(argv)
         except SystemExit as e:  # --help, --version
             return int(e.code or 0)
+        for name in ("out", "output", "config", "tensorboard"):  # '' is no path (and no default)
+            if getattr(args, name, None) == "":
+                flag = {"out": "--out", "output": "-o/--output"}.get(name, f"--{name}")
+                raise UsageError(f"{flag}: an empty path; give a file or folder name")
         rc = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe or a full disk is handled below, like any write
         return rc

@@ -146,3 +146,16 @@ def test_bench_prints_the_machine_and_its_load_beside_the_ratios(capsys):
     assert main(["bench", "env", "--steps", "20"]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last.startswith("machine: ") and "load average (1 min)" in last
+
+
+def test_bench_trust_counts_the_checks_of_a_real_run():
+    """Issue 21: the run-directory checks' cost is shown beside the run's own time."""
+    from qoselm_mj.experiments.bench import bench_trust
+
+    r = bench_trust(episodes=2, time_limit=5.0, algo="td")
+    c = r["checks"]
+    assert c["lstat of episodes/, arenas/"]["calls"] >= 3  # one a stored episode at least
+    assert c["zip directory and .npy headers"]["calls"] >= 2  # the resume reads .npz files
+    assert c["generator-state checks"]["calls"] >= 2  # task and agent generators restored
+    assert 0 < r["checks_total_ms"] and 0 < r["checks_fraction_of_run"] < 1
+    assert math.isfinite(r["run_wall_s"]) and r["run_wall_s"] > 0

@@ -8,7 +8,9 @@ Every input is classified as one of
 * traceback -- an exception escaped, or more than one line of output for an error;
 * silent wrong result -- accepted when it must be refused, or the wrong outcome;
 * data loss -- a file that existed before is gone or changed;
-* code execution -- a marker file appeared (crafted pickles touch it).
+* code execution -- a marker file appeared (crafted pickles touch it);
+* segfault -- the process died of a signal (inputs that may crash run in a subprocess);
+* hang -- it ran past its time limit (likewise in a subprocess, killed after it).
 
 Each input is one test that must be "handled"; the counts are printed at the end of the
 session (tests/conftest.py) so CI's log shows them.
@@ -37,13 +39,18 @@ import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl)
 from qoselm_mj.cli import main
 from qoselm_mj.config import resolve
 
-CLASSES = ("handled", "traceback", "silent wrong result", "data loss", "code execution")
+CLASSES = ("handled", "traceback", "silent wrong result", "data loss", "code execution",
+           "segfault", "hang")
 PAPER = Path(qoselm_mj.__file__).parent.parent / "models" / "scenarios" / "paper_fig7.xml"
 T5 = ["--set", "env.time_limit=5.0"]
 
 
 class Wrong(Exception):
-    """Raised by an API check that found a wrong result."""
+    """Raised by an API check that found a wrong result (or, with cls, another class)."""
+
+    def __init__(self, why, cls="silent wrong result"):
+        super().__init__(why)
+        self.cls = cls
 
 
 @dataclass
@@ -122,7 +129,7 @@ def classify(case: Case, ctx: Ctx, capfd, monkeypatch) -> tuple[str, str]:
         if noise:  # a user would see these lines printed before the error
             return "traceback", f"RuntimeWarning: {noise[0]}"
     except Wrong as e:
-        return "silent wrong result", str(e)
+        return e.cls, str(e)
     except BaseException as e:  # noqa: BLE001 - anything that escapes is a traceback
         if isinstance(e, KeyboardInterrupt):
             raise
@@ -1118,8 +1125,877 @@ def flag_cases():
     ]
 
 
+# ------------------------------------------------------------------------------ round 2
+#
+# Issue 21: what an independent probe still broke (generator states, old pickles, links in
+# a run, hangs, zip bombs, the lock, physics options in scenarios, crafted counters, ...).
+
+def _cli(argv, timeout=90, env=None):
+    """A CLI call in its own process (it may crash or hang): a callable for classify."""
+    def go():
+        try:
+            p = subprocess.run([sys.executable, "-m", "qoselm_mj", *map(str, argv)],
+                               capture_output=True, text=True, timeout=timeout,
+                               env={**os.environ, **(env or {})})
+        except subprocess.TimeoutExpired:
+            raise Wrong(f"still running after {timeout} s", cls="hang") from None
+        if p.returncode < 0:
+            raise Wrong(f"killed by signal {-p.returncode}", cls="segfault")
+        if "Traceback" in p.stderr:
+            raise Wrong(p.stderr[-300:], cls="traceback")
+        if p.returncode == 0:
+            return
+        lines = p.stderr.strip().splitlines()
+        if p.returncode == 2 and len(lines) == 1 and lines[0].startswith("qoselm-mj"):
+            raise ValueError(lines[0])
+        raise Wrong(f"exit {p.returncode}: {p.stderr[-300:]!r}", cls="traceback")
+    return go
+
+
+def _edit_ckpt(run: Path, change) -> None:
+    """Rewrite run's checkpoint.npz with change(state) applied (statefile: no pickle)."""
+    from qoselm_mj import statefile
+
+    st = statefile.load(run / "checkpoint.npz")
+    change(st)
+    statefile.save(run / "checkpoint.npz", st)
+
+
+def _set(path: str, value):
+    def change(st):
+        node = st
+        *head, last = path.split(".")
+        for k in head:
+            node = node[k]
+        node[last] = value(node[last]) if callable(value) else value
+    return change
+
+
+GENERATOR_KINDS = {  # item 1: generator states numpy trusts (a crafted index crashes it)
+    "task-pos-2e31": _set("task_random.state.pos", 2**31 - 1),
+    "task-pos-1e6": _set("task_random.state.pos", 10**6),
+    "task-pos-negative": _set("task_random.state.pos", -5),
+    "task-key-short": _set("task_random.state.key", np.zeros(3, np.uint32)),
+    "task-gauss-nan": _set("task_random.gauss", float("nan")),
+    "agent-pcg-has-uint32-7": _set("agent.rng.has_uint32", 7),
+    "agent-pcg-state-negative": _set("agent.rng.state.state", -1),
+    "agent-mt-pos-huge": _set("agent.rng", {"bit_generator": "MT19937",
+                                            "state": {"key": np.ones(624, np.uint32),
+                                                      "pos": 2**31 - 1}}),
+    "agent-philox-buffer-pos": _set("agent.rng", {
+        "bit_generator": "Philox", "state": {"counter": np.zeros(4, np.uint64),
+                                             "key": np.zeros(2, np.uint64)},
+        "buffer": np.zeros(4, np.uint64), "buffer_pos": 2**40, "has_uint32": 0,
+        "uinteger": 0}),
+}
+
+
+def _generator_case(kind, command) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        _edit_ckpt(run, GENERATOR_KINDS[kind])
+        argv = {"resume": ["train", "--out", run, "--resume", "--episodes", "4", "--quiet"],
+                "evaluate": ["evaluate", run, "--episodes", "2"]}[command]
+        return _cli(argv)
+    return Case(f"r2-generator-{kind}-{command}", act, words="checkpoint")
+
+
+class _FakeDtype:
+    """Pickles as numpy.dtype(name) with a crafted dtype state (fields, flags)."""
+
+    def __init__(self, name, state):
+        self.name, self.state = name, state
+
+    def __reduce__(self):
+        return (np.dtype, (self.name, False, True), self.state)
+
+
+class _FakeArray:
+    """Pickles as numpy's _reconstruct(ndarray) with raw bytes over a crafted dtype."""
+
+    def __init__(self, dtype, raw, shape=(1,)):
+        self.dtype, self.raw, self.shape = dtype, raw, shape
+
+    def __reduce__(self):
+        from numpy._core.multiarray import _reconstruct
+
+        return (_reconstruct, (np.ndarray, (0,), b"b"),
+                (1, self.shape, self.dtype, False, self.raw))
+
+
+def _object_field_dtype():  # the probe's: an object field behind flags=0
+    return _FakeDtype("V8", (3, "|", None, ("x",), {"x": (np.dtype("O"), 0)}, 8, 1, 0))
+
+
+PICKLE_KINDS = {  # item 2: an old checkpoint.pkl is read without unpickling
+    "object-field-flags0": lambda: _FakeArray(_object_field_dtype(), b"\x41" * 8),
+    "f8-with-object-fields": lambda: _FakeArray(
+        _FakeDtype("f8", (3, "<", None, ("x",), {"x": (np.dtype("O"), 0)}, 8, 1, 0)),
+        b"\x41" * 8),
+    "object-array": lambda: np.array([None, 1], dtype=object),
+    "structured": lambda: np.zeros(2, dtype=[("x", "f8")]),
+    "raw-too-short": lambda: _FakeArray(_FakeDtype("f8", (3, "<", None, None, None, -1, -1,
+                                                          0)), b"\x00" * 4),
+    "huge-shape": lambda: _FakeArray(_FakeDtype("f8", (3, "<", None, None, None, -1, -1, 0)),
+                                     b"", shape=(2**39, 2**39)),
+    "os-system": lambda: _Evil("/nonexistent/PWNED"),
+}
+
+
+def _pickle_case(kind, command) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        st = _base_state(ctx)
+        st["agent"]["q"] = PICKLE_KINDS[kind]()
+        (run / "checkpoint.npz").unlink()
+        (run / "checkpoint.pkl").write_bytes(pickle.dumps(st, protocol=4))
+        return {"evaluate": _cli(["evaluate", run, "--episodes", "1"]),
+                "resume": ["train", "--out", run, "--resume", "--quiet"]}[command]
+    # the retired opt-in is set: it must make no difference
+    return Case(f"r2-pickle-{kind}-{command}", act, words="checkpoint.pkl",
+                env={"QOSELM_MJ_ALLOW_PICKLE": "1"})
+
+
+def _old_pickle_run(ctx, protocol):
+    """A run whose checkpoint is an old checkpoint.pkl of its own (plain data): read."""
+    run = ctx.run()
+    st = _base_state(ctx)
+    (run / "checkpoint.npz").unlink()
+    (run / "checkpoint.pkl").write_bytes(pickle.dumps(st, protocol=protocol))
+    return run
+
+
+def _old_pickle_evaluates(ctx, protocol):
+    run = _old_pickle_run(ctx, protocol)
+    return ["evaluate", run, "--episodes", "1"]
+
+
+def _old_pickle_resumes(ctx):
+    run = _old_pickle_run(ctx, 5)
+    return ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"]
+
+
+def _converted(ctx):
+    run = ctx.tmp / "run"
+    if (run / "checkpoint.pkl").exists() or not (run / "checkpoint.npz").is_file():
+        return "silent wrong result", "the old checkpoint.pkl was not replaced by .npz"
+    from qoselm_mj.training.rundir import RunDir
+
+    if len(RunDir(run).read_metrics()) != 3:
+        return "silent wrong result", "did not continue to 3 episodes"
+    return None
+
+
+ARRAY_SETTINGS = {  # item 12: a 2-element array where check_checkpoint compares a setting
+    "config-seed": "config.seed", "env-time-limit": "config.env.time_limit",
+    "agent-gamma": "config.agent.gamma", "scenario-sha256": "scenario_sha256",
+}
+
+
+def _array_setting_case(kind) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        _edit_ckpt(run, _set(ARRAY_SETTINGS[kind], np.zeros(2)))
+        return ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"]
+    return Case(f"r2-checkpoint-array-{kind}", act, words="checkpoint")
+
+
+def _pkl_other_seed(ctx):  # item 13: errors about an old .pkl name the .pkl
+    run = ctx.run()
+    st = _base_state(ctx)
+    st["config"]["seed"] = 7
+    (run / "checkpoint.npz").unlink()
+    (run / "checkpoint.pkl").write_bytes(pickle.dumps(st))
+    return ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"]
+
+
+def _resume_same_set(ctx):  # item 13: a --set equal to the saved value is no change
+    return ["train", "--out", ctx.run(), "--resume", "--episodes", "3", "--quiet",
+            "--set", "env.time_limit=5.0"]
+
+
+def _noisy_run_pos(ctx):
+    """The probe's segfault: a run whose task draws start noise, its MT19937 pos crafted."""
+    run = ctx.tmp / "noisy"
+    cfg = resolve("td", None, ["env.time_limit=5.0", "env.start_noise=0.2"],
+                  scenario="paper_fig7", episodes=2, seed=0)
+    from qoselm_mj.training.train import train
+
+    train(cfg, run, quiet=True)
+    _edit_ckpt(run, _set("task_random.state.pos", 2**31 - 1))
+    return _cli(["train", "--out", run, "--resume", "--episodes", "4", "--quiet"])
+
+
+def round2_checkpoint_cases():
+    out = [Case("r2-generator-start-noise-pos-2e31-resume", _noisy_run_pos, words="pos")]
+    out += [_generator_case(k, c) for k in GENERATOR_KINDS for c in ("resume", "evaluate")]
+    out += [_pickle_case(k, c) for k in PICKLE_KINDS for c in ("evaluate", "resume")]
+    out += [Case(f"r2-old-pickle-protocol-{p}-evaluates",
+                 lambda c, p=p: _old_pickle_evaluates(c, p), refuse=False) for p in (2, 4, 5)]
+    out += [Case("r2-old-pickle-resumes-and-converts", _old_pickle_resumes, refuse=False,
+                 check=_converted)]
+    out += [_array_setting_case(k) for k in ARRAY_SETTINGS]
+    out += [Case("r2-checkpoint-seed-list", lambda c: (_edit_ckpt(c.run(), _set(
+        "config.seed", [0])), ["train", "--out", c.run(), "--resume", "--quiet"])[1],
+        words="seed")]
+    out += [Case("r2-pkl-errors-name-the-pkl", _pkl_other_seed, words="checkpoint.pkl"),
+            Case("r2-resume-set-same-value", _resume_same_set, refuse=False),
+            Case("r2-resume-set-other-value", lambda c: _resume_same_set(c)[:-1]
+                 + ["env.time_limit=6.0"], words="env.time_limit")]
+    return out
+
+
+def round2_cases():
+    return (round2_checkpoint_cases() + round2_link_cases() + round2_bomb_cases()
+            + round2_hang_cases() + round2_lock_cases() + round2_api_cases()
+            + round2_counter_cases() + round2_edit_cases() + round2_output_cases()
+            + round2_empty_path_cases() + round2_force_cases() + round2_reproduce_cases()
+            + [_physics_case(k, h) for k in PHYSICS for h in ("check", "train", "include")])
+
+# -- item 3: links inside a run (a real symlinked folder)
+
+def _linked_episodes(ctx, to_other_run):
+    run = ctx.run()
+    if to_other_run:
+        other = ctx.run("other")
+        target = other / "episodes"
+    else:
+        target = ctx.tmp / "outside"
+        target.mkdir()
+        (target / "keep.txt").write_text("a user's folder")
+    shutil.rmtree(run / "episodes")
+    (run / "episodes").symlink_to(target, target_is_directory=True)
+    return run
+
+
+def _linked_arenas(ctx):
+    run = ctx.run()
+    (ctx.tmp / "elsewhere").mkdir()
+    (run / "arenas").symlink_to(ctx.tmp / "elsewhere", target_is_directory=True)
+    return run
+
+
+def round2_link_cases():
+    out = []
+    for other in (True, False):
+        name = "other-run" if other else "outside"
+        out += [
+            Case(f"r2-episodes-link-to-{name}-resume", lambda c, o=other: [
+                "train", "--out", _linked_episodes(c, o), "--resume", "--episodes", "3",
+                "--quiet"], words="symbolic link"),
+            Case(f"r2-episodes-link-to-{name}-render", lambda c, o=other: [
+                "render", _linked_episodes(c, o), "--episode", "1", "-o", c.tmp / "v.mp4"],
+                words="symbolic link"),
+            Case(f"r2-episodes-link-to-{name}-force", lambda c, o=other: [
+                "train", "--out", _linked_episodes(c, o), "--force", "--episodes", "1",
+                "--quiet"] + T5, words="symbolic link"),
+        ]
+    out += [Case("r2-arenas-link-resume", lambda c: ["train", "--out", _linked_arenas(c),
+                                                       "--resume", "--episodes", "3",
+                                                       "--quiet"], words="symbolic link")]
+    return out
+
+
+# -- item 5: zip bombs and member counts (refused from the zip directory)
+
+_BOMBS: dict = {}
+
+
+def _bomb(kind) -> bytes:
+    """A real zip bomb: one .npy member of 512 MiB of zeros (about 0.5 MB deflated), or
+    100,000 tiny members."""
+    import io
+    import zipfile
+
+    if kind in _BOMBS:
+        return _BOMBS[kind]
+    buf = io.BytesIO()
+    if kind == "inflate":
+        n = 2**29
+        hdr = io.BytesIO()
+        np.lib.format.write_array_header_1_0(hdr, {"descr": "<f8", "fortran_order": False,
+                                                   "shape": (n // 8,)})
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=9) as zf:
+            zf.writestr("tree.npy", _npy(_tree_bytes({"format": "qoselm-mj-state",
+                                                      "version": 1, "tree": {"$array": "a0"}})))
+            with zf.open("a0.npy", "w", force_zip64=True) as f:
+                f.write(b"\x93NUMPY\x01\x00" + hdr.getvalue()[8:])
+                zeros = bytes(2**24)
+                for _ in range(n // 2**24):
+                    f.write(zeros)
+    else:
+        with zipfile.ZipFile(buf, "w") as zf:
+            for i in range(100_000):
+                zf.writestr(f"a{i}.npy", _npy(np.zeros(1)))
+    _BOMBS[kind] = buf.getvalue()
+    return _BOMBS[kind]
+
+
+# The child's own peak (VmHWM, kB): getrusage's ru_maxrss keeps the forking parent's peak
+# across exec, which is pytest's hundreds of MB in a full run.
+_PEAK = ("import sys\nfrom qoselm_mj import statefile\n"
+         "try:\n    statefile.{fn}(sys.argv[1])\n"
+         "except statefile.StateFileError as e:\n    print(e, file=sys.stderr)\n"
+         "print([ln.split()[1] for ln in open('/proc/self/status') "
+         "if ln.startswith('VmHWM')][0])\n")
+
+
+def _bomb_api(ctx, kind, fn):
+    p = ctx.file(f"bomb-{kind}.npz", _bomb(kind))
+
+    def go():
+        t0 = __import__("time").perf_counter()
+        try:
+            r = subprocess.run([sys.executable, "-c", _PEAK.format(fn=fn), str(p)],
+                               capture_output=True, text=True, timeout=30)
+        except subprocess.TimeoutExpired:
+            raise Wrong("still reading after 30 s", cls="hang") from None
+        peak_mb = int(r.stdout.split()[-1]) / 1024
+        if peak_mb > 300:  # the bomb was inflated: resource exhaustion
+            raise Wrong(f"peak RSS {peak_mb:.0f} MB after "
+                        f"{__import__('time').perf_counter() - t0:.0f} s", cls="hang")
+        if r.stderr.strip():
+            raise ValueError(r.stderr.strip())
+    return go
+
+
+def _bomb_checkpoint(ctx, kind):
+    run = ctx.run()
+    (run / "checkpoint.npz").write_bytes(_bomb(kind))
+    return _cli(["evaluate", run, "--episodes", "1"], timeout=40)
+
+
+def _bomb_episode(ctx, kind):
+    run = ctx.run()
+    (run / "episodes" / "000001.npz").write_bytes(_bomb(kind))
+    return _cli(["render", run, "--episode", "1", "-o", ctx.tmp / "v.mp4"], timeout=40)
+
+
+def round2_bomb_cases():
+    out = []
+    for kind, words in (("inflate", "zip bomb"), ("members", "members")):
+        out += [Case(f"r2-zip-{kind}-statefile-load", lambda c, k=kind: _bomb_api(c, k, "load"),
+                     words=words),
+                Case(f"r2-zip-{kind}-read-arrays", lambda c, k=kind: _bomb_api(
+                    c, k, "read_arrays"), words=words),
+                Case(f"r2-zip-{kind}-evaluate", lambda c, k=kind: _bomb_checkpoint(c, k),
+                     words=words),
+                Case(f"r2-zip-{kind}-render", lambda c, k=kind: _bomb_episode(c, k),
+                     words=words)]
+    return out
+
+# -- item 4: hangs (a real FIFO as an asset; seed and grid caps; big observations)
+
+def _paper_with(ctx, inner: str, where: str = "worldbody", name="s.xml") -> Path:
+    """paper_fig7 with `inner` added as the first child of <where> (or of <mujoco>)."""
+    text = PAPER.read_text()
+    if where == "mujoco":
+        text = text.replace("<mujoco", "<!---->\n<mujoco", 1)
+        i = text.index(">", text.index("<mujoco")) + 1
+    else:
+        i = text.index(">", text.index(f"<{where}")) + 1
+    return ctx.file(name, text[:i] + "\n" + inner + "\n" + text[i:])
+
+
+def _fifo_asset(ctx, tag):
+    fifo = ctx.tmp / "pipe.png"
+    os.mkfifo(fifo)
+    asset = {"texture": '<texture name="t" type="2d" file="pipe.png"/>',
+             "mesh": '<mesh name="m" file="pipe.png"/>',
+             "hfield": '<hfield name="h" file="pipe.png"/>',
+             "model": '<model name="mm" file="pipe.png"/>',
+             "skybox": '<texture name="sky" type="skybox" fileup="pipe.png" '
+                       'filedown="pipe.png" fileleft="pipe.png" fileright="pipe.png" '
+                       'filefront="pipe.png" fileback="pipe.png"/>'}[tag]
+    p = _paper_with(ctx, f"<asset>{asset}</asset>", "mujoco")
+    return _cli(["scenario", "check", p], timeout=30)
+
+
+def _dev_zero_asset(ctx):
+    p = _paper_with(ctx, '<asset><texture name="t" type="2d" file="/dev/zero"/></asset>',
+                    "mujoco")
+    return _cli(["scenario", "check", p], timeout=30)
+
+
+def _big_obs(ctx, cls_name, shape):
+    def go():
+        import gymnasium as gym
+        from gymnasium import spaces
+
+        from qoselm_mj.learn import learners
+
+        class Img(gym.Env):
+            observation_space = spaces.Box(0, 255, shape, np.uint8)
+            action_space = spaces.Discrete(3)
+
+            def reset(self, seed=None, options=None):
+                return np.zeros(shape, np.uint8), {}
+
+            def step(self, a):
+                return np.zeros(shape, np.uint8), 0.0, False, True, {}
+
+        getattr(learners, cls_name)(Img(), seed=0)
+    return go
+
+
+def round2_hang_cases():
+    out = [Case(f"r2-fifo-{tag}-asset-check", lambda c, t=tag: _fifo_asset(c, t),
+                words="not a regular file")
+           for tag in ("texture", "mesh", "hfield", "model", "skybox")]
+    out += [Case("r2-dev-zero-texture-check", _dev_zero_asset, words="not a regular file")]
+    out += [
+        Case("r2-sweep-seeds-1e8", lambda c: _cli(["sweep", "--seeds", "1-100000000", "--out",
+                                                     c.tmp / "sw", "--quiet"], timeout=30),
+             words="seeds"),
+        Case("r2-sweep-seed-list-long", lambda c: _cli(
+            ["sweep", "--seeds", ",".join(map(str, range(12000))), "--out", c.tmp / "sw",
+             "--quiet"], timeout=30), words="seeds"),
+        Case("r2-sweep-grid-huge", lambda c: _cli(
+            ["sweep", "--seeds", "1"] + sum((["--grid", f"agent.{k}=" + ",".join(
+                str(0.01 * i + 0.01) for i in range(40))] for k in ("gamma", "kappa",
+                                                                    "epsilon")), [])
+            + ["--out", c.tmp / "sw", "--quiet"], timeout=30), words="sweep runs at most"),
+        Case("r2-sweep-grid-duplicate-value", lambda c: [
+            "sweep", "--seeds", "1", "--grid", "agent.n_hidden=32,32", "--out", c.tmp / "sw",
+            "--quiet"], words="listed twice"),
+        Case("r2-sweep-grid-values-one-name", lambda c: [
+            "sweep", "--seeds", "1", "--grid", "agent.gamma=0.9,0_9", "--out", c.tmp / "sw",
+            "--quiet"], words="gamma"),
+    ]
+    out += [Case(f"r2-{cls.lower()}-image-84x84x3", lambda c, k=cls: _big_obs(c, k, (84, 84, 3)),
+                 words="inputs") for cls in ("PSOELM", "PSOELMBatch", "QOSELM")]
+    return out
+
+
+# -- item 9: a scenario's <option> / <size> (refused, one line naming the attribute)
+
+PHYSICS = {
+    "gravity": '<option gravity="0 0 10"/>', "wind": '<option wind="5 0 0"/>',
+    "density": '<option density="1000"/>', "viscosity": '<option viscosity="3"/>',
+    "iterations": '<option iterations="1"/>', "timestep": '<option timestep="0.1"/>',
+    "contact-disable": '<option><flag contact="disable"/></option>',
+    "nconmax": '<size nconmax="1"/>', "memory": '<size memory="1M"/>',
+}
+
+
+def _physics_case(kind, how) -> Case:
+    def act(ctx):
+        p = _paper_with(ctx, PHYSICS[kind], "mujoco")
+        if how == "check":
+            return ["scenario", "check", p]
+        if how == "include":
+            inc = ctx.file("opt.xml", f"<mujoco>{PHYSICS[kind]}</mujoco>")
+            q = _paper_with(ctx, f'<include file="{inc.name}"/>', "mujoco", name="inc.xml")
+            return ["scenario", "check", q]
+        return ["train", "--scenario", p, "--episodes", "1", "--out", ctx.tmp / "r",
+                "--quiet"] + T5
+    attr = PHYSICS[kind].split()[1].split("=")[0] if " " in PHYSICS[kind] else "flag"
+    return Case(f"r2-scenario-{kind}-{how}", act, words=attr.strip("<>"))
+
+# -- item 8: the lock cannot be removed from under its holder; a run killed while its first
+# file was written starts again
+
+_API_HOLDER = """
+import sys, time
+from qoselm_mj.training.rundir import RunDir
+with RunDir(sys.argv[1]).lock("train"):
+    print("locked", flush=True)
+    time.sleep(120)
+"""
+
+
+def _held_then_unlinked(ctx, argv_of):
+    run = ctx.run()
+    proc = subprocess.Popen([sys.executable, "-c", _API_HOLDER, str(run)],
+                            stdout=subprocess.PIPE, text=True)
+    ctx.holder = proc
+    assert proc.stdout.readline().strip() == "locked"
+    (run / ".lock").unlink()  # the probe: rm RUN/.lock while a trainer holds it
+    return argv_of(ctx, run)
+
+
+def _first_file_killed(ctx, with_lock=True):
+    run = ctx.tmp / "killed"
+    run.mkdir()
+    (run / ".config.toml.k3j9x0ab.part").write_text("algo = 'td'\n[env")
+    if with_lock:
+        (run / ".lock").write_text("")
+    return run
+
+
+def _started(ctx):
+    from qoselm_mj.training.rundir import RunDir
+
+    run = RunDir(ctx.tmp / "killed")
+    if len(run.read_metrics()) != 1:
+        return "silent wrong result", "not started"
+    if any(".part" in p.name for p in run.path.iterdir()):
+        return "silent wrong result", "the stale part file is still there"
+    return None
+
+
+def round2_lock_cases():
+    return [
+        Case("r2-lock-unlinked-force", lambda c: _held_then_unlinked(
+            c, lambda c, r: FORCE + ["--out", r]), words="being written by another process"),
+        Case("r2-lock-unlinked-resume", lambda c: _held_then_unlinked(
+            c, lambda c, r: ["train", "--out", r, "--resume", "--quiet"]),
+            words="being written by another process"),
+        Case("r2-lock-unlinked-render-into-run", lambda c: _held_then_unlinked(
+            c, lambda c, r: ["render", r, "--episode", "1", "--size", "160x128", "-o",
+                             r / "video_1.mp4"]), words="being written by another process"),
+        Case("r2-killed-at-first-file-resume", lambda c: [
+            "train", "--out", _first_file_killed(c), "--resume", "--algo", "td",
+            "--episodes", "1", "--quiet"] + T5, refuse=False, check=_started),
+        Case("r2-killed-at-first-file-train", lambda c: [
+            "train", "--out", _first_file_killed(c, False), "--algo", "td", "--episodes", "1",
+            "--quiet"] + T5, refuse=False, check=_started),
+        Case("r2-foreign-part-file-not-empty", lambda c: (
+            c.file("killed/.config.toml.k3j9x0ab.part", "mine"),
+            c.file("killed/notes.txt", "mine"), [
+                "train", "--out", c.tmp / "killed", "--algo", "td", "--episodes", "1",
+                "--quiet"] + T5)[-1], words="already exists"),
+    ]
+
+# -- items 11 and 12: API inputs that gave tracebacks or silent wrong results
+
+def _api(f):
+    return lambda ctx: f
+
+
+def _load_call(**kw):
+    def go():
+        from qoselm_mj.world.task import load
+
+        load("paper_fig7", **kw)
+    return go
+
+
+def _load_text():
+    from qoselm_mj.world.task import load
+
+    load(PAPER.read_text())
+
+
+def _gym_make(**kw):
+    def go():
+        import gymnasium
+
+        import qoselm_mj.gym  # noqa: F401
+
+        env = gymnasium.make("QoselmMJ-v0", **kw)
+        env.reset(seed=0)
+        img = env.render()
+        if img is None or 0 in getattr(img, "shape", (0,)):
+            raise Wrong(f"render gave {None if img is None else img.shape}")
+    return go
+
+
+def _gym_step(action):
+    def go():
+        from qoselm_mj.gym import make_env
+
+        env = make_env()
+        env.reset(seed=0)
+        env.step(action)
+    return go
+
+
+class _Box4:
+    """A 4-input Gymnasium env whose reward and observations can be set."""
+
+    def __new__(cls, reward=0.0, obs=None):
+        import gymnasium as gym
+        from gymnasium import spaces
+
+        class Env(gym.Env):
+            observation_space = spaces.Box(-1.0, 1.0, (4,), np.float64)
+            action_space = spaces.Discrete(3)
+
+            def reset(self, seed=None, options=None):
+                super().reset(seed=seed)
+                self.t = 0
+                return np.zeros(4), {}
+
+            def step(self, a):
+                self.t += 1
+                return (np.zeros(4) if obs is None else obs), reward, False, self.t >= 5, {}
+        return Env()
+
+
+def _learn_reward(cls_name, reward):
+    def go():
+        from qoselm_mj.learn import learners
+
+        m = getattr(learners, cls_name)(_Box4(reward=reward), seed=0)
+        m.learn(total_timesteps=12)
+        q = m.q_values(np.zeros(4))
+        if not np.all(np.isfinite(q)):
+            raise Wrong(f"learned Q values {q}")
+    return go
+
+
+def _predict(cls_name, obs):
+    def go():
+        from qoselm_mj.learn import learners
+
+        m = getattr(learners, cls_name)(_Box4(), seed=0)
+        a, _ = m.predict(obs)
+        raise Wrong(f"predict gave action {a} for {obs!r}")
+    return go
+
+
+def _saved_before_learning(ctx, cls_name):
+    def go():
+        from qoselm_mj.learn import learners
+
+        cls = getattr(learners, cls_name)
+        m = cls(_Box4(), seed=0)
+        p = m.save(ctx.tmp / "m.npz")
+        again = cls.load(p)
+        if not np.array_equal(again.q_values(np.zeros(4)), m.q_values(np.zeros(4))):
+            raise Wrong("the loaded learner predicts other Q values")
+    return go
+
+
+_CTRL_C_AT_IMPORT = """
+import sys
+class Interrupt:
+    def find_spec(self, name, path=None, target=None):
+        if name == "mujoco":
+            raise KeyboardInterrupt
+sys.meta_path.insert(0, Interrupt())
+from qoselm_mj.cli import main
+sys.exit(main(["list"]))
+"""
+
+
+def _ctrl_c_at_import():
+    r = subprocess.run([sys.executable, "-c", _CTRL_C_AT_IMPORT], capture_output=True,
+                       text=True, timeout=60)
+    if "Traceback" in r.stderr:
+        raise Wrong(r.stderr[-300:], cls="traceback")
+    if r.returncode != 130 or "interrupted" not in r.stderr:
+        raise Wrong(f"exit {r.returncode}: {r.stderr.strip()[-200:]}")
+
+
+def round2_api_cases():
+    out = [
+        Case("r2-load-time-limit-str", _api(_load_call(time_limit="10")), words="time_limit"),
+        Case("r2-load-control-timestep-1e9", _api(_load_call(control_timestep=1e9)),
+             words="control_timestep"),
+        Case("r2-load-seed-1.5", _api(_load_call(seed=1.5)), words="seed"),
+        Case("r2-load-seed-str", _api(_load_call(seed="s")), words="seed"),
+        Case("r2-load-seed-nan", _api(_load_call(seed=float("nan"))), words="seed"),
+        Case("r2-load-seed-bool", _api(_load_call(seed=True)), words="seed"),
+        Case("r2-load-xml-text", _api(_load_text), words="MJCF text"),
+        Case("r2-gym-render-mode-human", _api(_gym_make(render_mode="human")),
+             words="render_mode"),
+        Case("r2-gym-render-size-0", _api(_gym_make(render_mode="rgb_array",
+                                                   render_size=(0, 0))), words="render_size"),
+        Case("r2-gym-render-size-negative", _api(_gym_make(render_mode="rgb_array",
+                                                          render_size=(-5, 10))),
+             words="render_size"),
+        Case("r2-gym-render-size-ok", _api(_gym_make(render_mode="rgb_array",
+                                                    render_size=(64, 48))), refuse=False),
+        Case("r2-gym-step-str", _api(_gym_step("0")), words="action"),
+        Case("r2-gym-step-float", _api(_gym_step(1.7)), words="action"),
+        Case("r2-gym-step-numpy-int", _api(_gym_step(np.int64(1))), refuse=False),
+        Case("r2-ctrl-c-during-import-mujoco", _api(_ctrl_c_at_import), refuse=False),
+        Case("r2-set-weight-scale-1e308", lambda c: [
+            "train", "--set", "agent.weight_scale=1e308", "--out", c.tmp / "r", "--quiet"],
+            words="weight_scale"),
+        Case("r2-export-n-beams-100000", lambda c: [
+            "scenario", "export", PAPER, "--n-beams", "100000", "-o", c.tmp / "m.xml"],
+            words="n-beams"),
+    ]
+    for cls in ("QOSELM", "PSOELM", "TabularTD"):
+        out += [Case(f"r2-{cls.lower()}-reward-{name}", _api(_learn_reward(cls, r)),
+                     words="reward")
+                for name, r in (("nan", float("nan")), ("inf", float("inf")),
+                                ("1e308", 1e308))]
+        out += [Case(f"r2-{cls.lower()}-predict-{name}", _api(_predict(cls, o)),
+                     words="observation")
+                for name, o in (("nan", np.full(4, np.nan)), ("inf", np.full(4, np.inf)),
+                                ("complex", np.full(4, 1 + 1j)))]
+        out += [Case(f"r2-{cls.lower()}-saved-before-learning-loads",
+                     lambda c, k=cls: _saved_before_learning(c, k), refuse=False)]
+    return out
+
+# -- item 11: crafted counters and weights in a checkpoint
+
+COUNTER_KINDS = {
+    "agent-episode-negative": _set("agent.episode", -5),
+    "agent-episode-1e40": _set("agent.episode", 10**40),
+    "agent-episode-float": _set("agent.episode", 1.5),
+    "agent-steps-negative": _set("agent.steps", -1),
+    "rows-emptied": _set("rows", []),
+    "q-nan": _set("agent.q", lambda q: np.full_like(q, np.nan)),
+    "q-inf": _set("agent.q", lambda q: np.full_like(q, np.inf)),
+    "td-abs-nan": _set("agent.td_abs", float("nan")),
+}
+
+
+def _counter_case(kind, command) -> Case:
+    def act(ctx):
+        run = ctx.run()
+        _edit_ckpt(run, COUNTER_KINDS[kind])
+        return {"resume": ["train", "--out", run, "--resume", "--episodes", "3", "--quiet"],
+                "evaluate": ["evaluate", run, "--episodes", "1"]}[command]
+    return Case(f"r2-checkpoint-{kind}-{command}", act, words="checkpoint")
+
+
+def round2_counter_cases():
+    return [_counter_case(k, c) for k in COUNTER_KINDS for c in ("resume", "evaluate")]
+
+# -- item 10: scenario edit and a run's own files; links and owners kept
+
+def _edit_run_copy(ctx, via):
+    run = ctx.run()
+    target = run / "scenario.xml"
+    if via == "link":
+        (ctx.tmp / "link.xml").symlink_to(target)
+        target = ctx.tmp / "link.xml"
+    elif via == "out":
+        return ["scenario", "edit", PAPER, "move", "goal", "--pos", "8.5", "9", "-o",
+                run / "scenario.xml", "--force"]
+    return ["scenario", "edit", target, "move", "goal", "--pos", "8.5", "9"]
+
+
+def _edit_hard_link(ctx):
+    p = _copy_paper(ctx, "real.xml")
+    os.link(p, ctx.tmp / "hard.xml")
+    return ["scenario", "edit", p, "move", "goal", "--pos", "8.5", "9"]
+
+
+def _hard_link_kept(ctx):
+    a, b = ctx.tmp / "real.xml", ctx.tmp / "hard.xml"
+    if os.stat(a).st_ino != os.stat(b).st_ino:
+        return "data loss", "the hard link was broken (the other name keeps the old text)"
+    if 'pos="8.5 9 0"' not in b.read_text():
+        return "silent wrong result", "not edited"
+    return None
+
+
+def _edit_other_owner(ctx):
+    p = _copy_paper(ctx, "owned.xml")
+    os.chown(p, 12345, 12345)
+    return ["scenario", "edit", p, "move", "goal", "--pos", "8.5", "9"]
+
+
+def _owner_kept(ctx):
+    st = os.stat(ctx.tmp / "owned.xml")
+    if (st.st_uid, st.st_gid) != (12345, 12345):
+        return "data loss", f"owner reset to {st.st_uid}:{st.st_gid}"
+    return None
+
+
+def round2_edit_cases():
+    out = [Case(f"r2-edit-run-scenario-{via}", lambda c, v=via: _edit_run_copy(c, v),
+                words="a file of the run") for via in ("direct", "link", "out")]
+    out += [Case("r2-edit-keeps-hard-link", _edit_hard_link, refuse=False,
+                 check=_hard_link_kept)]
+    if os.geteuid() == 0:
+        out += [Case("r2-edit-keeps-owner", _edit_other_owner, refuse=False,
+                     check=_owner_kept)]
+    return out
+
+# -- item 6: outputs replace an existing file only with --force; a run's records never
+
+def _mine(ctx, name, data="a user's file"):
+    return ctx.file(name, data)
+
+
+def round2_output_cases():
+    out = []
+    for rec in ("checkpoint.npz", "metrics.csv", "scenario.xml", "config.toml",
+                "episodes/000001.npz"):
+        for force in ((), ("--force",)):
+            out.append(Case(f"r2-trace-o-run-{rec.replace('/', '-')}{'-force' if force else ''}",
+                            lambda c, r=rec, f=force: ["trace", c.run(), "-o", c.run() / r,
+                                                       *f], words="a record of the run"))
+    out += [
+        Case("r2-trace-o-existing", lambda c: ["trace", c.run(), "-o", _mine(c, "t.json")],
+             words="already exists"),
+        Case("r2-trace-o-existing-force", lambda c: ["trace", c.run(), "-o",
+                                                     _mine(c, "t.json"), "--force"],
+             refuse=False),
+        Case("r2-render-o-existing", lambda c: ["render", c.base, "--episode", "1", "--size",
+                                                "160x128", "-o", _mine(c, "v.mp4")],
+             words="already exists"),
+        Case("r2-render-still-existing", lambda c: ["render", c.base, "--still", "-o",
+                                                    _mine(c, "p.png")], words="already exists"),
+        Case("r2-render-gif-existing", lambda c: ["render", c.base, "--episode", "1", "--gif",
+                                                  "--size", "160x128", "-o",
+                                                  _mine(c, "v.gif")], words="already exists"),
+        Case("r2-report-o-existing", lambda c: ["report", c.base, "--no-video", "-o",
+                                                _mine(c, "r.html")], words="already exists"),
+        Case("r2-report-o-run-status", lambda c: ["report", c.base, "--no-video", "-o",
+                                                  c.run() / "status.html"], refuse=False),
+        Case("r2-preview-o-existing", lambda c: ["scenario", "preview", PAPER, "-o",
+                                                 _mine(c, "p.png")], words="already exists"),
+        Case("r2-preview-o-run-record", lambda c: ["scenario", "preview", PAPER, "-o",
+                                                   c.run() / "scenario.xml", "--force"],
+             words="a record of the run"),
+        Case("r2-export-o-run-scenario", lambda c: ["scenario", "export", PAPER, "-o",
+                                                    c.run() / "scenario.xml", "--force"],
+             words="a record of the run"),
+        Case("r2-new-o-run-scenario", lambda c: ["scenario", "new", "--obstacles", "2", "--seed", "1", "-o",
+                                                 c.run() / "scenario.xml", "--force"],
+             words="a record of the run"),
+    ]
+    return out
+
+def round2_empty_path_cases():
+    return [
+        Case("r2-train-out-empty", lambda c: ["train", "--out", "", "--quiet"] + T5,
+             words="empty path"),
+        Case("r2-render-o-empty", lambda c: ["render", c.base, "-o", ""], words="empty path"),
+        Case("r2-report-o-empty", lambda c: ["report", c.base, "-o", ""], words="empty path"),
+        Case("r2-trace-o-empty", lambda c: ["trace", c.base, "-o", ""], words="empty path"),
+        Case("r2-sweep-out-empty", lambda c: ["sweep", "--seeds", "1", "--out", ""],
+             words="empty path"),
+    ]
+
+# -- item 7: --force deletes only what the run's records say it wrote
+
+def _force_with(rel):
+    def act(ctx):
+        run = ctx.run()
+        ctx.file(f"run/{rel}", _npz({"x": np.zeros(2)}) if rel.endswith(".npz") else "mine")
+        return FORCE + ["--out", run]
+    return act
+
+
+def round2_force_cases():
+    return [Case(f"r2-force-keeps-{rel.replace('/', '-')}", _force_with(rel),
+                 words="holds files a run does not write")
+            for rel in ("episodes/000099.npz", "episodes/0000001.npz", "arenas/000001.xml")]
+
+def _reproduce_into(ctx, what):
+    o = ctx.tmp / "O"
+    if what == "user-results":
+        ctx.file("O/results.json", '{"my": "numbers"}')
+    elif what == "user-report":
+        ctx.file("O/REPORT.md", "# my notes")
+    else:  # reproduce's own results of another budget (e.g. the full one)
+        ctx.file("O/results.json", json.dumps({"definitions": {}, "settings": {"runs": 50},
+                                               "experiments": {"table1": {}}}))
+    return ["reproduce", "table1", "--quick", "--runs", "1", "--out", o, "--quiet"]
+
+
+def round2_reproduce_cases():  # item 6 (and issue 22's hand-over): reproduce's --out
+    return [Case("r2-reproduce-over-user-results-json", lambda c: _reproduce_into(
+                 c, "user-results"), words="not a results.json"),
+            Case("r2-reproduce-over-user-report-md", lambda c: _reproduce_into(
+                 c, "user-report"), words="REPORT.md"),
+            Case("r2-reproduce-over-another-budget", lambda c: _reproduce_into(
+                 c, "other-budget"), words="other settings")]
+
+#@@ROUND2@@
+
 ALL = (checkpoint_cases() + damage_cases() + force_cases() + lock_cases() + scenario_cases()
-       + edit_cases() + api_cases() + flag_cases())
+       + edit_cases() + api_cases() + flag_cases() + round2_cases())
 
 
 @pytest.fixture(scope="module")
@@ -1156,3 +2032,64 @@ def test_hostile_input(case, base, tmp_path, capfd, monkeypatch, counts):
 def test_every_input_id_is_unique():
     ids = [c.id for c in ALL]
     assert len(ids) == len(set(ids)) and len(ids) > 300
+
+
+# ------------------------------------------------------------------------------ a full disk
+
+@pytest.fixture
+def full_tmpfs(tmp_path):
+    """A real full file system: a 64 KiB tmpfs filled up (root only; skipped otherwise)."""
+    mnt = tmp_path / "full"
+    mnt.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a full tmpfs needs root to mount one")
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()[:80]}")
+    try:
+        fd = os.open(mnt / "fill", os.O_WRONLY | os.O_CREAT)
+        with contextlib_suppress(OSError):
+            while True:
+                os.write(fd, b"\0" * 4096)
+        os.close(fd)
+        yield mnt
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def contextlib_suppress(*exc):
+    import contextlib
+
+    return contextlib.suppress(*exc)
+
+
+@pytest.mark.parametrize("what", ["preview", "still", "trace"])
+def test_hostile_full_disk(what, base, full_tmpfs, capfd, counts):
+    """Issue 21 item 12: writing to a full disk is one line (exit 1), no traceback, nothing
+    half-written left on the full file system."""
+    out = full_tmpfs / {"preview": "p.png", "still": "s.png", "trace": "t.json"}[what]
+    argv = {"preview": ["scenario", "preview", str(PAPER), "-o", str(out)],
+            "still": ["render", str(base), "--still", "-o", str(out)],
+            "trace": ["trace", str(base), "-o", str(out)]}[what]
+    import gc
+
+    capfd.readouterr()
+    unraisable = []  # a writer whose __del__ fails: Python prints its traceback
+    hook, sys.unraisablehook = sys.unraisablehook, unraisable.append
+    try:
+        rc = main(argv)
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
+    err = capfd.readouterr().err
+    lines = err.strip().splitlines()
+    cls = "handled"
+    if "Traceback" in err or len(lines) != 1 or unraisable:
+        cls = "traceback"
+    elif rc == 0 or "No space left" not in lines[0] or sorted(
+            p.name for p in full_tmpfs.iterdir()) != ["fill"]:
+        cls = "silent wrong result"
+    counts["tried"] += 1
+    counts[cls] += 1
+    assert cls == "handled", f"{what}: {cls}: rc {rc}: {err[-400:]}"

@@ -170,6 +170,13 @@ class EpisodeInfo:
 
 # ------------------------------------------------------------------------------ learners
 
+# The most inputs (a generic Box observation's size) a learner takes: an ELM's hidden layer
+# and PSO's particles grow with it.  Measured on 2 EPYC cores, 30 steps: PSO-ELM 5 s with
+# 4 inputs, 34 s with 1024; Q-OSELM 0.09 s with 1024.
+MAX_BOX_INPUTS = {"pso-elm": 128, "pso-elm-batch": 128}
+MAX_BOX_INPUTS_DEFAULT = 4096
+
+
 class Learner:
     """An SB3-shaped learner around one of the project's agents (see the module docstring).
 
@@ -247,6 +254,14 @@ class Learner:
         )
 
         if spec["kind"] == "box":
+            n_in = int(np.prod(spec["shape"]))
+            top = MAX_BOX_INPUTS.get(self.algo, MAX_BOX_INPUTS_DEFAULT)
+            if n_in > top:
+                raise ConfigError(f"{type(self).__name__}: an observation of shape "
+                                  f"{tuple(spec['shape'])} is {n_in} inputs; it takes at most "
+                                  f"{top} (its search grows with the inputs: 30 steps took "
+                                  f"PSO-ELM 34 s at 1024 inputs); give it features or a "
+                                  f"downsampling wrapper")
             self.scaler = BoxScaler(spec["low"], spec["high"])
             try:
                 inputs = (BoxDiscretizer(self.scaler, cfg["bearing_bins"]) if self.algo == "td"
@@ -380,6 +395,8 @@ class Learner:
                 raise LearnerError("predict: expected the task's observation (a dict with "
                                    "'ranges' and 'goal')") from None
             n = spec["n_beams"]
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(g))):
+                raise LearnerError("predict: the observation holds NaN or infinite values")
             if r.shape == (n,) and g.shape == (3,):
                 return False, [{"ranges": r, "goal": g}]
             if r.ndim == 2 and r.shape[1:] == (n,) and g.shape == (len(r), 3):
@@ -387,10 +404,14 @@ class Learner:
             raise LearnerError(f"predict: 'ranges' of shape {r.shape} and 'goal' of shape "
                                f"{g.shape} do not fit {n} beams")
         shape = (spec["n_beams"] + 3,) if spec["kind"] == "robot" else tuple(spec["shape"])
+        if np.iscomplexobj(observation):
+            raise LearnerError("predict: the observation is complex; expected real numbers")
         try:
             x = np.asarray(observation, np.float64)
         except (TypeError, ValueError):
             raise LearnerError(f"predict: expected an array of shape {shape}") from None
+        if not np.all(np.isfinite(x)):
+            raise LearnerError("predict: the observation holds NaN or infinite values")
         if x.shape == shape:
             return False, [x]
         if x.ndim == len(shape) + 1 and x.shape[1:] == shape:

@@ -14,7 +14,7 @@ import numpy as np
 from .. import argtypes
 from ..learn.learners import one_blas_thread
 from ..world.scenario import load_scenario
-from .build import check_checkpoint, make_env, restore_agent
+from .build import check_checkpoint, check_progress, make_env, restore_agent
 from .rollout import Rollout, episode_metrics, run_episode
 from .rundir import RunDir, RunError
 from .train import TrainError
@@ -40,7 +40,8 @@ class SavedAgent:
             raise RunError(f"{self.run.path}: no checkpoint (the run has not finished an "
                            f"episode)")
         check_checkpoint(self.run, self.cfg, state)
-        self.agent = restore_agent(self.cfg, state, self.run.checkpoint_path)
+        self.agent = restore_agent(self.cfg, state, self.run.checkpoint_file)
+        check_progress(self.run, state)
         self.trained_episodes = len(state["rows"])
 
     @property

@@ -12,15 +12,16 @@
     RUN/checkpoint.npz      agent state, random state, counters, metrics rows, config
                             (qoselm_mj.statefile: arrays + JSON, no pickle)
     RUN/status.json         episodes done / planned, complete or not (JSON)
-    RUN/.lock               held (fcntl.flock) by the one process writing the run
+    RUN/.lock               held (fcntl.flock, with the run directory itself) by the one
+                            process writing the run; it names that process
 
 Order of writes after each episode: trajectories, checkpoint, metrics, status.  Each is a
 temporary file renamed into place, so after a kill (even -9) every file is whole, and the
 checkpoint is the truth: resuming rewrites metrics.csv from it and redoes anything after.
 
 Nothing read from a run directory can run code: no pickle (an old checkpoint.pkl is read
-only with QOSELM_MJ_ALLOW_PICKLE=1, and even then only arrays, numbers and strings are
-unpickled), every file is checked (type, size, structure) and refused with a one-line
+by statefile.read_plain_pickle, which interprets the pickle's opcodes itself and rebuilds
+only plain data and arrays of plain dtypes; nothing is unpickled), every file is checked (type, size, structure) and refused with a one-line
 RunError naming it, and links inside a run are not followed.
 """
 
@@ -33,7 +34,6 @@ import hashlib
 import io
 import json
 import os
-import pickle
 import re
 from pathlib import Path
 
@@ -49,7 +49,6 @@ METRIC_FIELDS = (
     "fit_r2", "wall_s",
 )
 CHECKPOINT_VERSION = 2
-LEGACY_PICKLE_ENV = "QOSELM_MJ_ALLOW_PICKLE"
 MAX_TEXT_BYTES = 256 * 2**20  # metrics.csv, config.toml, status.json, scenario.json
 MAX_EPISODE_BYTES = 2**30
 OUTCOMES = ("success", "collision", "timeout")
@@ -99,6 +98,15 @@ class RunDir:
         return self.path / "checkpoint.pkl"
 
     @property
+    def checkpoint_file(self) -> Path:
+        """The checkpoint a reader takes: checkpoint.npz, else an old checkpoint.pkl."""
+        p = self.checkpoint_path
+        if p.exists() or p.is_symlink() or not (self.legacy_checkpoint_path.exists()
+                                                or self.legacy_checkpoint_path.is_symlink()):
+            return p
+        return self.legacy_checkpoint_path
+
+    @property
     def status_path(self):
         return self.path / "status.json"
 
@@ -142,8 +150,25 @@ class RunDir:
                                  + r"(_\d+)?\.mp4", name))
 
     def is_empty(self) -> bool:
-        """Not there, or a directory holding nothing but a writer's lock file."""
-        return not self.path.is_dir() or all(e.name == ".lock" for e in self.path.iterdir())
+        """Not there, or a directory holding nothing but a writer's lock file and the
+        temporary files of a writer killed before its first file landed (a run killed
+        while writing config.toml is started afresh, not "not a run directory")."""
+        import stat
+
+        if not self.path.is_dir():
+            return True
+        for e in self.path.iterdir():
+            if e.name == ".lock":
+                continue
+            m = _PART.fullmatch(e.name)
+            try:
+                st = os.lstat(e)
+            except OSError:
+                return False
+            if not (m and stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
+                    and self._is_project_name(e.name)):
+                return False
+        return True
 
     def is_run(self) -> bool:
         """A directory whose config.toml is a run configuration (not any config.toml)."""
@@ -155,8 +180,39 @@ class RunDir:
 
     # -- reading files safely ------------------------------------------------------------------
 
+    def check_folders(self) -> None:
+        """Raise RunError if a folder of the run (episodes/, arenas/) is a symbolic link or
+        not a folder: nothing is read or written through a link inside a run (lstat)."""
+        import stat
+
+        for d in (self.episodes_dir, self.arenas_dir):
+            try:
+                mode = os.lstat(d).st_mode
+            except FileNotFoundError:
+                continue
+            except OSError as e:
+                raise RunError(f"{d}: cannot read: {e.strerror or e}") from None
+            if stat.S_ISLNK(mode):
+                raise RunError(f"{d}: is a symbolic link; a run's folders are its own "
+                               f"(nothing is read or written through a link in a run)")
+            if not stat.S_ISDIR(mode):
+                raise RunError(f"{d}: not a folder")
+
+    def _folder(self, d: Path) -> Path:
+        """Make a folder of the run (episodes/, arenas/) if it is not there; refuse a link."""
+        try:
+            d.mkdir(exist_ok=True)
+        except FileExistsError:
+            pass
+        except OSError as e:
+            raise RunError(f"{d}: cannot create: {e.strerror or e}") from None
+        self.check_folders()
+        return d
+
     def _regular(self, p: Path, what: str, max_bytes: int) -> int:
         """Raise RunError unless p is a regular file (not a link) of at most max_bytes."""
+        if p.parent != self.path:
+            self.check_folders()
         try:
             st = os.lstat(p)
         except FileNotFoundError:
@@ -226,21 +282,53 @@ class RunDir:
         try:
             # config.toml first: a directory killed right here is still a (resumable) run.
             write_text(self.config_path, to_toml({**cfg, PROVENANCE_TABLE: _provenance()}))
-            self.episodes_dir.mkdir(exist_ok=True)
+            self._folder(self.episodes_dir)
         except OSError as e:
             raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
 
+    def recorded_episodes(self) -> int:
+        """How many episodes the run's own records say it wrote (the most of status.json,
+        metrics.csv and the checkpoint; each read if it can be), plus the one a killed
+        writer may have stored before its checkpoint."""
+        n = 0
+        with contextlib.suppress(RunError, ConfigError, OSError, ValueError):
+            n = max(n, self.status()["episodes_done"])
+        with contextlib.suppress(RunError, ConfigError, OSError, ValueError):
+            n = max(n, len(self.read_metrics()))
+        with contextlib.suppress(RunError, ConfigError, OSError, ValueError):
+            st = self.load_checkpoint()
+            n = max(n, len(st["rows"]) if st else 0)
+        return n + 1
+
+    def _recorded(self, sub: str, name: str, upto: int, arenas: dict) -> bool:
+        """Is RUN/<sub>/<name> one the run's records say it wrote?"""
+        m = _PART.fullmatch(name)
+        base = m.group("name") if m else name
+        if not re.fullmatch(r"\d{6}\." + ("npz" if sub == "episodes" else "xml"), base):
+            return False
+        if sub == "arenas" and not m and base not in arenas:
+            return False
+        return 1 <= int(base[:6]) <= upto
+
     def foreign_files(self) -> list[str]:
-        """Paths (relative to the run) of everything the project did not write."""
+        """Paths (relative to the run) of everything the project did not write: in
+        episodes/ and arenas/ only the files of the episodes its records name."""
         import stat
 
         foreign = []
+        upto = None
         for e in sorted(self.path.iterdir()):
             st = os.lstat(e)
             if e.name in _SUBDIRS and stat.S_ISDIR(st.st_mode):
+                if upto is None:
+                    upto = self.recorded_episodes()
+                    arenas = {}
+                    with contextlib.suppress(RunError, OSError, ValueError):
+                        arenas = (self.scenario_info() or {}).get("arenas", {})
                 for f in sorted(e.iterdir()):
                     if not (os.path.isfile(f) and not os.path.islink(f)
-                            and self._is_project_name(f.name, e.name)):
+                            and self._is_project_name(f.name, e.name)
+                            and self._recorded(e.name, f.name, upto, arenas)):
                         foreign.append(f"{e.name}/{f.name}")
             elif not (stat.S_ISREG(st.st_mode) and self._is_project_name(e.name)):
                 foreign.append(e.name)
@@ -272,7 +360,8 @@ class RunDir:
                 continue
             for f in d.iterdir():
                 if _PART.fullmatch(f.name) and os.path.isfile(f) and not os.path.islink(f) \
-                        and self._is_project_name(f.name, sub):
+                        and self._is_project_name(f.name, sub) \
+                        and os.lstat(f).st_uid == os.getuid():  # ours: not another user's
                     with contextlib.suppress(OSError):
                         f.unlink()
                         removed.append(str(f.relative_to(self.path)))
@@ -306,15 +395,22 @@ class RunDir:
             finally:
                 RunDir._held[key][1] -= 1
             return
+        try:  # the lock is on the directory itself: `rm RUN/.lock` cannot take it away
+            dfd = os.open(self.path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+        except OSError as e:
+            raise RunError(f"{self.path}: cannot take the run's lock: "
+                           f"{e.strerror or e}") from None
         try:
             fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC,
                          0o644)
         except OSError as e:
+            os.close(dfd)
             what = "is a symbolic link" if e.errno == errno.ELOOP else (e.strerror or str(e))
             raise RunError(f"{self.path}: cannot take the run's lock {self.lock_path.name}: "
                            f"{what}") from None
         try:
             try:
+                fcntl.flock(dfd, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 holder = os.pread(fd, 512, 0).decode("utf-8", "replace").strip()
@@ -327,6 +423,7 @@ class RunDir:
             os.pwrite(fd, f"{os.getpid()} {command}\n".encode(), 0)
             RunDir._held[key] = [fd, 1]
             try:
+                self.check_folders()
                 self.remove_stale_parts()
                 yield self
             finally:
@@ -334,7 +431,8 @@ class RunDir:
                 with contextlib.suppress(OSError):
                     os.ftruncate(fd, 0)
         finally:
-            os.close(fd)  # releases the flock
+            os.close(fd)  # releases the flocks
+            os.close(dfd)
 
     # -- configuration ------------------------------------------------------------------------
 
@@ -459,7 +557,7 @@ class RunDir:
     def record_arena(self, episode: int, text: str) -> None:
         """Write RUN/arenas/NNNNNN.xml and record its sha256 in scenario.json."""
         p = self.arena_path(episode)
-        self.arenas_dir.mkdir(exist_ok=True)
+        self._folder(self.arenas_dir)
         write_text(p, text)
         info = self.scenario_info() or {"name": None, "sha256": "", "arenas": {}}
         info.setdefault("arenas", {})[p.name] = hashlib.sha256(text.encode()).hexdigest()
@@ -494,7 +592,7 @@ class RunDir:
                 continue
             for k, v in r.arrays().items():
                 arrays[f"{kind}_{k}"] = v
-        self.episodes_dir.mkdir(exist_ok=True)
+        self._folder(self.episodes_dir)
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         write_bytes(self.episode_path(episode), buf.getvalue(), suffix=".npz")
@@ -520,6 +618,7 @@ class RunDir:
     def stored_episodes(self) -> list[int]:
         """The episodes with a stored file (names the project writes: NNNNNN.npz; a killed
         writer's leftover .part file is not one)."""
+        self.check_folders()
         d = self.episodes_dir
         if not d.is_dir():
             return []
@@ -572,20 +671,17 @@ class RunDir:
         return self._check_checkpoint(state, p if p.exists() else self.legacy_checkpoint_path)
 
     def _load_legacy(self):
+        """An old checkpoint.pkl, read without unpickling (statefile.read_plain_pickle:
+        plain data and numpy arrays of plain dtypes, nothing that runs code)."""
+        from ..statefile import StateFileError, read_plain_pickle
+
         p = self.legacy_checkpoint_path
-        if os.environ.get(LEGACY_PICKLE_ENV) != "1":
-            raise RunError(f"{p}: an old pickle checkpoint, which could run code when read; "
-                           f"if you trust where it came from, set {LEGACY_PICKLE_ENV}=1 to "
-                           f"read it (arrays, numbers and strings only)")
         self._regular(p, "checkpoint", 64 * 2**30)
         try:
-            with open(p, "rb") as f:
-                return _PlainUnpickler(f).load()
-        except RunError as e:
-            raise RunError(f"{p}: {e}") from None
-        except Exception as e:  # noqa: BLE001 - any failure of a damaged pickle
-            raise RunError(f"{p}: unreadable checkpoint: {type(e).__name__}: "
-                           f"{_one_line(e)[:160]}") from None
+            return read_plain_pickle(p)
+        except StateFileError as e:
+            raise RunError(f"{_one_line(e)} (an old or foreign checkpoint; this version "
+                           f"cannot restore it: train again)") from None
 
     def _check_checkpoint(self, state, p: Path) -> dict:
         if not isinstance(state, dict):
@@ -605,8 +701,18 @@ class RunDir:
             problem = _row_problem(row, i + 1)
             if problem:
                 raise RunError(f"{p}: damaged checkpoint: metrics row {i + 1}: {problem}")
+        episode = state["agent"].get("episode")
+        if isinstance(episode, bool) or not isinstance(episode, int) or episode < len(rows):
+            raise RunError(f"{p}: damaged checkpoint: agent.episode = {episode!r} with "
+                           f"{len(rows)} episodes in its metrics rows")
         tr = state["task_random"]
         if tr is not None:
+            from ..statefile import StateFileError, check_generator_state
+
+            try:  # numpy trusts the index `pos`: a crafted one crashes the process
+                check_generator_state(tr, "task_random", legacy=True)
+            except StateFileError as e:
+                raise RunError(f"{p}: damaged checkpoint: {e}") from None
             try:
                 np.random.RandomState().set_state(tr)
             except (TypeError, ValueError, KeyError, IndexError) as e:
@@ -734,26 +840,6 @@ def _episode_problem(z: dict) -> str | None:
                 or str(a["outcome"]) not in OUTCOMES:
             return f"{kind}_outcome is not one of {', '.join(OUTCOMES)}"
     return None
-
-
-class _PlainUnpickler(pickle.Unpickler):
-    """Unpickles numpy arrays, dtypes and scalars, and builtin containers -- nothing else
-    (an explicit opt-in for old checkpoint.pkl files; even then no code runs)."""
-
-    ALLOWED = {
-        ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-        ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-        ("numpy", "ndarray"), ("numpy", "dtype"), ("collections", "OrderedDict"),
-    }
-
-    def find_class(self, module, name):
-        if (module, name) in self.ALLOWED or (module == "numpy" and re.fullmatch(
-                r"dtypes\.\w+DType", name)):
-            return super().find_class(module, name)
-        raise RunError(f"holds a {module}.{name} object; only arrays, numbers and strings "
-                       f"are read from an old checkpoint (this one was written by an older "
-                       f"qoselm-mj whose agent states this version cannot restore: train "
-                       f"again)")
 
 
 def _plain(v):
