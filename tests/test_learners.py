@@ -179,6 +179,29 @@ def test_inputs_scaled_from_bounds_or_running_statistics():
         BoxDiscretizer(BoxScaler(np.zeros(20), np.ones(20)), bins=6)
 
 
+def test_stored_inputs_follow_the_new_scaling():
+    """A learner's stored transitions are re-scaled when the running statistics change, so
+    a refit sees old and new samples scaled alike (not as they were scaled when stored)."""
+    rng = np.random.default_rng(1)
+    s = BoxScaler([-2.0, -np.inf], [2.0, np.inf])
+    raw = rng.normal([0.0, 0.0], [1.0, 0.3], (500, 2))
+    for x in raw:
+        s.observe(x)
+    s.refresh()
+    X = np.array([s(x) for x in raw])
+    kept = X.copy()
+    for x in rng.normal([0.0, 1.0], [1.0, 0.05], (500, 2)):  # the statistics move
+        s.observe(x)
+    s.refresh(stored=(X,))
+    inside = np.abs(kept[:, 1]) < 1.0  # not clipped when stored
+    assert np.allclose(X[inside], np.array([s(x) for x in raw[inside]]))
+    assert not np.allclose(kept[inside, 1], X[inside, 1])
+    assert np.array_equal(X[:, 0], kept[:, 0])  # bounded inputs never move
+    model = QOSELM(_cartpole(), seed=4).learn(episodes=3)
+    mem = model.agent.memory
+    assert np.abs(mem.X[:mem.n]).max() <= 1.0
+
+
 def test_statistics_frozen_outside_training(trained):
     model, _ = trained
     m = QOSELM.load(trained[1], env=_cartpole())
@@ -304,3 +327,71 @@ def test_bench_cartpole_reports_side_by_side():
         assert "DQN skipped" in res["note"]
     table = format_cartpole(res)
     assert "QOSELM" in table and "seed" in table and "solved" in table
+
+
+# -- evaluation during learn() (SB3's EvalCallback / StopTrainingOnRewardThreshold) --------
+
+def test_built_in_evaluation_keeps_the_best_and_changes_no_training(tmp_path):
+    plain = QOSELM(_cartpole(), seed=3).learn(total_timesteps=2500)
+    model = QOSELM(_cartpole(), seed=3)
+    model.learn(total_timesteps=2500, eval_env=_cartpole(), eval_freq=500, n_eval_episodes=3,
+                best_model_save_path=tmp_path / "best")
+    # evaluating uses no random numbers: the same agent as without evaluations
+    assert equal(plain.agent.get_state(), model.agent.get_state())
+    ev = model.evaluations
+    assert len(ev) >= 4 and all(e["timesteps"] >= 500 * (i + 1) for i, e in enumerate(ev))
+    assert [e["timesteps"] for e in ev] == sorted(e["timesteps"] for e in ev)
+    best = max(ev, key=lambda e: e["mean_reward"])
+    assert model.best_mean_reward == best["mean_reward"]
+    # the saved best model is the state at the best evaluation: it scores the same again
+    saved = QOSELM.load(tmp_path / "best" / "best_model.npz", env=_cartpole())
+    assert saved.num_timesteps == best["timesteps"]
+    again = QOSELM(_cartpole(), seed=3)
+    again.learn(total_timesteps=2500, eval_env=_cartpole(), eval_freq=500, n_eval_episodes=3,
+                restore_best=True)
+    assert again.num_timesteps == best["timesteps"]
+    assert equal(again.agent.get_state(), saved.agent.get_state())
+    with pytest.raises(ValueError, match="need an eval_env"):
+        QOSELM(_cartpole(), seed=3).learn(total_timesteps=10, stop_at_reward=1.0)
+    with pytest.raises(ValueError, match="eval_freq must be a positive integer"):
+        QOSELM(_cartpole(), seed=3).learn(total_timesteps=10, eval_env=_cartpole(), eval_freq=0)
+    with pytest.raises(LearnerError, match="eval_env has"):
+        QOSELM(_cartpole(), seed=3).learn(total_timesteps=10,
+                                          eval_env=gymnasium.make("Acrobot-v1"))
+
+
+def test_stop_at_reward_stops_at_the_first_evaluation_reaching_it():
+    model = QOSELM(_cartpole(), seed=3)
+    model.learn(total_timesteps=20_000, eval_env=_cartpole(), eval_freq=300, n_eval_episodes=2,
+                stop_at_reward=100.0)
+    ev = model.evaluations
+    assert ev[-1]["mean_reward"] >= 100.0 and all(e["mean_reward"] < 100.0 for e in ev[:-1])
+    assert model.num_timesteps == ev[-1]["timesteps"] < 20_000
+
+
+def test_sb3_eval_callback_and_reward_threshold_drive_the_learner(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.callbacks import (
+        CheckpointCallback,
+        EvalCallback,
+        StopTrainingOnRewardThreshold,
+    )
+
+    stop = StopTrainingOnRewardThreshold(reward_threshold=450.0)
+    with pytest.warns(UserWarning):  # SB3: the training env is not a VecEnv like eval's
+        ev = EvalCallback(_cartpole(), eval_freq=250, n_eval_episodes=2, verbose=0,
+                          callback_on_new_best=stop, best_model_save_path=str(tmp_path),
+                          log_path=str(tmp_path))
+        model = QOSELM(_cartpole(), seed=3)
+        model.learn(total_timesteps=20_000, callback=[ev, CheckpointCallback(
+            100, str(tmp_path / "ckpt"), name_prefix="q")])
+    # stopped at the step of the evaluation that reached the threshold, mid-episode
+    assert ev.best_mean_reward >= 450.0 and ev.evaluations_timesteps[-1] == model.num_timesteps
+    assert model.num_timesteps == ev.n_calls and model.num_timesteps % 250 == 0
+    assert 500 <= model.num_timesteps < 20_000
+    best = QOSELM.load(tmp_path / "best_model.npz")
+    assert best.num_timesteps == model.num_timesteps
+    log = np.load(tmp_path / "evaluations.npz")
+    assert list(log["timesteps"]) == list(range(250, model.num_timesteps + 1, 250))
+    ckpts = sorted((tmp_path / "ckpt").glob("q_*_steps.npz"))
+    assert len(ckpts) == model.num_timesteps // 100 >= 5

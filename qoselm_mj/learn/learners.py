@@ -110,7 +110,7 @@ class Episode:
 
 
 def play_episode(env, agent, *, learn: bool, greedy: bool, recorder=None, observe=None,
-                 max_steps: int | None = None) -> Episode:
+                 max_steps: int | None = None, on_step=None) -> Episode:
     """One episode from a reset: the episode loop of every learner and of qoselm-mj train.
 
     env: an adapter (RobotDmEnv, GymEnv).  learn: update the agent from each transition.
@@ -119,7 +119,9 @@ def play_episode(env, agent, *, learn: bool, greedy: bool, recorder=None, observ
     max_steps: end the episode after this many steps (a cut that bootstraps, like a time
     limit).  recorder: an object with begin(env), step(env, action, reward),
     record_q(values) (the agent's Q values at each decision, before it learns from the
-    step) and end(outcome); returned in Episode.record.
+    step) and end(outcome); returned in Episode.record.  on_step: called after each step
+    (after learning from it); returning False ends the episode there (a cut that
+    bootstraps), as an SB3 callback's on_step stops training.
     """
     ep = Episode(record=recorder)
     obs = env.reset()
@@ -145,6 +147,8 @@ def play_episode(env, agent, *, learn: bool, greedy: bool, recorder=None, observ
             recorder.record_q(agent.q_values(next_obs))
         if learn:
             agent.learn(obs, action, reward, next_obs, terminal, next_action)
+        if on_step is not None and on_step() is False and not last:
+            cut = True
         if last or cut:
             break
         obs, action = next_obs, next_action
@@ -168,6 +172,65 @@ class EpisodeInfo:
     wall_s: float = 0.0
 
 
+class _Evaluator:
+    """learn()'s built-in evaluation: greedy episodes on an eval env every eval_freq steps."""
+
+    def __init__(self, learner, env, eval_freq, n_episodes, save_path):
+        for name, v in (("eval_freq", eval_freq), ("n_eval_episodes", n_episodes)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"learn: {name} must be a positive integer, got {v!r}")
+        spec = env_spec(env)
+        if not same_spec(spec, learner.spec):
+            raise LearnerError(f"learn: eval_env has {describe(spec)}; the learner learns on "
+                               f"{describe(learner.spec)}")
+        dm = spec["kind"] == "robot" and spec["face"] == "dm_env"
+        self.adapter = RobotDmEnv(env) if dm else GymEnv(env, learner.seed + 10_000)
+        self.learner = learner
+        self.freq, self.n = int(eval_freq), int(n_episodes)
+        self.next = learner.num_timesteps + self.freq
+        self.save_path = None if save_path is None else Path(save_path)
+        learner.evaluations = []
+        learner.best_mean_reward = -np.inf
+        self.best_tree = None
+
+    def due(self, steps: int) -> bool:
+        now = self.learner.num_timesteps
+        if now < self.next:
+            return False
+        while self.next <= now:
+            self.next += self.freq
+        return True
+
+    def evaluate(self, episode: int) -> float:
+        m = self.learner
+        eps = [play_episode(self.adapter, m.agent, learn=False, greedy=True)
+               for _ in range(self.n)]
+        r = np.array([e.reward for e in eps])
+        mean = float(r.mean())
+        m.evaluations.append({"timesteps": int(m.num_timesteps), "episode": int(episode),
+                              "mean_reward": mean, "std_reward": float(r.std()),
+                              "mean_length": float(np.mean([e.steps for e in eps]))})
+        if mean > m.best_mean_reward:
+            m.best_mean_reward = mean
+            self.best_tree = m._tree()
+            if self.save_path is not None:
+                self.save_path.mkdir(parents=True, exist_ok=True)
+                m.save(self.save_path / "best_model")
+        return mean
+
+
+def _sb3_callback(callback):
+    """An SB3 callback (or a list of them, as SB3 takes) ready to drive, or None."""
+    if isinstance(callback, (list, tuple)) and callback and all(
+            hasattr(c, "init_callback") for c in callback):
+        from stable_baselines3.common.callbacks import CallbackList
+
+        return CallbackList(list(callback))
+    if hasattr(callback, "init_callback") and hasattr(callback, "on_step"):
+        return callback
+    return None
+
+
 # ------------------------------------------------------------------------------ learners
 
 class Learner:
@@ -180,6 +243,9 @@ class Learner:
     """
 
     algo = ""
+    # Box inputs: map the stored transitions to the scaler's new statistics after each
+    # episode (False: keep them as scaled when stored, the behaviour before; an ablation).
+    rescale_stored = True
 
     def __init__(self, env, seed: int | None = 0, greedy_eval: bool | None = None, **hyper):
         if env is None:
@@ -297,46 +363,89 @@ class Learner:
 
     # -- learning --------------------------------------------------------------------------
 
-    def run_episode(self, max_steps: int | None = None, recorder=None) -> EpisodeInfo:
+    def run_episode(self, max_steps: int | None = None, recorder=None,
+                    on_step=None) -> EpisodeInfo:
         """One training episode, the agent's end of episode, and (greedy_eval) the greedy
         evaluation episode.  recorder: a class whose instances record each episode (see
-        play_episode), as qoselm-mj train records the run directory's trajectories."""
+        play_episode), as qoselm-mj train records the run directory's trajectories.
+        on_step: called after each training step with num_timesteps already counting it;
+        returning False cuts the episode there."""
         if self._adapter is None:
             raise LearnerError(f"{type(self).__name__}: no environment to learn on (pass "
                                f"env to load() or call set_env())")
         t0 = time.perf_counter()
         agent = self.agent
         eps = agent.epsilon
+        start = self.num_timesteps
+        hook = None
+        if on_step is not None:
+            def hook():
+                self.num_timesteps += 1
+                return on_step()
         train = play_episode(self._adapter, agent, learn=True, greedy=False,
                              recorder=recorder() if recorder else None,
-                             observe=self._observe(), max_steps=max_steps)
-        if self.scaler is not None:
-            self.scaler.refresh()  # the inputs' running statistics, for the next episodes
+                             observe=self._observe(), max_steps=max_steps, on_step=hook)
+        if self.scaler is not None:  # the inputs' running statistics, for the next episodes;
+            mem = getattr(agent, "memory", None)  # the stored inputs follow the new scaling
+            self.scaler.refresh(() if mem is None or not self.rescale_stored
+                                else (mem.X[:mem.n], mem.X2[:mem.n]))
         stats = agent.end_episode()
         greedy = None
         if self.greedy_eval:
             greedy = play_episode(self._adapter, agent, learn=False, greedy=True,
                                   recorder=recorder() if recorder else None)
-        self.num_timesteps += train.steps
+        self.num_timesteps = start + train.steps
         wall = time.perf_counter() - t0
         self.ep_info_buffer.append({"r": train.reward, "l": train.steps, "t": wall})
         return EpisodeInfo(episode=agent.episode, epsilon=eps, train=train, greedy=greedy,
                            stats=stats, num_timesteps=self.num_timesteps, wall_s=wall)
 
     def learn(self, total_timesteps: int | None = None, episodes: int | None = None,
-              callback=None, progress_bar: bool = False):
+              callback=None, progress_bar: bool = False, *, eval_env=None,
+              eval_freq: int = 10_000, n_eval_episodes: int = 5,
+              stop_at_reward: float | None = None, best_model_save_path=None,
+              restore_best: bool = False):
         """Train for `total_timesteps` environment steps and/or `episodes` training episodes
         (whichever ends first; greedy evaluation steps are not counted).  The episode running
         when the step budget is spent is cut there (it bootstraps, as at a time limit) and
-        closed.  callback(learner, info: EpisodeInfo) is called after every training
-        episode; returning False stops.  progress_bar: a tqdm bar on stderr.  One BLAS
-        thread while learning.  Returns self."""
+        closed.  One BLAS thread while learning.  Returns self.
+
+        callback: callback(learner, info: EpisodeInfo) after every training episode
+        (returning False stops), or a Stable-Baselines3 callback (``BaseCallback``, e.g.
+        ``EvalCallback(eval_env, callback_on_new_best=StopTrainingOnRewardThreshold(475))``,
+        or a list of them), driven as SB3's algorithms drive it: ``on_step`` after every
+        training step (False stops at once), ``on_rollout_start/end`` around every episode.
+        progress_bar: a tqdm bar on stderr.
+
+        Built-in evaluation (SB3's EvalCallback + StopTrainingOnRewardThreshold, without
+        SB3): with `eval_env` (an environment of the same spaces), at the end of the first
+        training episode after every `eval_freq` training steps, `n_eval_episodes` greedy
+        episodes on it (learning nothing; its first reset is seeded with seed + 10,000),
+        appended to `self.evaluations` ({"timesteps", "episode", "mean_reward",
+        "std_reward", "mean_length"}).  The best mean so far is `self.best_mean_reward`;
+        its learned state is kept (in memory, and written to
+        `best_model_save_path`/best_model.npz when given, like EvalCallback).
+        stop_at_reward: stop once an evaluation's mean reaches it.  restore_best: end
+        learn() holding the best evaluated state instead of the last one.  Evaluating
+        uses no random numbers: training is the same with or without it.
+        """
         for name, v in (("total_timesteps", total_timesteps), ("episodes", episodes)):
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer))
                                   or v < 1):
                 raise ValueError(f"learn: {name} must be a positive integer, got {v!r}")
         if total_timesteps is None and episodes is None:
             raise ValueError("learn: give total_timesteps or episodes")
+        evaluator = None
+        if eval_env is not None:
+            evaluator = _Evaluator(self, eval_env, eval_freq, n_eval_episodes,
+                                   best_model_save_path)
+        elif stop_at_reward is not None or restore_best or best_model_save_path is not None:
+            raise ValueError("learn: stop_at_reward, restore_best and best_model_save_path "
+                             "need an eval_env")
+        sb3 = _sb3_callback(callback)
+        if sb3 is not None:
+            callback = None
+            sb3.init_callback(self)
         bar = None
         if progress_bar:
             import sys
@@ -347,11 +456,25 @@ class Learner:
                        unit="step" if total_timesteps is not None else "ep",
                        desc=type(self).__name__, file=sys.stderr, dynamic_ncols=True)
         steps = done = 0
+        stop = [False]
+        on_step = None
+        if sb3 is not None:
+            def on_step():
+                if sb3.on_step() is False:
+                    stop[0] = True
+                    return False
+                return True
         try:
             with one_blas_thread():
+                if sb3 is not None:
+                    sb3.on_training_start(locals(), globals())
                 while True:
                     left = None if total_timesteps is None else int(total_timesteps) - steps
-                    info = self.run_episode(max_steps=left)
+                    if sb3 is not None:
+                        sb3.on_rollout_start()
+                    info = self.run_episode(max_steps=left, on_step=on_step)
+                    if sb3 is not None:
+                        sb3.on_rollout_end()
                     steps += info.train.steps
                     done += 1
                     if bar is not None:
@@ -359,13 +482,44 @@ class Learner:
                         bar.set_postfix(ep=info.episode, ret=f"{info.train.reward:.1f}")
                     if callback is not None and callback(self, info) is False:
                         break
+                    if stop[0]:
+                        break
+                    if evaluator is not None and evaluator.due(steps):
+                        mean = evaluator.evaluate(info.episode)
+                        if stop_at_reward is not None and mean >= stop_at_reward:
+                            break
                     if (total_timesteps is not None and steps >= total_timesteps) or \
                             (episodes is not None and done >= episodes):
                         break
+                if sb3 is not None:
+                    sb3.on_training_end()
         finally:
             if bar is not None:
                 bar.close()
+        if restore_best and evaluator is not None and evaluator.best_tree is not None:
+            self._restore(evaluator.best_tree)
         return self
+
+    # -- what SB3's callbacks ask of a model ---------------------------------------------
+
+    @property
+    def logger(self):
+        """An SB3 Logger (no output), made on first use: SB3 callbacks record to it."""
+        if getattr(self, "_logger", None) is None:
+            from stable_baselines3.common.utils import configure_logger
+
+            self._logger = configure_logger(verbose=0)
+        return self._logger
+
+    def get_vec_normalize_env(self):
+        return None  # no VecNormalize: the learner scales its own inputs
+
+    def _restore(self, tree: dict) -> None:
+        """Take a learned state of this learner's own `_tree()` (the best evaluated one)."""
+        self.agent.set_state(tree["agent"])
+        if self.scaler is not None:
+            self.scaler.set_state(tree["inputs"])
+        self.num_timesteps = int(tree["num_timesteps"])
 
     # -- acting ----------------------------------------------------------------------------
 
@@ -437,12 +591,15 @@ class Learner:
                 "num_timesteps": int(self.num_timesteps)}
 
     def save(self, path) -> Path:
-        """Write the learner to `path` (".npz" added if missing): one statefile (arrays and
-        a JSON structure, no pickle), written atomically.  Returns the path written."""
+        """Write the learner to `path` (".npz" added if missing; SB3's ".zip", as its
+        callbacks write, becomes ".npz"): one statefile (arrays and a JSON structure, no
+        pickle), written atomically.  Returns the path written."""
         from ..statefile import save
 
         p = Path(path)
-        if p.suffix != ".npz":
+        if p.suffix == ".zip":
+            p = p.with_suffix(".npz")
+        elif p.suffix != ".npz":
             p = p.with_name(p.name + ".npz")
         save(p, self._tree())
         return p

@@ -180,10 +180,14 @@ class BoxScaler:
         if len(self._free):
             self._pending.append(np.array(x, np.float64).reshape(-1)[self._free])
 
-    def refresh(self) -> None:
-        """Add the collected observations to the statistics and rescale."""
+    def refresh(self, stored=()) -> None:
+        """Add the collected observations to the statistics and rescale.  stored: arrays
+        of inputs this scaler produced before (a learner's stored transitions, (n, d)),
+        mapped in place to the new scaling, so old and new samples are scaled alike
+        (values clipped before stay at the edge they were clipped to)."""
         if not self._pending:
             return
+        old_scale, old_shift = self.scale.copy(), self.shift.copy()
         batch = np.array(self._pending)
         self._pending = []
         n, mean = len(batch), batch.mean(0)
@@ -194,6 +198,14 @@ class BoxScaler:
         self.m2 = self.m2 + m2 + delta ** 2 * (self.count * n / total)
         self.count = total
         self._take_scaling()
+        f = self._free
+        if len(f):
+            a = self.scale[f] / old_scale[f]
+            c = self.shift[f] - old_shift[f] * a
+            for X in stored:
+                Y = X[:, f] * a + c
+                np.clip(Y, -1.0, 1.0, out=Y)
+                X[:, f] = Y
 
     def __call__(self, x) -> np.ndarray:
         out = np.multiply(np.asarray(x, np.float64).reshape(-1), self.scale)
