@@ -18,7 +18,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td")
+ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo")
 
 
 # A run's config.toml also records the machine and stack it ran on in this table
@@ -110,6 +110,15 @@ AGENT_DEFAULTS = {
         "swarm_patience": 0,  # stop searching after this many searches in a row that changed
         # nothing (0: never stop)
         "swarm_tol": 0.0,  # relative RMSE gain the swarm's best needs to replace the layer
+    },
+    # Beyond the paper: Q-OSELM on a large hidden layer whose ridge term is chosen by
+    # closed-form leave-one-out error (PRESS) at every refit (agents.q_loo).
+    "q-oselm-loo": {
+        **Q_OSELM,
+        "n_hidden": 256,
+        "loo_alpha_min": 1e-4,  # the log grid of ridge terms PRESS chooses from
+        "loo_alpha_max": 100.0,
+        "loo_alphas": 13,
     },
     # The batch reading: a PSO-optimised batch ELM refitted after each episode.
     "pso-elm-batch": {
@@ -322,6 +331,9 @@ _RANGES = {
     "agent.range_near": (0, None, True, False),
     "agent.range_mid": (0, None, True, False),
     "agent.q_init": (0, None, False, False),
+    "agent.loo_alpha_min": (0, None, True, False),
+    "agent.loo_alpha_max": (0, None, True, False),
+    "agent.loo_alphas": (1, 200, False, False),
     "train.random_obstacles": (0, 200, False, False),  # what fits a 10 x 10 m arena
     "train.arena_seed": (0, None, False, False),
 }
@@ -356,15 +368,19 @@ def validate(cfg: dict) -> None:
             rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
             raise ConfigError(f"{key} must be in {rng}, got {v!r}")
     choices = dict(_CHOICES, **{"agent.actions": tuple(ACTION_SETS)})
-    activations = tuple(ACTIVATIONS) + (("rbf",) if cfg["algo"] == "q-oselm" else ())
+    activations = tuple(ACTIVATIONS) + (("rbf",) if cfg["algo"] in ("q-oselm", "q-oselm-loo")
+                                        else ())
     choices["agent.activation"] = activations
     for key, allowed in choices.items():
         sec, k = key.split(".")
         if k in cfg[sec] and cfg[sec][k] not in allowed:
             raise ConfigError(f"{key} must be one of {', '.join(allowed)}, got {cfg[sec][k]!r}")
-    if cfg["algo"] in ("q-oselm", "pso-elm") and a["alpha"] == 0 and a["init"] == "ridge":
+    if cfg["algo"] in ("q-oselm", "pso-elm", "q-oselm-loo") and a["alpha"] == 0 \
+            and a["init"] == "ridge":
         raise ConfigError("agent.alpha = 0 needs agent.init = 'paper' (the ridge start P0 = "
                           "I/alpha needs alpha > 0)")
+    if cfg["algo"] == "q-oselm-loo" and a["loo_alpha_max"] < a["loo_alpha_min"]:
+        raise ConfigError("agent.loo_alpha_max must be at least agent.loo_alpha_min")
     if cfg["algo"] == "td" and a["range_mid"] <= a["range_near"]:
         raise ConfigError("agent.range_mid must be larger than agent.range_near")
     from .world.robot import robot_info

@@ -173,7 +173,7 @@ def test_pso_elm_batch_refit_fits_the_experience_and_is_deterministic():
 
 
 def test_agent_state_round_trip_continues_identically():
-    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch"):
+    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch", "q-oselm-loo"):
         extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if "pso" in algo else {}
         a = _agent(algo, **extra)
         rng = np.random.default_rng(0)
@@ -207,7 +207,7 @@ def _plain(tree):
 
 def test_agent_state_is_a_plain_tree_and_a_foreign_one_is_refused():
     states = {}
-    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch"):
+    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch", "q-oselm-loo"):
         extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if "pso" in algo else {}
         a = _agent(algo, **extra)
         rng = np.random.default_rng(0)
@@ -336,3 +336,61 @@ def test_a_new_alpha_moves_the_ridge_prior_and_its_trace_cap():
     ag.apply_config(cfg)
     for o in ag.outputs:
         assert o.alpha == 0.5 and o.p_prior == 2.0 and o.trace_cap == 8 * 2.0
+
+
+# ------------------------------------------------------------------- q-oselm-loo (PRESS)
+
+def test_press_is_the_leave_one_out_error_of_ridge():
+    from qoselm_mj.learn.agents.q_loo import press_errors
+
+    rng = np.random.default_rng(0)
+    H = rng.normal(size=(40, 12))
+    y = H @ rng.normal(size=12) + rng.normal(0, 0.5, 40)
+    alphas = [1e-3, 0.1, 10.0]
+    brute = []
+    for a in alphas:  # refit without sample i, predict it
+        e = 0.0
+        for i in range(len(y)):
+            keep = np.arange(len(y)) != i
+            Hi = H[keep]
+            beta = np.linalg.solve(Hi.T @ Hi + a * np.eye(12), Hi.T @ y[keep])
+            e += (y[i] - H[i] @ beta) ** 2
+        brute.append(e)
+    assert np.allclose(press_errors(H, y, alphas), brute)
+
+
+def test_q_oselm_loo_chooses_its_ridge_term_by_press_each_refit():
+    from qoselm_mj.learn.agents.q_loo import press_errors
+
+    ag = _agent("q-oselm-loo", n_hidden=64)
+    assert ag.n_hidden == 64 and len(ag.alpha_grid) == 13
+    rng = np.random.default_rng(3)
+    for _ in range(300):  # terminal transitions, reward a smooth function plus noise
+        b = rng.uniform(-3, 3)
+        o = _obs(rng.uniform(0, 1, 16), bearing=b)
+        ag.learn(o, int(rng.integers(3)), math.sin(b) + rng.normal(0, 0.3), o, True)
+    mem = ag.memory
+    H = ag.hidden(mem.X[:mem.n])
+    y = ag.stored_targets(H, ag.hidden(mem.X2[:mem.n]))  # the refit's first eq. 1 targets
+    stats = ag.end_episode()
+    # the chosen alpha minimises the summed PRESS of those targets over the actions
+    total = sum(press_errors(H[mem.A[:mem.n] == k], y[mem.A[:mem.n] == k], ag.alpha_grid)
+                for k in range(3))
+    assert stats["alpha"] == ag.loo_alpha == ag.alpha_grid[np.argmin(total)]
+    assert all(o.alpha == ag.loo_alpha for o in ag.outputs)  # the online steps use it too
+    assert 1e-4 < ag.loo_alpha < 100  # an inner choice: the test can tell
+    # and the refit is the ridge solution with that alpha (terminal targets do not move
+    # between refit rounds here: eq. 1 with no future, 0.7 R + 0.3 Q of the last round)
+    y = ag.stored_targets(H, ag.hidden(mem.X2[:mem.n]))
+    ag.refit_rounds = 1
+    ag.refit_from_storage()
+    a0 = mem.A[:mem.n] == 0
+    beta = np.linalg.solve(H[a0].T @ H[a0] + ag.loo_alpha * np.eye(64), H[a0].T @ y[a0])
+    assert np.allclose(ag.B[:, 0], beta, atol=1e-6)
+    b = _agent("q-oselm-loo", n_hidden=64)
+    b.set_state(ag.get_state())
+    assert b.loo_alpha == ag.loo_alpha and b.outputs[1].alpha == ag.loo_alpha
+    with pytest.raises(Exception, match="loo_alpha_max"):
+        from qoselm_mj.config import resolve
+
+        resolve("q-oselm-loo", None, ["agent.loo_alpha_min=1", "agent.loo_alpha_max=0.1"])

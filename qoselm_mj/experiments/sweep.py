@@ -38,7 +38,7 @@ def _local_only(algos, engine):
         raise GridError("--algo dqn runs on local processes only (--engine local)")
 
 
-SWEEP_ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "dqn")
+SWEEP_ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo", "dqn")
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -75,6 +75,7 @@ BOX_DEFAULTS = {
     "q-oselm": _BOX_ELM,
     "pso-elm": {**_BOX_ELM, "weight_bound": 6.0},
     "pso-elm-batch": {"gamma": 0.99, "weight_bound": 6.0},
+    "q-oselm-loo": {**_BOX_ELM, "n_hidden": 256},
     "td": {"gamma": 0.99, "bearing_bins": 6},
 }
 # [agent] keys that describe the robot's sensing and actions: meaningless on a generic env.
@@ -694,13 +695,20 @@ class PSOELMBatch(Learner):
     algo = "pso-elm-batch"
 
 
+class QOSELMLOO(Learner):
+    """Beyond the paper: Q-OSELM on a large hidden layer whose ridge term is chosen by
+    closed-form leave-one-out error (PRESS) at every refit (agents.q_loo)."""
+
+    algo = "q-oselm-loo"
+
+
 class TabularTD(Learner):
     """Tabular Q / TD learning, the paper's baseline (eq. 1; agents.td)."""
 
     algo = "td"
 
 
-LEARNERS = {c.algo: c for c in (QOSELM, PSOELM, PSOELMBatch, TabularTD)}
+LEARNERS = {c.algo: c for c in (QOSELM, PSOELM, PSOELMBatch, TabularTD, QOSELMLOO)}
 
 
 def from_config(cfg: dict, env=None, agent=None) -> Learner:
@@ -718,4 +726,5 @@ def from_config(cfg: dict, env=None, agent=None) -> Learner:
 
 
 __all__ = ["BOX_DEFAULTS", "Episode", "EpisodeInfo", "Learner", "LearnerError", "PSOELM",
-           "PSOELMBatch", "QOSELM", "TabularTD", "from_config", "play_episode"]
+           "PSOELMBatch", "QOSELM", "QOSELMLOO", "TabularTD", "from_config",
+           "play_episode"]

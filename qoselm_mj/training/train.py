@@ -403,7 +403,7 @@ def register_cli(sub, parser_class):
 
     p = sub.add_parser("train", help="train an agent; writes a run directory")
     p.add_argument("--algo", choices=ALGOS,
-                   help="td, q-oselm or pso-elm (default: the config file's, else q-oselm)")
+                   help="the learner (default: the config file's, else q-oselm; q-oselm-loo: beyond the paper)")
     p.add_argument("--scenario", help="shipped scenario name or MJCF file (default: the "
                                       "config file's, else paper_fig7)")
     p.add_argument("--episodes", type=pos_int,

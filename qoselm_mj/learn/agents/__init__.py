@@ -4,6 +4,7 @@
     q-oselm   Q-learning with an online-sequential ELM (sec. 2.5)
     pso-elm   Q-OSELM's learner with a swarm-chosen hidden layer (sec. 3, sec. 2.6)
     pso-elm-batch  a PSO-optimised batch ELM refitted after each episode (sec. 2.6)
+    q-oselm-loo    beyond the paper: Q-OSELM on 256 nodes, ridge term chosen by PRESS
 """
 
 from ...world.actions import ACTION_SETS, ActionSet
@@ -26,6 +27,10 @@ def make_agent(algo: str, agent_cfg: dict, beam_angles, cutoff: float, seed: int
         from .q_oselm import QOSELMAgent
 
         return QOSELMAgent(agent_cfg, beam_angles, cutoff, seed, inputs, actions)
+    if algo == "q-oselm-loo":
+        from .q_loo import QOSELMLOOAgent
+
+        return QOSELMLOOAgent(agent_cfg, beam_angles, cutoff, seed, inputs, actions)
     if algo == "pso-elm":
         from .pso_elm import PSOELMAgent
 
