@@ -82,6 +82,12 @@ def test_bench_learn_smoke():
     assert s["particles"] == 6 and s["iterations"] == p["pso_iterations"]
     assert math.isfinite(s["seconds"]) and s["seconds"] > 0
     assert math.isfinite(s["batch_variant_refit_seconds"]) and s["batch_variant_refit_seconds"] > 0
+    # (d) the new learner on the same replayed steps as a Q-OSELM agent
+    q = r["qoselm_loo_vs_qoselm"]
+    _measured(q)
+    assert r["ratio_qoselm_loo_over_qoselm_episode"] == (q["qoselm_loo_episode_s"]
+                                                         / q["qoselm_episode_s"])
+    assert q["episodes"] == 2 and q["env_steps"] >= 2 and q["n_hidden"] == 256
 
 
 def _spy_run_many(monkeypatch) -> list:

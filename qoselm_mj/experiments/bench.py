@@ -350,6 +350,8 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
         # (c) PSO-ELM against Q-OSELM on the same training steps, and the swarm search.
         pso = bench_psoelm_episode(episodes=pso_episodes, particles=pso_particles,
                                    repeats=repeats, seed=seed)
+        # (d) the new learner beyond the paper against Q-OSELM on the same steps.
+        loo = bench_loo_episode(episodes=pso_episodes, repeats=repeats, seed=seed)
     return {
         "benchmark": "learn",
         "oselm_kernels": kernels,
@@ -367,6 +369,46 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
                     "commands episode by episode on the same model",
         },
         **pso,
+        **loo,
+    }
+
+
+def bench_loo_episode(scenario: str = "paper_pso14", episodes: int = 10, repeats: int = 3,
+                      seed: int = 0) -> dict:
+    """Q-OSELM-LOO training episodes (256 nodes, the PRESS choice of alpha before each
+    refit) against Q-OSELM's on the same steps: the training episodes of a Q-OSELM run
+    replayed for a fresh agent of each (as bench_psoelm_episode); repeats interleaved,
+    medians."""
+    from ..config import resolve
+    from ..training.build import build_agent, make_env
+    from ..training.rollout import run_episode
+
+    qcfg = resolve("q-oselm", None, None, scenario=scenario, seed=seed)
+    lcfg = resolve("q-oselm-loo", None, None, scenario=scenario, seed=seed)
+    env = make_env(qcfg)
+    rec = build_agent(qcfg)
+    logged = []
+    for _ in range(episodes):
+        ro = run_episode(env, rec, learn=True, greedy=False)
+        rec.end_episode()
+        logged.append(list(ro.action))
+    tq, tl = [], []
+    for _ in range(repeats):
+        tq.append(_replay(env, build_agent(qcfg), logged))
+        tl.append(_replay(env, build_agent(lcfg), logged))
+    q_s, l_s = statistics.median(tq), statistics.median(tl)
+    return {
+        "qoselm_loo_vs_qoselm": {
+            "scenario": scenario, "episodes": episodes,
+            "env_steps": sum(len(e) for e in logged),
+            "n_hidden": lcfg["agent"]["n_hidden"], "alphas": lcfg["agent"]["loo_alphas"],
+            "qoselm_episode_s": q_s / episodes, "qoselm_loo_episode_s": l_s / episodes,
+            "note": "the same training episodes replayed for both agents (environment "
+                    "steps, acting, learning, end-of-episode refit; for Q-OSELM-LOO also "
+                    "the PRESS choice of the ridge term)",
+        },
+        "ratio_qoselm_loo_over_qoselm_episode": l_s / q_s,
+        "target_ratio_qoselm_loo_over_qoselm_episode": 3.0,
     }
 
 
