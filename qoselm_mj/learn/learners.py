@@ -68,9 +68,12 @@ LEARNER_FORMAT = "qoselm-mj-learner"
 LEARNER_VERSION = 1
 
 # Defaults for a generic environment where the robot's do not transfer (measured on
-# CartPole-v1, tuning seeds 100-114; README "Use the learners in Python").
+# CartPole-v1, tuning seeds 100-114; README "Use the learners in Python").  max_samples:
+# the refit's store holds every transition of a 50,000-step learn(); with 3000 the rare
+# failures left it once the pole stayed up, the refit forgot them and the learned policy
+# collapsed (README, "Keeping what it learned").
 _BOX_ELM = {"n_hidden": 64, "weight_scale": 6.0, "gamma": 0.99, "trace_lambda": 0.8,
-            "max_samples": 3000}
+            "max_samples": 50_000}
 BOX_DEFAULTS = {
     "q-oselm": _BOX_ELM,
     "pso-elm": {**_BOX_ELM, "weight_bound": 6.0},
