@@ -357,6 +357,14 @@ def test_press_is_the_leave_one_out_error_of_ridge():
             e += (y[i] - H[i] @ beta) ** 2
         brute.append(e)
     assert np.allclose(press_errors(H, y, alphas), brute)
+    # fewer samples than nodes (the thin-SVD branch) against the eigendecomposition's
+    few, yf = H[:9], y[:9]
+    G = few.T @ few
+    s, V = np.linalg.eigh(G)
+    U = few @ V
+    inv = 1.0 / (np.maximum(s, 0)[:, None] + np.array(alphas)[None, :])
+    r = (yf[:, None] - U @ ((U.T @ yf)[:, None] * inv)) / (1 - (U * U) @ inv)
+    assert np.allclose(press_errors(few, yf, alphas), (r * r).sum(0))
 
 
 def test_q_oselm_loo_chooses_its_ridge_term_by_press_each_refit():

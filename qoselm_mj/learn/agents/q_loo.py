@@ -42,9 +42,13 @@ def press_errors(H, y, alphas) -> np.ndarray:
     """
     H = np.asarray(H, np.float64)
     y = np.asarray(y, np.float64).reshape(-1)
-    s, V = np.linalg.eigh(H.T @ H)
-    s = np.maximum(s, 0.0)
-    U = H @ V
+    if len(H) < H.shape[1]:  # fewer samples than nodes: the thin SVD H = W diag(d) V'
+        W, d, _ = np.linalg.svd(H, full_matrices=False)  # gives U = H V = W diag(d)
+        s, U = d * d, W * d  # (the directions with s = 0 add nothing to S)
+    else:
+        s, V = np.linalg.eigh(H.T @ H)
+        s = np.maximum(s, 0.0)
+        U = H @ V
     inv = 1.0 / (s[:, None] + np.asarray(alphas, np.float64)[None, :])  # (L, A)
     fitted = U @ ((U.T @ y)[:, None] * inv)  # (n, A)
     lev = (U * U) @ inv  # (n, A): S_ii
