@@ -20,7 +20,8 @@ agents of `qoselm_mj.learn.agents`.  Environments (their specs and adapters:
   space's bounds where they are finite (below 1e6 in magnitude), by running
   standardisation elsewhere (mean and variance of the training observations, +-5 standard
   deviations spanning [-1, 1]); the statistics are part of the learned state and frozen
-  outside training steps (`agents.features.BoxScaler`).  `TabularTD` cuts each scaled
+  outside training steps, and the agent's stored transitions follow them when they change
+  (`agents.features.BoxScaler`).  `TabularTD` cuts each scaled
   input into ``bearing_bins`` equal bins (default 6 here; bins ** dimensions states,
   `agents.features.BoxDiscretizer`).  The first reset is seeded with the learner's seed.
 * the robot task: the dm_env of `qoselm_mj.load` (``predict`` returns the wheel speeds
