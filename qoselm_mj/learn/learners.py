@@ -77,7 +77,9 @@ _BOX_ELM = {"n_hidden": 64, "weight_scale": 6.0, "gamma": 0.99, "trace_lambda": 
             "max_samples": 50_000}
 BOX_DEFAULTS = {
     "q-oselm": _BOX_ELM,
-    "pso-elm": {**_BOX_ELM, "weight_bound": 6.0},
+    # PSO-ELM keeps the 3000 samples: its swarm's fitness refits on all of them for every
+    # particle and iteration (the stability fix was measured for Q-OSELM only).
+    "pso-elm": {**_BOX_ELM, "weight_bound": 6.0, "max_samples": 3000},
     "pso-elm-batch": {"gamma": 0.99, "weight_bound": 6.0},
     "q-oselm-loo": {**_BOX_ELM, "n_hidden": 256},
     "td": {"gamma": 0.99, "bearing_bins": 6},
