@@ -39,7 +39,7 @@ def _local_only(algos, engine):
         raise GridError("--algo dqn runs on local processes only (--engine local)")
 
 
-SWEEP_ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "dqn")
+SWEEP_ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo", "dqn")
 
 
 MAX_SEEDS = 10_000  # seeds of one sweep (a range is checked before it is expanded)
