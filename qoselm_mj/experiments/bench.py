@@ -72,6 +72,29 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
                     mujoco.mj_forward(m, d)
             return time.perf_counter() - t0
 
+        sensor_off = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+
+        def run_raw_sensors_last():
+            """The same loop with the sensors computed only in the last of the nsub steps
+            (mjDSBL_SENSOR on the others): what the physics of a decision needs."""
+            mujoco.mj_resetData(m, d)
+            physics.set_robot_pose(*start)
+            mujoco.mj_forward(m, d)
+            flags = m.opt.disableflags
+            t0 = time.perf_counter()
+            ctrl = d.ctrl
+            for i in range(steps):
+                ctrl[:] = actions[i]
+                m.opt.disableflags = flags | sensor_off
+                mujoco.mj_step(m, d, nsub - 1)
+                m.opt.disableflags = flags
+                mujoco.mj_step(m, d, 1)
+                if i in reset_set:
+                    mujoco.mj_resetData(m, d)
+                    physics.set_robot_pose(*start)
+                    mujoco.mj_forward(m, d)
+            return time.perf_counter() - t0
+
         def run_env():
             env.reset()
             t0 = time.perf_counter()
@@ -96,15 +119,23 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
 
         from tqdm import tqdm
 
-        bar = tqdm(total=2 + 3 * repeats, desc=f"bench env, {nsub} substeps", unit="run",
+        bar = tqdm(total=3 + 5 * repeats, desc=f"bench env, {nsub} substeps", unit="run",
                    leave=False, dynamic_ncols=True, disable=not progress)
-        raw_t, env_t, inst_t, task_t, phys_t = [], [], [], [], []
+        raw_t, raw1_t, env_t, inst_t, task_t, phys_t = [], [], [], [], [], []
+        td_t, td_raw_t = [], []
+        td_train, td_replay = _train_vs_raw("td", scenario, steps, seed, control_timestep,
+                                            sensors_last=True)
         try:
-            for fn in (run_raw, run_env):  # warm-up
+            for fn in (run_raw, run_raw_sensors_last, run_env):  # warm-up
                 fn()
                 bar.update(1)
             for _ in range(repeats):
                 raw_t.append(run_raw())
+                bar.update(1)
+                raw1_t.append(run_raw_sensors_last())
+                bar.update(1)
+                td_t.append(td_train())  # a TD agent's decisions, then the same commands raw
+                td_raw_t.append(td_replay())
                 bar.update(1)
                 env_t.append(run_env())
                 bar.update(1)
@@ -122,7 +153,9 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
         finally:
             bar.close()
         raw = statistics.median(raw_t) / steps
+        raw1 = statistics.median(raw1_t) / steps
         envs = statistics.median(env_t) / steps
+        td_s, td_raw_s = statistics.median(td_t), statistics.median(td_raw_t)
         inst = statistics.median(inst_t) / steps
         tsk = statistics.median(task_t) / steps
         phys = statistics.median(phys_t) / steps
@@ -140,6 +173,20 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
             "env_steps_per_s": 1.0 / envs,
             "ratio_env_over_raw": envs / raw,
             "target_ratio_env_over_raw": 1.25,
+            "raw_sensors_last_us_per_control_step": raw1 * 1e6,
+            "ratio_raw_sensors_last_over_raw": raw1 / raw,
+            "ratio_env_over_raw_sensors_last": envs / raw1,
+            "td_decision": {  # a TD agent training: env step, acting, learning, logging
+                "decision_us": td_s * 1e6,
+                "raw_sensors_last_us": td_raw_s * 1e6,
+                "ratio_over_raw_sensors_last": td_s / td_raw_s,
+                "target_ratio": 1.1,
+                "note": "a fresh TD agent's training episodes (run_episode with its "
+                        "recorder, learning, end_episode; no greedy evaluations, no run "
+                        "directory) against raw mj_step replaying the same wheel commands "
+                        "on the same model with the sensors computed only at the last "
+                        "substep of each decision",
+            },
             "task_code_us_per_step": tsk * 1e6,
             "task_code_share_of_env_step": tsk / inst,
             "task_code_over_raw_physics": tsk / raw,
@@ -283,6 +330,67 @@ def bench_env_substeps(scenario: str = "paper_pso14", steps: int = 2000, repeats
         out["10_substeps"] = bench_env(scenario, steps, repeats, control_timestep=0.05,
                                        progress=progress)
     return out
+
+
+def _train_vs_raw(algo: str, scenario: str, steps: int, seed: int,
+                  control_timestep: float | None = None, sensors_last: bool = False):
+    """Two timers on the same model: `train()` runs a fresh `algo` agent (the same seed:
+    every repeat is the same work) for `steps` training decisions, episode by episode with
+    run_episode's recorder and the end-of-episode work, and returns seconds per decision;
+    `replay()` replays the wheel commands of the last train() with raw mj_step (the first
+    nsub - 1 substeps of each decision without sensors if sensors_last) and returns seconds
+    per decision."""
+    import mujoco
+
+    from ..config import resolve
+    from ..training.build import build_agent, make_env
+    from ..training.rollout import run_episode
+
+    sets = None if control_timestep is None else [f"env.control_timestep={control_timestep}"]
+    cfg = resolve(algo, None, sets, scenario=scenario, seed=seed)
+    env = make_env(cfg)
+    physics = env.physics
+    m, d = physics.model.ptr, physics.data.ptr
+    nsub = int(round(env.control_timestep() / m.opt.timestep))
+    sensor_off = int(mujoco.mjtDisableBit.mjDSBL_SENSOR) if sensors_last else 0
+    episodes = []  # wheel commands of each training episode, for the raw replay
+
+    def train():
+        agent = build_agent(cfg)
+        n, t = 0, 0.0
+        episodes.clear()
+        while n < steps:
+            t0 = time.perf_counter()
+            ro = run_episode(env, agent, learn=True, greedy=False)
+            agent.end_episode()
+            t += time.perf_counter() - t0
+            n += ro.steps
+            episodes.append([agent.actions.command(a) for a in ro.action])
+        return t / n
+
+    def replay():
+        start = env.task.scenario.start
+        flags = m.opt.disableflags
+        n, t = 0, 0.0
+        for cmds in episodes:
+            mujoco.mj_resetData(m, d)
+            physics.set_robot_pose(*start)
+            mujoco.mj_forward(m, d)
+            t0 = time.perf_counter()
+            for c in cmds:
+                d.ctrl[:] = c
+                if sensor_off:
+                    m.opt.disableflags = flags | sensor_off
+                    mujoco.mj_step(m, d, nsub - 1)
+                    m.opt.disableflags = flags
+                    mujoco.mj_step(m, d, 1)
+                else:
+                    mujoco.mj_step(m, d, nsub)
+            t += time.perf_counter() - t0
+            n += len(cmds)
+        return t / n
+
+    return train, replay
 
 
 def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repeats: int = 2000,

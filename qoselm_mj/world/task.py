@@ -84,8 +84,43 @@ def _add_cameras(spec, scenario):
                        fovy=60, mode=mj.mjtCamLight.mjCAMLIGHT_TRACKCOM)
 
 
+_SENSOR_OFF = int(mj.mjtDisableBit.mjDSBL_SENSOR)
+_RK4 = int(mj.mjtIntegrator.mjINT_RK4)
+
+
 class Physics(mujoco.Physics):
-    """Physics with named accessors for the robot and the arena."""
+    """Physics with named accessors for the robot and the arena.
+
+    `step(n)` computes the sensors (the rangefinders) once, at the end of the n physics
+    steps of a decision, where they are read: every substep before runs with
+    mjDSBL_SENSOR set.  Sensors never act on the dynamics, and the rangefinder is a
+    position-stage sensor computed by the last mj_step1 from the final state, so the
+    readings (and every qpos, qvel) are bit for bit those of dm_control's step that
+    computes them at all n substeps.
+    """
+
+    def step(self, nstep: int = 1) -> None:
+        m, d = self.model.ptr, self.data.ptr
+        flags = m.opt.disableflags
+        legacy = self.legacy_step and m.opt.integrator != _RK4
+        with self.check_invalid_state():
+            m.opt.disableflags = flags | _SENSOR_OFF
+            try:
+                if legacy:  # dm_control's legacy order: finish the step, then mj_step1
+                    mj.mj_step2(m, d)
+                    if nstep > 1:
+                        mj.mj_step(m, d, nstep - 1)
+                elif nstep > 1:
+                    mj.mj_step(m, d, nstep - 1)
+            finally:
+                m.opt.disableflags = flags
+            if legacy:
+                mj.mj_step1(m, d)
+            elif self.legacy_step:  # RK4: dm_control's mj_step then mj_step1
+                mj.mj_step(m, d, 1)
+                mj.mj_step1(m, d)
+            else:
+                mj.mj_step(m, d, 1)
 
     def _ix(self):
         ix = self.__dict__.get("_index")

@@ -24,12 +24,25 @@ class TDAgent(Agent):
         self.disc = discretizer if discretizer is not None else make_discretizer(
             cfg, beam_angles, cutoff)
         self.q = self.rng.uniform(0.0, cfg["q_init"], (self.disc.n_states, self.n_actions))
+        # The episode loop asks for the state of each observation up to four times (act,
+        # the recorder's Q values, learn as next_obs and as obs): the last two are kept.
+        self._seen = [(None, 0), (None, 0)]
+
+    def _state(self, obs) -> int:
+        seen = self._seen
+        for o, s in seen:
+            if o is obs:
+                return s
+        s = self.disc(obs)
+        seen[0] = seen[1]
+        seen[1] = (obs, s)
+        return s
 
     def q_values(self, obs) -> np.ndarray:
-        return self.q[self.disc(obs)]
+        return self.q[self._state(obs)]
 
     def learn(self, obs, action, reward, next_obs, terminal, next_action=None) -> None:
-        s, s2 = self.disc(obs), self.disc(next_obs)
+        s, s2 = self._state(obs), self._state(next_obs)
         q_next = next_q(self.q[s2], next_action, self.sarsa)
         q_sa = self.q[s, action]
         self.record_td_error(reward + (0.0 if terminal else self.gamma * q_next) - q_sa)
