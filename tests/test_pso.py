@@ -232,3 +232,51 @@ def test_eq2_eq3():
     V1 = pso_velocity(V, X, Pb, G, 0.7, 2.0, 2.0, R1, R2)
     np.testing.assert_allclose(V1, 0.7 * V + 2 * R1 * (Pb - X) + 2 * R2 * (G - X))
     np.testing.assert_allclose(pso_position(X, V1), X + V1)
+
+
+def test_tolerant_comparisons_tie_to_the_lowest_index_and_keep_what_is_there():
+    from qoselm_mj.learn.pso import best_index, better, update_global_best
+
+    c = np.array([1.0 + 3e-10, 1.0, 1.0 + 2e-10, 0.5 + 1e-10, 0.5])
+    assert best_index(c) == 4 and best_index(c, rtol=1e-9) == 3  # within 1e-9: index 3
+    assert best_index(np.array([np.inf, np.inf])) == 0
+    assert best_index(np.array([np.inf, 2.0]), rtol=1e-9) == 1
+    # a cost within rtol of the personal best is no improvement; a clear one is
+    assert not better(1.0 - 1e-10, 1.0, 1e-9) and better(1.0 - 1e-6, 1.0, 1e-9)
+    assert better(5.0, np.inf, 1e-9) and not better(np.inf, np.inf, 1e-9)
+    X = np.eye(3)
+    pb, pc = np.zeros((3, 3)), np.array([1.0, 1.0, np.inf])
+    improved = update_personal_best(X, np.array([1.0 - 1e-12, 0.9, 7.0]), pb, pc, rtol=1e-9)
+    assert improved.tolist() == [False, True, True]
+    g, gc = update_global_best(np.array([[1.0], [2.0]]), np.array([0.9 + 1e-11, 0.9]),
+                               np.array([9.0]), 2.0, rtol=1e-9)
+    assert g.tolist() == [1.0] and gc == 0.9 + 1e-11
+
+
+def test_swarm_path_ignores_last_bit_noise_in_costs():
+    """With rtol above the objective's rounding, perturbing every cost by a few ulp (what
+    another BLAS kernel does to float64 fitness) leaves the swarm's path unchanged."""
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(-1, 1, (4, 6))
+
+    def f(X):  # several minima of equal depth: many exact and near ties
+        return np.min(np.round(((X[:, None, :] - centres) ** 2).sum(-1), 2), axis=1)
+
+    def noisy(X):
+        c = f(X)
+        return c * (1 + rng.integers(-4, 5, len(c)) * np.finfo(float).eps)
+
+    def paths(rtol):
+        out = []
+        for obj in (f, noisy):
+            sw = ParticleSwarm(n_particles=20, max_iter=15, random_state=0, rtol=rtol)
+            res = sw.minimize(obj, 6)
+            out.append(np.vstack([res.best_position, sw.pbest_positions]))
+        return out
+
+    a, b = paths(1e-9)
+    assert np.array_equal(a, b)
+    a, b = paths(0.0)  # the control: exact comparisons follow the noise
+    assert not np.array_equal(a, b)
+    with pytest.raises(ValueError, match="rtol"):
+        ParticleSwarm(rtol=-1.0).reset(2)

@@ -2,6 +2,7 @@
 
     python tools/emulate_stacks.py run OUT --stacks ref,haswell,sandybridge --algos td,q-oselm \
         --seeds 0-11 [--python mujoco401=/path/to/other/venv/bin/python] [--jobs 2]
+    (--algos: td, q-oselm, pso-elm (= pso10), pso14, fig13: the protocols in RUNS)
     python tools/emulate_stacks.py report OUT [--json]
 
 Each stack is this machine with other numerical code paths forced by environment variables:
@@ -53,8 +54,14 @@ RUNS = {  # the Table 1 / sec. 4.2 protocol of `reproduce`
     "td": ["--algo", "td", "--scenario", "paper_fig7", "--episodes", "200"],
     "q-oselm": ["--algo", "q-oselm", "--scenario", "paper_fig7", "--episodes", "30"],
     "pso-elm": ["--algo", "pso-elm", "--scenario", "paper_pso10", "--episodes", "30",
-                "--set", "agent.n_particles=70"],
+                "--set", "agent.n_particles=70"],  # = pso10
+    "pso14": ["--algo", "pso-elm", "--scenario", "paper_pso14", "--episodes", "30",
+              "--set", "agent.n_particles=80"],
+    # Fig. 13: all 15 episodes (its accuracy after k episodes), no stop at convergence.
+    "fig13": ["--algo", "pso-elm", "--scenario", "paper_fig7", "--episodes", "15",
+              "--set", "agent.n_particles=70"],
 }
+NO_STOP = {"fig13"}
 
 
 def _seeds(text: str) -> list[int]:
@@ -72,9 +79,9 @@ def _one(out: Path, stack: str, algo: str, seed: int, pythons: dict) -> None:
         return
     env = dict(os.environ, **STACKS.get(stack, {}))
     py = pythons.get(stack, sys.executable)
-    cmd = [py, "-m", "qoselm_mj.cli", "train", *RUNS[algo], "--set",
-           "train.stop_on_convergence=true", "--seed", str(seed), "--out", str(run),
-           "--quiet", "--force"]
+    stop = [] if algo in NO_STOP else ["--set", "train.stop_on_convergence=true"]
+    cmd = [py, "-m", "qoselm_mj.cli", "train", *RUNS[algo], *stop, "--seed", str(seed),
+           "--out", str(run), "--quiet", "--force"]
     r = subprocess.run(cmd, env=env, cwd=ROOT, capture_output=True, text=True)
     if r.returncode:
         print(f"{stack} {algo} s{seed}: {r.stderr.strip()}", file=sys.stderr)

@@ -285,8 +285,37 @@ def write_report_md(out: Path, doc: dict) -> None:
                      f"{_pct(c['reward_prefers_learned'], 0)} |")
         L += [""]
     L += ["## Settings", "", "```", *(f"{k} = {v}" for k, v in s.items()), "```", ""]
+    L += _cost_section(doc)
     L += _stack_section(doc)
     write_text(out / "REPORT.md", "\n".join(L))
+
+
+def _cost_section(doc: dict) -> list[str]:
+    """What each experiment cost: its runs' own records, and this call's wall time."""
+    cost = doc.get("cost") or {}
+    if not cost:
+        return []
+    L = ["## What each experiment costs", "",
+         "From the runs' records (metrics.csv): decisions are training and greedy-evaluation "
+         "control steps, run seconds the sum of the runs' episode wall times (one core per "
+         "run: CPU seconds on a quiet machine, more when the cores are shared); the last "
+         "column is this call's wall time for the experiment (0 for reused runs).", "",
+         "| experiment | runs | decisions | run seconds | share | ms per decision | "
+         "wall s this call |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    total = sum(c["run_s"] for c in cost.values()) or 1.0
+    for name, c in cost.items():
+        ms = c.get("ms_per_decision")
+        wall = c.get("elapsed_s_this_call")
+        L.append(f"| {name} | {c['runs']} | {c['decisions']} | {c['run_s']:.0f} | "
+                 f"{100 * c['run_s'] / total:.0f} % | {'-' if ms is None else f'{ms:.2f}'} | "
+                 f"{'-' if wall is None else f'{wall:.0f}'} |")
+    el, cpu = doc.get("elapsed_s_this_call"), doc.get("cpu_s_this_call")
+    line = f"In all: {sum(c['run_s'] for c in cost.values()):.0f} run seconds"
+    if el is not None:
+        line += f"; this call {el:.0f} s of wall time with {doc.get('jobs')} jobs"
+    if cpu is not None:
+        line += f", {cpu:.0f} CPU seconds (this process and its workers)"
+    return L + ["", line + ".", ""]
 
 
 def _stack_section(doc: dict) -> list[str]:

@@ -285,19 +285,75 @@ def reproduce(which: str, out, runs=None, jobs=None, quick=False, progress=True,
             results = {}
     names = EXPERIMENTS if which == "all" else (which,)
     t0 = time.perf_counter()
+    elapsed = {}
     with session(engine, jobs, address):  # one Ray start for all the experiments
         for name in names:
+            t1 = time.perf_counter()
             results[name] = RUNNERS[name](out, st, jobs, progress)
-            _write(out, st, results, time.perf_counter() - t0, jobs)
+            elapsed[name] = time.perf_counter() - t1
+            _write(out, st, results, time.perf_counter() - t0, jobs, elapsed)
+    # Once the workers are gone their CPU time is known (local engine: this machine's).
+    _write(out, st, results, time.perf_counter() - t0, jobs, elapsed, cpu_s=_cpu_seconds())
     return results
 
 
-def _write(out: Path, st: dict, results: dict, elapsed: float, jobs: int) -> None:
+def _cpu_seconds() -> float | None:
+    """CPU seconds (user + system) of this process and its finished children."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not on POSIX
+        return None
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def experiment_costs(out: Path, names, elapsed: dict | None = None) -> dict:
+    """What each experiment cost, from its runs' own records (metrics.csv): runs, decisions
+    (training and greedy-evaluation control steps), the sum of the runs' episode wall_s
+    (one core each: CPU seconds on a quiet machine, more under load) and ms per decision;
+    with `elapsed`, this call's wall time for the experiment (0 where its runs were
+    reused).  Runs are an experiment's by their name's prefix (adapt's pso10 starts are
+    pso10's)."""
+    runs_dir = out / "runs"
+    dirs = sorted(p for p in runs_dir.iterdir() if p.is_dir()) if runs_dir.is_dir() else []
+    prefix = {"table1": ("table1_",), "pso10": ("pso10_",), "pso14": ("pso14_",),
+              "adapt": ("adapt_",), "fig13": ("fig13_",), "heldout": ("heldout_",),
+              "hand": ("hand_",), "dqn": ("dqn_",), "ablate": ("ablate_",)}
+    costs = {}
+    for name in names:
+        n = decisions = 0
+        run_s = 0.0
+        for p in dirs:
+            if not p.name.startswith(prefix.get(name, (name + "_",))):
+                continue
+            try:
+                rows = RunDir(p).read_metrics() if RunDir(p).is_run() else []
+            except (OSError, ValueError):
+                rows = []
+            if not rows:
+                continue
+            n += 1
+            for r in rows:
+                decisions += int(r.get("steps") or 0) + int(r.get("greedy_steps") or 0)
+                run_s += float(r.get("wall_s") or 0.0)
+        c = {"runs": n, "decisions": decisions, "run_s": run_s,
+             "ms_per_decision": 1e3 * run_s / decisions if decisions else None}
+        if elapsed is not None and name in elapsed:
+            c["elapsed_s_this_call"] = elapsed[name]
+        costs[name] = c
+    return costs
+
+
+def _write(out: Path, st: dict, results: dict, elapsed: float, jobs: int,
+           per_experiment: dict | None = None, cpu_s: float | None = None) -> None:
     from ..fileio import write_text
     from .report_md import write_report_md
 
     doc = {"definitions": DEFINITIONS, "paper": PAPER, "settings": st, "jobs": jobs,
-           "elapsed_s_this_call": elapsed, "experiments": results, **_stacks(out)}
+           "elapsed_s_this_call": elapsed, "cpu_s_this_call": cpu_s,
+           "cost": experiment_costs(out, list(results), per_experiment),
+           "experiments": results, **_stacks(out)}
     write_text(out / "results.json", json.dumps(doc, indent=2, default=json_default) + "\n")
     write_report_md(out, doc)
 

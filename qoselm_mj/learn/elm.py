@@ -16,7 +16,7 @@ estimators of :mod:`qoselm_mj.learn.estimators` only orchestrate these functions
 * :func:`output_weights_ridge`                   -- eq. 6 with a ridge term
 * :func:`pso_elm_fitness`                        -- PSO-ELM fitness, sec. 2.6 Step 3
 
-All arithmetic is float64 (the PSO-ELM fitness ranks particles in float32).
+All arithmetic is float64.
 """
 
 from __future__ import annotations
@@ -61,6 +61,16 @@ def _sigmoid(Z, out):
     np.multiply(out, 0.5, out=out)
     np.add(out, 0.5, out=out)
     return out
+
+
+def _sigmoid_exp(Z, out):
+    # 1/(1+exp(-z)): in float64 libm's exp is about 3x faster than its tanh (the swarm's
+    # fitness evaluates millions of nodes); exp(-z) = inf gives exactly 0.
+    np.negative(Z, out=out)
+    with np.errstate(over="ignore"):
+        np.exp(out, out=out)
+    np.add(out, 1.0, out=out)
+    return np.reciprocal(out, out=out)
 
 
 def _tanh(Z, out):
@@ -266,7 +276,7 @@ def _output_groups(T, outputs, n_outputs):
 
 def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid", outputs=None,
                     n_outputs=None, X_val=None, T_val=None, outputs_val=None, block=16,
-                    dtype=np.float32):
+                    dtype=np.float64):
     """PSO-ELM fitness of a whole swarm (sec. 2.6 Step 3), all particles batched.
 
     A particle codes ``(W, b)`` (:func:`pack_weights`); its ELM takes the ridge output
@@ -277,9 +287,12 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
     (block, N, L), their Gram matrices formed and solved in batched LAPACK calls; the
     training error comes from the normal equations, ``||T - H beta||^2 = T'T - beta'H'T
     - alpha ||beta||^2``, without forming the predictions.  The hidden matrices and their
-    Gram products are computed in ``dtype`` (float32 by default: 4x faster, and the
-    fitness only ranks particles -- its relative error is about 1e-5), the solves and sums in
-    float64.  Returns (n_particles,) costs; a non-finite cost becomes inf.
+    Gram products are computed in ``dtype``, the solves and sums in float64.  float64 (the
+    default) because the swarm's decisions rank these costs: in float32 their rounding
+    (relative 1e-4 here) differs between BLAS kernels and flips which particle is best on
+    another machine; in float64 it is about 1e-14, far below the swarm's comparison
+    tolerance (:class:`~qoselm_mj.learn.pso.ParticleSwarm` ``rtol``).  float32 is about 1.5x
+    faster.  Returns (n_particles,) costs; a non-finite cost becomes inf.
     """
     positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
     X = np.asarray(X, dtype=np.float64)
@@ -287,7 +300,10 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
     d, L = X.shape[1], int(n_hidden)
     if positions.shape[1] != d * L + L:
         raise ValueError(f"particles must have {d * L + L} values, got {positions.shape[1]}")
-    S = activation if callable(activation) else activation_function(activation)
+    if isinstance(activation, str) and activation == "sigmoid" and dtype == np.float64:
+        S = _sigmoid_exp  # the same function, cheaper in float64 (rounding differs: ~1 ulp)
+    else:
+        S = activation if callable(activation) else activation_function(activation)
     alpha = float(alpha)
     order, Ts, groups = _output_groups(T, outputs, n_outputs)
     Xs = X[order].astype(dtype)
@@ -320,9 +336,9 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
             Hg = H[:, a:z, :]
             Tg = Ts[a:z]
             HgT = Hg.transpose(0, 2, 1)
-            G = np.matmul(HgT, Hg).astype(np.float64)  # (p, L, L)
+            G = np.matmul(HgT, Hg).astype(np.float64, copy=False)  # (p, L, L)
             G[:, diag, diag] += alpha
-            C = np.matmul(HgT, Tg.astype(dtype)).astype(np.float64)  # (p, L, m)
+            C = np.matmul(HgT, Tg.astype(dtype)).astype(np.float64, copy=False)  # (p, L, m)
             try:
                 beta = np.linalg.solve(G, C)  # eq. 6 with the ridge term, batched
             except np.linalg.LinAlgError:  # singular (alpha = 0): the pseudo-inverse
@@ -343,7 +359,7 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
 
 def make_pso_elm_objective(X_train, T_train, X_val, T_val, n_hidden, activation="sigmoid",
                            alpha=1e-6, outputs_train=None, outputs_val=None, n_outputs=None,
-                           dtype=np.float32):
+                           dtype=np.float64):
     """PSO-ELM fitness (sec. 2.6 Step 3) as a swarm objective ``objective(positions) -> costs``.
 
     ``X_val = None``: the training-sample RMSE (the paper's Step 3); otherwise the

@@ -30,6 +30,8 @@ __all__ = [
     "PSOResult",
     "ParticleSwarm",
     "apply_bounds",
+    "best_index",
+    "better",
     "clamp_velocity",
     "per_particle",
     "pso_inertia",
@@ -99,25 +101,48 @@ def apply_bounds(X, V, lo, hi, mode="reflect"):
     return X, V
 
 
-def update_personal_best(X, costs, pbest, pbest_costs):
-    """Step 3: where ``costs < pbest_costs`` copy X into ``pbest`` (in place).
+def better(cost, than, rtol=0.0):
+    """``cost`` beats ``than`` by more than the relative tolerance: ``cost < than - rtol
+    |than|`` (elementwise).  With rtol above the costs' rounding, a decision does not depend
+    on their last bits (BLAS kernel, SIMD path): differences within it count as ties, and a
+    tie keeps what is there."""
+    than = np.asarray(than, dtype=np.float64)
+    if rtol == 0.0:
+        return cost < than
+    with np.errstate(invalid="ignore"):  # inf - inf: nothing beats an inf by a margin
+        return cost < np.where(np.isfinite(than), than - rtol * np.abs(than), than)
+
+
+def best_index(costs, rtol=0.0):
+    """Index of the lowest cost; among costs within ``rtol`` of it the lowest index wins."""
+    costs = np.asarray(costs, dtype=np.float64)
+    j = int(np.argmin(costs))
+    if rtol == 0.0 or not np.isfinite(costs[j]):
+        return j
+    return int(np.flatnonzero(~better(costs[j], costs, rtol))[0])
+
+
+def update_personal_best(X, costs, pbest, pbest_costs, rtol=0.0):
+    """Step 3: where ``costs`` beat ``pbest_costs`` (:func:`better`) copy X into ``pbest``
+    (in place).
 
     Fancy-index assignment copies values, so ``pbest`` never aliases ``X``.
     Returns the boolean mask of improved particles.
     """
-    improved = costs < pbest_costs
+    improved = better(costs, pbest_costs, rtol)
     pbest[improved] = X[improved]
     pbest_costs[improved] = costs[improved]
     return improved
 
 
-def update_global_best(pbest, pbest_costs, gbest, gbest_cost):
-    """Step 4: the best personal best replaces g_best if it is better.
+def update_global_best(pbest, pbest_costs, gbest, gbest_cost, rtol=0.0):
+    """Step 4: the best personal best (:func:`best_index`) replaces g_best if it is better
+    (:func:`better`).
 
     Returns ``(gbest, gbest_cost)``; a new g_best is a copy, never a view.
     """
-    j = int(np.argmin(pbest_costs))
-    if pbest_costs[j] < gbest_cost:
+    j = best_index(pbest_costs, rtol)
+    if better(pbest_costs[j], gbest_cost, rtol):
         return pbest[j].copy(), float(pbest_costs[j])
     return gbest, gbest_cost
 
@@ -174,6 +199,12 @@ class ParticleSwarm:
         Step 6 "specified accuracy": stop once the best cost is <= target_cost.
     random_state : None, int or numpy Generator
         Seed; the same seed gives identical runs.
+    rtol : float
+        Relative tolerance of every comparison of costs (personal and global bests): a
+        cost must beat another by more than ``rtol`` of it, and among costs within
+        ``rtol`` of the best the lowest particle index wins.  0 (default): plain ``<`` and
+        argmin.  Above the costs' rounding error (PSO-ELM: 1e-9 on float64 fitness) the
+        swarm's path does not depend on the last bits of the objective.
 
     Incremental use: ``reset(dims)`` (Step 1), then repeatedly ``X = ask()``,
     ``tell(objective(X))`` (or ``step(objective)``) until ``done``;
@@ -182,7 +213,7 @@ class ParticleSwarm:
 
     def __init__(self, n_particles=30, c1=2.0, c2=2.0, inertia=(0.9, 0.4), v_max_fraction=0.2,
                  bounds=(-1.0, 1.0), boundary="reflect", max_iter=100, target_cost=None,
-                 random_state=None):
+                 random_state=None, rtol=0.0):
         self.n_particles = n_particles
         self.c1 = c1
         self.c2 = c2
@@ -193,6 +224,7 @@ class ParticleSwarm:
         self.max_iter = max_iter
         self.target_cost = target_cost
         self.random_state = random_state
+        self.rtol = rtol
         self._state = None
         self._rng = None
 
@@ -207,6 +239,8 @@ class ParticleSwarm:
             raise ValueError(f"max_iter must be a positive integer, got {self.max_iter!r}")
         if self.c1 < 0 or self.c2 < 0:
             raise ValueError("c1 and c2 must be non-negative")
+        if not (isinstance(self.rtol, numbers.Real) and 0.0 <= self.rtol < 1.0):
+            raise ValueError(f"rtol must be in [0, 1), got {self.rtol!r}")
         if not 0.0 < self.v_max_fraction <= 1.0:
             raise ValueError(f"v_max_fraction must be in (0, 1], got {self.v_max_fraction!r}")
         if self.boundary not in ("reflect", "clip"):
@@ -309,9 +343,10 @@ class ParticleSwarm:
         if costs.shape != (len(X),):
             raise ValueError(f"tell expects {len(X)} costs, got shape {costs.shape}")
         costs = np.where(np.isnan(costs), np.inf, costs)
-        update_personal_best(X, costs, st["pbest"], st["pbest_costs"])  # Step 3
+        rtol = float(getattr(self, "rtol", 0.0))  # states saved before rtol existed
+        update_personal_best(X, costs, st["pbest"], st["pbest_costs"], rtol)  # Step 3
         st["gbest"], st["gbest_cost"] = update_global_best(  # Step 4
-            st["pbest"], st["pbest_costs"], st["gbest"], st["gbest_cost"]
+            st["pbest"], st["pbest_costs"], st["gbest"], st["gbest_cost"], rtol
         )
         st["history"].append(st["gbest_cost"])
         st["n_evaluations"] += len(X)
@@ -415,7 +450,7 @@ class ParticleSwarm:
         st["params"] = {
             k: copy.deepcopy(getattr(self, k))
             for k in ("n_particles", "c1", "c2", "inertia", "v_max_fraction", "bounds",
-                      "boundary", "max_iter", "target_cost")
+                      "boundary", "max_iter", "target_cost", "rtol")
         }
         return st
 

@@ -35,7 +35,12 @@ from ..elm import (
     pack_weights,
     unpack_weights,
 )
-from ..pso import ParticleSwarm
+from ..pso import ParticleSwarm, better
+
+# Relative tolerance of every comparison of fitness values (the swarm's personal and global
+# bests, adopting its best): far above the float64 fitness's rounding (about 1e-14), so
+# which particle wins does not depend on the BLAS kernel or SIMD path of the machine.
+FITNESS_RTOL = 1e-9
 from .base import Agent, check_rows, next_q
 from .features import feature_map
 from .memory import TransitionStore
@@ -55,7 +60,7 @@ def swarm_search(cfg: dict, rng, objective, W, b, previous=None):
     swarm = ParticleSwarm(n_particles=n, c1=cfg["c1"], c2=cfg["c2"],
                           inertia=(cfg["inertia_start"], cfg["inertia_end"]),
                           bounds=(-bound, bound), max_iter=int(cfg["pso_iterations"]),
-                          random_state=rng)
+                          random_state=rng, rtol=FITNESS_RTOL)
     init = [pack_weights(W, b)]
     if previous is not None:
         init += list(previous[: n - 1])
@@ -108,7 +113,8 @@ class PSOELMAgent(QOSELMAgent):
         W, b, best, self.swarm_positions = swarm_search(self.cfg, self.rng, objective, self.W,
                                                         self.b, self.swarm_positions)
         gain = (before - best) / before if before > 0 else 0.0
-        adopt = best < before and gain >= float(self.cfg["swarm_tol"])
+        adopt = bool(better(best, before, FITNESS_RTOL)) \
+            and gain >= float(self.cfg["swarm_tol"]) - FITNESS_RTOL
         if adopt:
             # Step 7: the best particle's network -- W, b and its output weights, eq. 7 on
             # the same samples and targets (P and beta of the old layer mean nothing now).
