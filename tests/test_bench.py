@@ -34,6 +34,14 @@ def test_bench_env_smoke():
     raw, env = r["raw_physics_us_per_control_step"], r["env_step_us_per_control_step"]
     assert r["ratio_env_over_raw"] > 0.5 and r["task_code_us_per_step"] > 0
     assert abs(r["ratio_env_over_raw"] - env / raw) < 1e-9
+    # the physics a decision needs (sensors at its last substep only) and a TD agent's
+    # decisions against it, on the same commands
+    raw1 = r["raw_sensors_last_us_per_control_step"]
+    assert 0 < raw1 and abs(r["ratio_env_over_raw_sensors_last"] - env / raw1) < 1e-9
+    td = r["td_decision"]
+    assert td["decision_us"] > 0 and td["raw_sensors_last_us"] > 0 and td["target_ratio"] == 1.1
+    assert abs(td["ratio_over_raw_sensors_last"] - td["decision_us"] / td["raw_sensors_last_us"]) \
+        < 1e-9
     # Rates and shares are computed from the measured times, not measured apart.
     assert r["raw_steps_per_s"] == pytest.approx(1e6 / raw, rel=1e-12)
     assert r["env_steps_per_s"] == pytest.approx(1e6 / env, rel=1e-12)

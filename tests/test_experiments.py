@@ -9,6 +9,7 @@ import pytest
 from qoselm_mj.cli import main
 from qoselm_mj.experiments.reproduce import reproduce
 from qoselm_mj.experiments.stats import classify
+from qoselm_mj.training.rundir import RunDir
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +52,15 @@ def test_all_experiments_write_results_and_report(quick):
         assert heading in md
     assert "| TD | 100 |" in md and "| Q-OSELM | 25 |" in md
     assert (out / "plots" / "fig13_accuracy.png").is_file()
+    # What each experiment cost, from its runs' records: table1 is 2 runs (TD, Q-OSELM),
+    # hand 2 arenas x 2 rewards x 2 learners; the decisions are those of the metrics.
+    cost = doc["cost"]
+    assert set(cost) == set(res) and cost["table1"]["runs"] == 2 and cost["hand"]["runs"] == 8
+    steps = sum(r["steps"] + (r["greedy_steps"] or 0)
+                for p in (out / "runs").glob("table1_*") for r in RunDir(p).read_metrics())
+    assert cost["table1"]["decisions"] == steps > 0 and cost["table1"]["run_s"] > 0
+    assert all(c["elapsed_s_this_call"] >= 0 for c in cost.values())
+    assert doc["cpu_s_this_call"] > 0 and "## What each experiment costs" in md
 
 
 def _files(runs):
