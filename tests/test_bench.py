@@ -32,7 +32,9 @@ def test_bench_env_smoke():
     _measured(r)
     _measured(r["instrumented"])
     raw, env = r["raw_physics_us_per_control_step"], r["env_step_us_per_control_step"]
-    assert r["ratio_env_over_raw"] > 0.5 and r["task_code_us_per_step"] > 0
+    # no timed bound: env.step (sensors at the last substep) can beat raw mj_step (sensors at
+    # every one), and a shared machine moves either
+    assert r["ratio_env_over_raw"] > 0 and r["task_code_us_per_step"] > 0
     assert abs(r["ratio_env_over_raw"] - env / raw) < 1e-9
     # the physics a decision needs (sensors at its last substep only) and a TD agent's
     # decisions against it, on the same commands
