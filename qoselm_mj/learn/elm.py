@@ -291,7 +291,7 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
     default) because the swarm's decisions rank these costs: in float32 their rounding
     (relative 1e-4 here) differs between BLAS kernels and flips which particle is best on
     another machine; in float64 it is about 1e-14, far below the swarm's comparison
-    tolerance (:class:`~qoselm_mj.learn.pso.ParticleSwarm` ``rtol``).  float32 is about 1.5x
+    tolerance (:class:`~qoselm_mj.learn.pso.ParticleSwarm` ``rtol``).  float32 is 1.1-1.6x
     faster.  Returns (n_particles,) costs; a non-finite cost becomes inf.
     """
     positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
