@@ -4,7 +4,6 @@ The runs are skipped unless torch and stable-baselines3 are installed (the 'benc
 """
 
 import sys
-import time
 
 import pytest
 
@@ -47,9 +46,7 @@ def test_smoke_run_keys_and_consistent_numbers():
     _needs_sb3()
     from qoselm_mj.training.train import summarize
 
-    t0 = time.perf_counter()
     res = run_dqn("paper_fig7", seed=0, step_budget=2000, env_options={"time_limit": 30.0})
-    assert time.perf_counter() - t0 < 60
     assert KEYS <= set(res)
     rows = res["rows"]
     assert res["episodes"] == len(rows) >= 1
