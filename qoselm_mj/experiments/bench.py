@@ -390,6 +390,7 @@ def _train_vs_raw(algo: str, scenario: str, steps: int, seed: int,
             n += len(cmds)
         return t / n
 
+    train.nsub = nsub
     return train, replay
 
 
@@ -399,55 +400,15 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
     (b) full Q-OSELM training throughput vs raw physics for the same substeps;
     (c) a PSO-ELM training episode against a Q-OSELM one on the same steps, and the swarm
     search time (bench_psoelm_episode)."""
-    import mujoco
-
-    from ..config import resolve
-    from ..training.build import build_agent, make_env
-    from ..training.rollout import run_episode
     from .bench_kernels import oselm_kernel_benchmark
 
     with one_blas_thread():
         kernels = oselm_kernel_benchmark(hidden_sizes=(64, 128, 256), repeats=kernel_repeats)
 
-        # (b) training steps (env + agent, learning) against raw mj_step on the same model.
-        cfg = resolve("q-oselm", None, None, scenario="paper_fig7", seed=seed)
-        env = make_env(cfg)
-        physics = env.physics
-        m, d = physics.model.ptr, physics.data.ptr
-        nsub = int(round(env.control_timestep() / m.opt.timestep))
-
-        episodes = []  # wheel commands of each training episode, for the raw replay
-
-        def run_train():
-            """A fresh agent (the same seed: every repeat is the same work) for `steps`
-            training steps, episode by episode with the end-of-episode refit."""
-            agent = build_agent(cfg)
-            n, t = 0, 0.0
-            episodes.clear()
-            while n < steps:
-                t0 = time.perf_counter()
-                ro = run_episode(env, agent, learn=True, greedy=False)
-                agent.end_episode()
-                t += time.perf_counter() - t0
-                n += ro.steps
-                episodes.append([agent.actions.command(a) for a in ro.action])
-            return t / n
-
-        def run_raw():
-            """The same wheel commands, episode by episode, on the same model: raw mj_step."""
-            start = env.task.scenario.start
-            n, t = 0, 0.0
-            for cmds in episodes:
-                mujoco.mj_resetData(m, d)
-                physics.set_robot_pose(*start)
-                mujoco.mj_forward(m, d)
-                t0 = time.perf_counter()
-                for c in cmds:
-                    d.ctrl[:] = c
-                    mujoco.mj_step(m, d, nsub)
-                t += time.perf_counter() - t0
-                n += len(cmds)
-            return t / n
+        # (b) training steps (env + agent, learning) against raw mj_step on the same model:
+        # the same wheel commands replayed (the timers of bench env's TD decision).
+        run_train, run_raw = _train_vs_raw("q-oselm", "paper_fig7", steps, seed)
+        nsub = run_train.nsub
 
         tr, rw = [], []
         for _ in range(repeats):
