@@ -442,18 +442,14 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
     }
 
 
-def bench_loo_episode(scenario: str = "paper_pso14", episodes: int = 10, repeats: int = 3,
-                      seed: int = 0) -> dict:
-    """Q-OSELM-LOO training episodes (256 nodes, the PRESS choice of alpha before each
-    refit) against Q-OSELM's on the same steps: the training episodes of a Q-OSELM run
-    replayed for a fresh agent of each (as bench_psoelm_episode); repeats interleaved,
-    medians."""
+def _logged_qoselm_episodes(scenario: str, seed: int, episodes: int):
+    """(env, Q-OSELM config, actions): the training episodes of a seeded Q-OSELM run on
+    `scenario`, logged as their actions, for other learners to replay on the same steps."""
     from ..config import resolve
     from ..training.build import build_agent, make_env
     from ..training.rollout import run_episode
 
     qcfg = resolve("q-oselm", None, None, scenario=scenario, seed=seed)
-    lcfg = resolve("q-oselm-loo", None, None, scenario=scenario, seed=seed)
     env = make_env(qcfg)
     rec = build_agent(qcfg)
     logged = []
@@ -461,6 +457,20 @@ def bench_loo_episode(scenario: str = "paper_pso14", episodes: int = 10, repeats
         ro = run_episode(env, rec, learn=True, greedy=False)
         rec.end_episode()
         logged.append(list(ro.action))
+    return env, qcfg, logged
+
+
+def bench_loo_episode(scenario: str = "paper_pso14", episodes: int = 10, repeats: int = 3,
+                      seed: int = 0) -> dict:
+    """Q-OSELM-LOO training episodes (256 nodes, the PRESS choice of alpha before each
+    refit) against Q-OSELM's on the same steps: the training episodes of a Q-OSELM run
+    replayed for a fresh agent of each (as bench_psoelm_episode); repeats interleaved,
+    medians."""
+    from ..config import resolve
+    from ..training.build import build_agent
+
+    env, qcfg, logged = _logged_qoselm_episodes(scenario, seed, episodes)
+    lcfg = resolve("q-oselm-loo", None, None, scenario=scenario, seed=seed)
     tq, tl = [], []
     for _ in range(repeats):
         tq.append(_replay(env, build_agent(qcfg), logged))
@@ -522,17 +532,9 @@ def bench_psoelm_episode(scenario: str = "paper_pso14", episodes: int = 10, part
     swarm search on the replayed transitions (PSO-ELM default and the batch variant's refit).
     """
     from ..config import resolve
-    from ..training.build import build_agent, make_env
-    from ..training.rollout import run_episode
+    from ..training.build import build_agent
 
-    qcfg = resolve("q-oselm", None, None, scenario=scenario, seed=seed)
-    env = make_env(qcfg)
-    rec = build_agent(qcfg)
-    logged = []
-    for _ in range(episodes):
-        ro = run_episode(env, rec, learn=True, greedy=False)
-        rec.end_episode()
-        logged.append(list(ro.action))
+    env, qcfg, logged = _logged_qoselm_episodes(scenario, seed, episodes)
     steps = sum(len(e) for e in logged)
     pcfg = resolve("pso-elm", None, [f"agent.n_particles={particles}"], scenario=scenario,
                    seed=seed)
