@@ -197,13 +197,19 @@ def test_a_file_changed_on_disk_is_not_overwritten_and_can_be_reloaded(arena, se
     assert load_scenario(arena).goal_radius == pytest.approx(0.45)
 
 
-def test_two_saves_at_once_lose_nothing(arena, serve):
-    c = serve(arena)
+def _two_edits(c):
+    """The page's state, a (goal radius 0.4) and b (a, plus start heading 10 degrees)."""
     state = c.api("state")[1]["state"]
     a = json.loads(json.dumps(state))
     a["goal"]["r"] = 0.4
     b = json.loads(json.dumps(a))
     b["start"]["heading"] = 10.0
+    return state, a, b
+
+
+def test_two_saves_at_once_lose_nothing(arena, serve):
+    c = serve(arena)
+    state, a, b = _two_edits(c)
     results = {}
 
     def save(key, st):
@@ -224,11 +230,7 @@ def test_two_saves_at_once_lose_nothing(arena, serve):
 
 def test_of_two_saves_of_a_page_arriving_out_of_order_the_later_stays(arena, serve):
     c = serve(arena)
-    state = c.api("state")[1]["state"]
-    a = json.loads(json.dumps(state))
-    a["goal"]["r"] = 0.4
-    b = json.loads(json.dumps(a))
-    b["start"]["heading"] = 10.0
+    state, a, b = _two_edits(c)
     assert c.api("save", {"state": b, "version": 7, "session": "p1"})[0] == 200
     status, res = c.api("save", {"state": a, "version": 6, "session": "p1"})  # late
     assert status == 200 and res["skipped"]
