@@ -18,6 +18,11 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
+# The [env] settings, ENV_DEFAULTS (re-exported here), are the options of
+# qoselm_mj.world.options: name, default, unit, range and meaning there, their one source;
+# a run's [env] is checked by building an EnvOptions (_validate_env).
+from .world.options import ENV_DEFAULTS, EnvOptions  # noqa: F401
+
 ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo")
 
 
@@ -30,26 +35,6 @@ PROVENANCE_TABLE = "provenance"
 class ConfigError(ValueError):
     """A configuration problem (one-line message)."""
 
-
-# The [env] settings: the keyword arguments of qoselm_mj.world.task.load.  This is their one
-# source: the world's modules (task, reward, robot) take their defaults from here.
-ENV_DEFAULTS = {
-    "time_limit": 60.0,  # seconds
-    "control_timestep": 0.25,  # seconds (50 physics steps of 5 ms): one decision
-    "n_beams": 16,  # rangefinders in the fan
-    "fov": 360.0,  # degrees the fan spans
-    "cutoff": 4.0,  # metres: a beam's range
-    "influence": 1.0,  # metres of clearance within which obstacles shape the reward
-    "dead_band": 0.002,  # metres per control step (standing still is "another state")
-    "goal_cone": 45.0,  # degrees
-    "obstacle_cone": 45.0,  # degrees
-    "start_noise": 0.0,
-    "heading_noise": 0.0,
-    "goal_bonus": 0.0,  # not in the paper: extra reward on reaching the goal
-    "goal_reward": "cone",  # the paper's R_goal table; "progress": in proportion to the change
-    # of distance; "geodesic": the same along the shortest path around obstacles
-    "progress_step": 0.125,  # metres of progress that earn +0.5 with goal_reward "progress"
-}
 
 # Shared by all agents.
 COMMON_AGENT = {
@@ -283,20 +268,9 @@ def resolve(algo=None, config_file=None, sets=None, **run) -> dict:
     return cfg
 
 
-# Value rules: key -> (low, high, low_open, high_open); None is unbounded.
+# Value rules: key -> (low, high, low_open, high_open); None is unbounded.  The [env]
+# section's are the options table's (qoselm_mj.world.options), checked by _validate_env.
 _RANGES = {
-    "env.time_limit": (0, None, True, False),
-    "env.control_timestep": (0, None, True, False),
-    "env.n_beams": (1, 360, False, False),
-    "env.fov": (0, 360, True, False),
-    "env.cutoff": (0, None, True, False),
-    "env.influence": (0, None, True, False),
-    "env.dead_band": (0, None, False, False),
-    "env.goal_cone": (0, 90, False, False),
-    "env.obstacle_cone": (0, 90, False, False),
-    "env.start_noise": (0, None, False, False),
-    "env.heading_noise": (0, 180, False, False),
-    "env.progress_step": (0, None, True, False),
     "agent.gamma": (0, 1, True, True),
     "agent.kappa": (0, 1, True, False),
     "agent.epsilon_start": (0, 1, False, False),
@@ -338,7 +312,6 @@ _RANGES = {
     "train.arena_seed": (0, None, False, False),
 }
 _CHOICES = {
-    "env.goal_reward": ("cone", "progress", "geodesic"),
     "agent.target": ("max", "sarsa"),
     "agent.features": ("sectors", "raw"),
     "agent.init": ("ridge", "paper"),
@@ -355,6 +328,7 @@ def validate(cfg: dict) -> None:
         raise ConfigError(f"episodes must be at least 1, got {cfg['episodes']}")
     if cfg["seed"] < 0:
         raise ConfigError(f"seed must be >= 0, got {cfg['seed']}")
+    _validate_env(cfg["env"])
     for key, (lo, hi, lo_open, hi_open) in _RANGES.items():
         sec, k = key.split(".")
         if k not in cfg[sec]:
@@ -383,13 +357,15 @@ def validate(cfg: dict) -> None:
         raise ConfigError("agent.loo_alpha_max must be at least agent.loo_alpha_min")
     if cfg["algo"] == "td" and a["range_mid"] <= a["range_near"]:
         raise ConfigError("agent.range_mid must be larger than agent.range_near")
-    from .world.robot import robot_info
 
-    dt = robot_info().timestep
-    ratio = cfg["env"]["control_timestep"] / dt
-    if abs(ratio - round(ratio)) > 1e-6:
-        raise ConfigError(f"env.control_timestep must be a multiple of the {dt:g} s physics "
-                          f"step, got {cfg['env']['control_timestep']!r}")
+
+def _validate_env(env: dict) -> None:
+    """[env] is valid when it builds an EnvOptions (whose messages start with the option's
+    name); a ConfigError names the key as env.NAME."""
+    try:
+        EnvOptions.of(env)
+    except ValueError as e:
+        raise ConfigError(f"env.{e}") from None
 
 
 def to_toml(cfg: dict) -> str:

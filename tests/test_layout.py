@@ -21,6 +21,9 @@ ENTRY = ("cli", "__init__", "__main__", "gym")
 # exist: the settings name things the layers define.  Nothing at import time.
 CALL_TIME_EXCEPTIONS = {("config", "world.actions"), ("config", "learn.elm"),
                         ("config", "world.robot")}
+# config's [env] section is the world's options table (world.options), a leaf: it imports
+# nothing of the package at import time (test_world_options_is_a_leaf).
+IMPORT_TIME_EXCEPTIONS = {("config", "world.options")}
 
 
 def _imports(path: Path):
@@ -74,9 +77,15 @@ def test_no_module_imports_a_later_layer():
                     bad.append(f"{me} imports the entry point {target}")
                 continue
             key = (me, ".".join(target.split(".")[:2]))
-            if theirs > mine and not (not at_top and key in CALL_TIME_EXCEPTIONS):
+            if theirs > mine and not (not at_top and key in CALL_TIME_EXCEPTIONS) \
+                    and key not in IMPORT_TIME_EXCEPTIONS:
                 bad.append(f"{me} imports {target}")
     assert bad == []
+
+
+def test_world_options_is_a_leaf():
+    at_import = [t for t, at_top in _imports(PKG / "world" / "options.py") if at_top]
+    assert at_import == []
 
 
 def test_every_module_lives_in_a_layer_or_is_ground_or_an_entry_point():

@@ -6,9 +6,19 @@ import numpy as np
 import pytest
 
 from qoselm_mj.world import reward as rw
+from qoselm_mj.world.options import EnvOptions
+from qoselm_mj.world.task import Measure
 
 INF = rw.DEFAULT_INFLUENCE
 EPS = rw.DEFAULT_DEAD_BAND
+
+
+def _reward(clear_before, clear_after, collided, dist_before, dist_after, step=0.0,
+            options=None):
+    """paper_reward of one step between two measures with these clearances / distances."""
+    before = Measure((0.0, 0.0, 0.0), clear_before, dist_before, False, dist_before)
+    after = Measure((0.0, 0.0, 0.0), clear_after, dist_after, collided, dist_after)
+    return rw.paper_reward(before, after, step, options)
 
 
 @pytest.mark.parametrize("before,after,collided,expected", [
@@ -40,10 +50,21 @@ def test_goal_table(before, after, expected):
 
 
 def test_total_is_the_sum_of_both_parts():
-    assert rw.paper_reward(0.5, 0.4, False, 5.0, 4.9) == pytest.approx(-0.4 + 0.5)
-    assert rw.paper_reward(0.4, 0.5, False, 5.0, 5.1) == pytest.approx(0.6 - 0.5)
-    assert rw.paper_reward(0.4, 0.3, True, 5.0, 4.9) == pytest.approx(-1.0 + 0.5)
-    assert rw.paper_reward(3.0, 3.0, False, 5.0, 5.0) == 0.0
+    assert _reward(0.5, 0.4, False, 5.0, 4.9) == pytest.approx(-0.4 + 0.5)
+    assert _reward(0.4, 0.5, False, 5.0, 5.1) == pytest.approx(0.6 - 0.5)
+    assert _reward(0.4, 0.3, True, 5.0, 4.9) == pytest.approx(-1.0 + 0.5)
+    assert _reward(3.0, 3.0, False, 5.0, 5.0) == 0.0
+
+
+def test_each_cone_option_shapes_its_own_term():
+    # A 0.1 m step at 60 degrees from the target's direction changes the distance by
+    # -0.05 m: inside an 80 degree cone (threshold 0.1 cos 80 = 0.017), outside 45 (0.071).
+    far = 5.0  # no obstacle within the influence radius: R_obs = 0
+    wide_goal, wide_obstacle = EnvOptions(goal_cone=80.0), EnvOptions(obstacle_cone=80.0)
+    assert _reward(far, far, False, 5.0, 4.95, 0.1, wide_goal) == pytest.approx(0.5)
+    assert _reward(far, far, False, 5.0, 4.95, 0.1, wide_obstacle) == 0.0
+    assert _reward(0.5, 0.45, False, 5.0, 5.0, 0.1, wide_obstacle) == pytest.approx(-0.4)
+    assert _reward(0.5, 0.45, False, 5.0, 5.0, 0.1, wide_goal) == 0.0
 
 
 def test_dead_band_and_influence_are_parameters():
@@ -82,7 +103,7 @@ def test_cone_90_is_the_sign_of_the_change():
 
 
 def test_progress_reading_of_r_goal_keeps_the_papers_values():
-    from qoselm_mj.world.reward import paper_reward, progress_goal_reward
+    from qoselm_mj.world.reward import progress_goal_reward
 
     assert progress_goal_reward(5.0, 4.875) == pytest.approx(0.5)  # a full step straight at it
     assert progress_goal_reward(5.0, 5.125) == pytest.approx(-0.5)
@@ -92,9 +113,9 @@ def test_progress_reading_of_r_goal_keeps_the_papers_values():
     assert sum(progress_goal_reward(d, d - 0.0625) for d in np.arange(5, 1, -0.0625)) == \
         pytest.approx(0.5 * 4 / 0.125)
     far = 5.0  # beyond the obstacle influence radius R_obs is 0
-    r = paper_reward(far, far, False, 5.0, 4.9, 0.1, goal_term="progress")
+    r = _reward(far, far, False, 5.0, 4.9, 0.1, EnvOptions(goal_reward="progress"))
     assert r == pytest.approx(0.4)
-    assert paper_reward(far, far, False, 5.0, 4.9, 0.1) == pytest.approx(0.5)  # the cone
+    assert _reward(far, far, False, 5.0, 4.9, 0.1) == pytest.approx(0.5)  # the cone
 
 
 def test_a_step_exactly_at_the_cone_angle_does_not_hang_on_rounding():

@@ -11,10 +11,11 @@ from .rundir import RunDir, RunError
 
 
 def make_env(cfg: dict, scenario=None):
-    from ..world.task import env_kwargs, load
+    from ..world.options import EnvOptions
+    from ..world.task import load
 
     sc = scenario if scenario is not None else load_scenario(cfg["scenario"])
-    return load(sc, seed=cfg["seed"], **env_kwargs(cfg["env"]))
+    return load(sc, seed=cfg["seed"], options=EnvOptions.of(cfg["env"]))
 
 
 def build_agent(cfg: dict):

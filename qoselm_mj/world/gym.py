@@ -43,10 +43,11 @@ observation content and episode protocol.  Only the interface changes:
   ``steps``.
 
 Environment options are the keys of the ``[env]`` section of a run configuration
-(`qoselm_mj.config.ENV_DEFAULTS`: time_limit, control_timestep, n_beams, fov, cutoff,
+(`qoselm_mj.world.options.ENV_OPTIONS`: time_limit, control_timestep, n_beams, fov, cutoff,
 influence, dead_band, goal_cone, obstacle_cone, start_noise, heading_noise, ...), with
-their defaults and units as there: heading_noise in degrees (converted to radians for the
-loader, as `training.build.make_env` does); an unknown key is a TypeError.  ``reset(seed=s)`` reseeds the task's RandomState, which only the
+their defaults, units (angles in degrees) and ranges as there, checked once into an
+`EnvOptions` (``env.options``; ``env.env_options`` is the same as a dict); an unknown key
+is a TypeError.  ``reset(seed=s)`` reseeds the task's RandomState, which only the
 start noise draws from; the default start is deterministic.
 
 The shimmy converter (`shimmy.dm_control_compatibility.DmControlCompatibilityV0`) was not
@@ -64,7 +65,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from ..config import ENV_DEFAULTS
+from .options import EnvOptions
 from .actions import ActionSet
 from .registration import ENV_ID, register
 
@@ -105,7 +106,7 @@ class QoselmEnv(gymnasium.Env):
     def __init__(self, scenario="paper_fig7", actions: str = "arc3",
                  render_mode: str | None = None, render_size=(640, 480), **env_options):
         from .scenario import Scenario, load_scenario
-        from .task import env_kwargs, load
+        from .task import load
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}"
@@ -122,8 +123,9 @@ class QoselmEnv(gymnasium.Env):
             raise ValueError(f"render_size must be two whole numbers of pixels in 1..8192, "
                              f"got {render_size!r}")
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-        self.env_options = {**ENV_DEFAULTS, **env_options}
-        self._env = load(self.scenario, **env_kwargs(env_options))
+        self.options = EnvOptions.of(env_options)  # TypeError for an unknown name
+        self.env_options = self.options.as_dict()
+        self._env = load(self.scenario, options=self.options)
         self.actions = ActionSet(actions)
         self.render_mode = render_mode
         self.render_size = (int(render_size[0]), int(render_size[1]))

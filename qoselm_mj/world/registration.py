@@ -16,7 +16,7 @@ ENTRY_POINT = "qoselm_mj.gym:QoselmEnv"
 
 def default_max_episode_steps() -> int:
     """Control steps in an episode at the default time limit (60 s / 0.25 s = 240)."""
-    from ..config import ENV_DEFAULTS
+    from .options import ENV_DEFAULTS
 
     return int(round(ENV_DEFAULTS["time_limit"] / ENV_DEFAULTS["control_timestep"]))
 

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 
-from ..config import ENV_DEFAULTS
+from .options import ENV_DEFAULTS
 
 R_COLLISION = -1.0
 R_TOWARD_OBSTACLE = -0.4
@@ -38,13 +38,12 @@ R_AWAY_FROM_OBSTACLE = 0.6
 R_CLOSER_TO_GOAL = 0.5
 R_FARTHER_FROM_GOAL = -0.5
 
-# The defaults are the [env] settings' (qoselm_mj.config.ENV_DEFAULTS, their one source).
+# The defaults are the [env] settings' (qoselm_mj.world.options, their one source).
 DEFAULT_INFLUENCE = ENV_DEFAULTS["influence"]  # metres of clearance that shape the reward
 DEFAULT_DEAD_BAND = ENV_DEFAULTS["dead_band"]  # metres per control step ("another state")
 DEFAULT_GOAL_CONE = ENV_DEFAULTS["goal_cone"]  # degrees
 DEFAULT_OBSTACLE_CONE = ENV_DEFAULTS["obstacle_cone"]  # degrees
 DEFAULT_PROGRESS_STEP = ENV_DEFAULTS["progress_step"]  # metres earning +0.5 ("progress")
-GOAL_REWARDS = ("cone", "progress", "geodesic")
 # Distance changes within this much of the threshold are "another movement state", not
 # toward / away.  A step exactly at the cone angle is a tie decided by the last bits of
 # the physics otherwise: on paper_fig7 the robot starts heading at 45 degrees to the
@@ -100,20 +99,28 @@ def progress_goal_reward(distance_before: float, distance_after: float,
     return R_CLOSER_TO_GOAL * min(max(frac, -1.0), 1.0)
 
 
-def paper_reward(clearance_before, clearance_after, collided, distance_before,
-                 distance_after, step_length=0.0, influence=DEFAULT_INFLUENCE,
-                 dead_band=DEFAULT_DEAD_BAND, goal_cone=DEFAULT_GOAL_CONE,
-                 obstacle_cone=DEFAULT_OBSTACLE_CONE, goal_term: str = "cone",
-                 progress_step: float = DEFAULT_PROGRESS_STEP):
-    """R = R_obs + R_goal (sec. 4.1: "the final return was the sum of the two parts").
+def paper_reward(before, after, step_length: float = 0.0, options=None) -> float:
+    """R = R_obs + R_goal (sec. 4.1: "the final return was the sum of the two parts") of one
+    control step of length `step_length` (m) from `before` to `after`, the task's measures
+    of its two ends (world.task.Measure: this reads their clearance, reward_distance and
+    the end's collided), under the environment's `options` (world.options.EnvOptions, the
+    defaults if None): influence, dead_band, goal_cone, obstacle_cone, goal_reward,
+    progress_step.
 
-    goal_term "cone" is the paper's table as read above (default); "progress" reads R_goal
+    goal_reward "cone" is the paper's table as read above (default); "progress" reads R_goal
     as the actual change of distance (progress_goal_reward); "geodesic" is "progress" with
-    the distances measured along the shortest path around the obstacles (the task passes
+    the distances measured along the shortest path around the obstacles (the task measures
     them), so a step that must move away from the goal to get round a wall or out of a
     trap is not punished."""
-    r_obs = obstacle_reward(clearance_before, clearance_after, collided, step_length,
-                            influence, dead_band, obstacle_cone)
-    if goal_term in ("progress", "geodesic"):
-        return r_obs + progress_goal_reward(distance_before, distance_after, progress_step)
-    return r_obs + goal_reward(distance_before, distance_after, step_length, dead_band, goal_cone)
+    if options is None:
+        from .options import EnvOptions
+
+        options = EnvOptions()
+    r_obs = obstacle_reward(before.clearance, after.clearance, after.collided, step_length,
+                            influence=options.influence, dead_band=options.dead_band,
+                            cone=options.obstacle_cone)
+    if options.goal_reward in ("progress", "geodesic"):
+        return r_obs + progress_goal_reward(before.reward_distance, after.reward_distance,
+                                            step_ref=options.progress_step)
+    return r_obs + goal_reward(before.reward_distance, after.reward_distance, step_length,
+                               dead_band=options.dead_band, cone=options.goal_cone)

@@ -15,10 +15,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ..config import ENV_DEFAULTS
+from .options import ENV_DEFAULTS
 
 PREFIX = "robot/"
-# The sensor fan's defaults are the [env] settings' (config.ENV_DEFAULTS, their one source).
+# The sensor fan's defaults are the [env] settings' (world.options, their one source).
 DEFAULT_BEAMS = ENV_DEFAULTS["n_beams"]
 DEFAULT_FOV = ENV_DEFAULTS["fov"]
 DEFAULT_CUTOFF = ENV_DEFAULTS["cutoff"]

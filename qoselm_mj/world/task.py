@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import collections
 import math
+from typing import Mapping, NamedTuple
 
 import mujoco as mj
 import numpy as np
@@ -21,7 +22,6 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
-from ..config import ENV_DEFAULTS
 from . import reward as rw
 from .geometry import ClearanceTracker
 from .robot import (
@@ -32,6 +32,7 @@ from .robot import (
     robot_info,
     robot_spec,
 )
+from .options import ENV_DEFAULTS, EnvOptions
 from .scenario import Scenario, load_scenario
 
 DEFAULT_TIME_LIMIT = ENV_DEFAULTS["time_limit"]  # seconds
@@ -197,40 +198,36 @@ class _Index:
         self.pair = (robot_geom[:, None] & obstacle[None, :]) | (obstacle[:, None] & robot_geom[None, :])
 
 
+class Measure(NamedTuple):
+    """What the task measures at the end of each control step (and at the start)."""
+
+    pose: tuple[float, float, float]  # x, y (m), yaw (rad) of the chassis
+    clearance: float  # m from the robot's footprint to the nearest obstacle or wall
+    goal_distance: float  # m from the robot's centre to the goal's, straight
+    collided: bool  # a contact with an obstacle or wall, or the centre off the floor
+    reward_distance: float  # the goal distance the reward reads: straight or geodesic
+
+
 class Navigation(base.Task):
     """Drive from the start to the goal without touching an obstacle (paper sec. 4.1)."""
 
-    def __init__(self, scenario: Scenario, influence: float = rw.DEFAULT_INFLUENCE,
-                 dead_band: float = rw.DEFAULT_DEAD_BAND, goal_cone: float = rw.DEFAULT_GOAL_CONE,
-                 obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE,
-                 start_noise: float = ENV_DEFAULTS["start_noise"],
-                 heading_noise: float = ENV_DEFAULTS["heading_noise"],
-                 goal_bonus: float = ENV_DEFAULTS["goal_bonus"],
-                 goal_reward: str = ENV_DEFAULTS["goal_reward"],
-                 progress_step: float = rw.DEFAULT_PROGRESS_STEP,
+    def __init__(self, scenario: Scenario, options: EnvOptions | Mapping | None = None,
                  random=None):
+        """options: the environment's options (world.options.EnvOptions, or a mapping of
+        some of them; the rest at their defaults); this task reads the reward's, the start
+        noise and the goal bonus."""
         super().__init__(random=random)
-        if goal_reward not in rw.GOAL_REWARDS:
-            raise ValueError(f"goal_reward must be one of {', '.join(rw.GOAL_REWARDS)}, "
-                             f"got {goal_reward!r}")
-        self.goal_reward = goal_reward
-        self.progress_step = float(progress_step)
+        self.options = options if isinstance(options, EnvOptions) else EnvOptions.of(options)
+        self.scenario = scenario
         # goal_reward "geodesic": progress measured along the shortest path to the goal.
         self._field = None
-        if goal_reward == "geodesic":
+        if self.options.goal_reward == "geodesic":
             from .planner import DistanceField
 
             self._field = DistanceField(scenario, arc_step=math.pi / 4)
-        self.goal_bonus = float(goal_bonus)
-        self.scenario = scenario
-        self.influence = float(influence)
-        self.dead_band = float(dead_band)
-        self.goal_cone = float(goal_cone)
-        self.obstacle_cone = float(obstacle_cone)
-        self.start_noise = float(start_noise)
-        self.heading_noise = float(heading_noise)
+        self._heading_noise = math.radians(self.options.heading_noise)  # options: degrees
         self._robot = robot_info()
-        self._tracker = ClearanceTracker(scenario.box_set(), horizon=self.influence
+        self._tracker = ClearanceTracker(scenario.box_set(), horizon=self.options.influence
                                          + self._robot.radius, slack=1.0)
         self._xmin, self._ymin, self._xmax, self._ymax = scenario.bounds
         self._gx, self._gy = scenario.goal
@@ -241,10 +238,10 @@ class Navigation(base.Task):
 
     def initialize_episode(self, physics: Physics):
         x, y, yaw = self.scenario.start
-        if self.start_noise > 0:
+        if self.options.start_noise > 0:
             x, y = self._noisy_start(x, y)
-        if self.heading_noise > 0:
-            yaw += self.random.uniform(-self.heading_noise, self.heading_noise)
+        if self._heading_noise > 0:
+            yaw += self.random.uniform(-self._heading_noise, self._heading_noise)
         physics.set_robot_pose(x, y, yaw)
         self.outcome = None
         self._reward = 0.0
@@ -261,9 +258,10 @@ class Navigation(base.Task):
         sc = self.scenario
         need = sc.plan_radius
         boxes = sc.box_set() if sc.boxes else None
+        noise = self.options.start_noise
         for _ in range(self.START_TRIES):
-            x = x0 + self.random.uniform(-self.start_noise, self.start_noise)
-            y = y0 + self.random.uniform(-self.start_noise, self.start_noise)
+            x = x0 + self.random.uniform(-noise, noise)
+            y = y0 + self.random.uniform(-noise, noise)
             if not (self._xmin + need <= x <= self._xmax - need
                     and self._ymin + need <= y <= self._ymax - need):
                 continue
@@ -297,20 +295,16 @@ class Navigation(base.Task):
         x, y, yaw = physics._pose()
         before = self._state
         now = self._measure(physics, x, y, yaw)
-        collided = now[3]
-        step = math.hypot(x - before[0][0], y - before[0][1])
-        self._reward = rw.paper_reward(before[1], now[1], collided, before[4], now[4], step,
-                                       self.influence, self.dead_band, self.goal_cone,
-                                       self.obstacle_cone, self.goal_reward,
-                                       self.progress_step)
-        if collided:
+        step = math.hypot(x - before.pose[0], y - before.pose[1])
+        self._reward = rw.paper_reward(before, now, step, self.options)
+        if now.collided:
             self.outcome = "collision"
-        elif now[2] <= self.scenario.goal_radius:
+        elif now.goal_distance <= self.scenario.goal_radius:
             self.outcome = "success"
-            self._reward += self.goal_bonus  # 0 in the paper
+            self._reward += self.options.goal_bonus  # 0 in the paper
         self._state = now
 
-    def _measure(self, physics, x, y, yaw):
+    def _measure(self, physics, x, y, yaw) -> "Measure":
         clearance = self._tracker.query(x, y) - self._robot.radius
         goal_dist = math.hypot(self._gx - x, self._gy - y)
         off_floor = not (self._xmin < x < self._xmax and self._ymin < y < self._ymax)
@@ -320,7 +314,7 @@ class Navigation(base.Task):
                                  and physics.in_collision())
         # The distance the goal reward measures: straight, or along the shortest path.
         reward_dist = goal_dist if self._field is None else self._field(x, y)
-        return (x, y, yaw), clearance, goal_dist, collided, reward_dist
+        return Measure((x, y, yaw), clearance, goal_dist, collided, reward_dist)
 
     def get_observation(self, physics: Physics):
         ix = physics._ix()
@@ -358,119 +352,60 @@ class Navigation(base.Task):
 
     @property
     def clearance(self) -> float:
-        return self._state[1]
+        return self._state.clearance
 
     @property
     def goal_distance(self) -> float:
-        return self._state[2]
+        return self._state.goal_distance
 
 
-def env_kwargs(options: dict) -> dict:
-    """[env]-section options (config units) -> keyword arguments of `load`: every
-    ENV_DEFAULTS key under its own name (missing ones at their default), with the type of
-    its default; heading_noise goes from degrees to radians.  The Gymnasium face and a
-    run configuration's environment (training.build.make_env) both go through here."""
-    unknown = sorted(set(options) - set(ENV_DEFAULTS))
-    if unknown:
-        raise TypeError(f"unknown env option(s) {', '.join(unknown)} "
-                        f"(known: {', '.join(sorted(ENV_DEFAULTS))})")
-    out = {}
-    for k, default in ENV_DEFAULTS.items():
-        v = options.get(k, default)
-        out[k] = type(default)(v) if isinstance(default, (int, float)) else v
-    out["heading_noise"] = math.radians(out["heading_noise"])
-    return out
-
-
-def load(scenario="paper_fig7", *, seed=None, time_limit: float = DEFAULT_TIME_LIMIT,
-         control_timestep: float = DEFAULT_CONTROL_TIMESTEP, n_beams: int = DEFAULT_BEAMS,
-         fov: float = DEFAULT_FOV, cutoff: float = DEFAULT_CUTOFF,
-         influence: float = rw.DEFAULT_INFLUENCE, dead_band: float = rw.DEFAULT_DEAD_BAND,
-         goal_cone: float = rw.DEFAULT_GOAL_CONE,
-         obstacle_cone: float = rw.DEFAULT_OBSTACLE_CONE,
-         start_noise: float = ENV_DEFAULTS["start_noise"],
-         heading_noise: float = ENV_DEFAULTS["heading_noise"],
-         goal_bonus: float = ENV_DEFAULTS["goal_bonus"],
-         goal_reward: str = ENV_DEFAULTS["goal_reward"],
-         progress_step: float = rw.DEFAULT_PROGRESS_STEP,
-         legacy_step: bool = True) -> control.Environment:
+def load(scenario="paper_fig7", *, seed=None, options: EnvOptions | Mapping | None = None,
+         legacy_step: bool = True, **settings) -> control.Environment:
     """The navigation task as a dm_control `rl.control.Environment` (a `dm_env.Environment`).
 
     scenario: a shipped scenario name (see `qoselm-mj list`) or a path to an MJCF file, or
     an already loaded `Scenario`.  seed: seeds the task's RandomState (start noise only;
-    the default episode start is deterministic).  n_beams / fov / cutoff: the rangefinder
-    fan.  influence / dead_band / goal_cone / obstacle_cone: the reward's definition (see
-    qoselm_mj.world.reward).  goal_bonus: a reward added on reaching the goal (not in the paper,
-    whose reward stops at R_obs + R_goal; 0 by default).  goal_reward: "cone" (the paper's
-    table, default), "progress" (R_goal in proportion to the change of distance, +0.5 per
-    progress_step metres) or "geodesic" (the same along the shortest path around the
-    obstacles); see qoselm_mj.world.reward.
+    the default episode start is deterministic).  options / settings: the environment's
+    options, an `EnvOptions` (or a mapping), changed by any keyword `settings` of the same
+    names; every name, default, unit and range is in `qoselm_mj.world.options.ENV_OPTIONS`
+    (angles in degrees): time_limit, control_timestep, n_beams / fov / cutoff (the
+    rangefinder fan), influence / dead_band / goal_cone / obstacle_cone (the reward's
+    definition, see qoselm_mj.world.reward), start_noise, heading_noise, goal_bonus (a
+    reward added on reaching the goal: not in the paper, 0 by default), goal_reward ("cone":
+    the paper's table, default; "progress": R_goal in proportion to the change of distance,
+    +0.5 per progress_step metres; "geodesic": the same along the shortest path around the
+    obstacles).  A bad value is a ValueError naming the option, an unknown name a TypeError.
     """
+    _check_scenario_argument(scenario)
+    _check_seed(seed)
+    opts = _options(options, settings)
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    model = build_model(sc, opts.n_beams, opts.fov, opts.cutoff)
+    physics = Physics.from_model(mjcore.MjModel(model))
+    task = Navigation(sc, opts, random=seed)
+    return control.Environment(physics, task, time_limit=opts.time_limit,
+                               control_timestep=opts.control_timestep, legacy_step=legacy_step)
+
+
+def _check_scenario_argument(scenario) -> None:
     if isinstance(scenario, str) and scenario.lstrip().startswith("<"):
         raise ValueError("scenario: got MJCF text; give a shipped scenario name or the path "
                          "of a scenario file (write the text to a file first)")
+
+
+def _check_seed(seed) -> None:
     if not (seed is None or isinstance(seed, np.random.RandomState)
             or (isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_))
                 and 0 <= seed < 2**32)):
         raise ValueError(f"seed must be None, an integer in 0..2**32-1 or a "
                          f"numpy.random.RandomState, got {seed!r}")
-    _check_options(time_limit=time_limit, control_timestep=control_timestep, n_beams=n_beams,
-                   fov=fov, cutoff=cutoff, influence=influence, dead_band=dead_band,
-                   goal_cone=goal_cone, obstacle_cone=obstacle_cone, start_noise=start_noise,
-                   heading_noise=heading_noise, goal_bonus=goal_bonus,
-                   progress_step=progress_step)
-    if goal_reward not in rw.GOAL_REWARDS:
-        raise ValueError(f"goal_reward must be one of {', '.join(rw.GOAL_REWARDS)}, "
-                         f"got {goal_reward!r}")
-    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    model = build_model(sc, n_beams, fov, cutoff)
-    physics = Physics.from_model(mjcore.MjModel(model))
-    task = Navigation(sc, influence=influence, dead_band=dead_band, goal_cone=goal_cone,
-                      obstacle_cone=obstacle_cone, start_noise=start_noise,
-                      heading_noise=heading_noise, goal_bonus=goal_bonus,
-                      goal_reward=goal_reward, progress_step=progress_step, random=seed)
-    return control.Environment(physics, task, time_limit=time_limit,
-                               control_timestep=control_timestep, legacy_step=legacy_step)
 
 
-# option: (low, high, low open, high open, inf allowed)
-_OPTIONS = {
-    "time_limit": (0, math.inf, True, False, True),  # inf: no time limit (dm_control's)
-    "control_timestep": (0, 10.0, True, False, False),  # 1e9 s: 2e11 physics steps a step
-    "fov": (0, 360, True, False, False),
-    "cutoff": (0, math.inf, True, False, False),
-    "influence": (0, math.inf, True, False, False),
-    "dead_band": (0, math.inf, False, False, False),
-    "goal_cone": (0, 90, False, False, False),
-    "obstacle_cone": (0, 90, False, False, False),
-    "start_noise": (0, math.inf, False, False, False),
-    "heading_noise": (0, math.pi, False, False, False),
-    "goal_bonus": (-math.inf, math.inf, False, False, False),
-    "progress_step": (0, math.inf, True, False, False),
-}
-
-
-def _check_options(**opts) -> None:
-    """ValueError naming the first load() option that is out of its range."""
-    n = opts.pop("n_beams")
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 360:
-        raise ValueError(f"n_beams must be an integer in 1..360, got {n!r}")
-    for name, v in opts.items():
-        lo, hi, lo_open, hi_open, inf_ok = _OPTIONS[name]
-        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
-                                                                 np.floating)):
-            raise ValueError(f"{name} must be a number, got {v!r}")
-        try:
-            f = float(v)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name} must be a number, got {v!r}") from None
-        if isinstance(v, bool) or math.isnan(f) or (math.isinf(f) and not inf_ok) \
-                or (f <= lo if lo_open else f < lo) or (f >= hi if hi_open else f > hi):
-            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-            raise ValueError(f"{name} must be a finite number in {rng}, got {v!r}"
-                             if not inf_ok else f"{name} must be in {rng}, got {v!r}")
-    dt = robot_info().timestep
-    ratio = float(opts["control_timestep"]) / dt
-    if abs(ratio - round(ratio)) > 1e-6:
-        raise ValueError(f"control_timestep must be a multiple of the {dt:g} s physics step, "
-                         f"got {opts['control_timestep']!r}")
+def _options(options, settings: dict) -> EnvOptions:
+    """The EnvOptions `load` builds once: `options` (an EnvOptions, a mapping or None)
+    with the keyword `settings` applied."""
+    if isinstance(options, EnvOptions):
+        return options.replace(**settings) if settings else options
+    if options is not None and not isinstance(options, Mapping):
+        raise TypeError(f"options must be an EnvOptions or a mapping, got {options!r}"[:300])
+    return EnvOptions.of(options, **settings)
