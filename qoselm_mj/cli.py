@@ -317,6 +317,12 @@ def cmd_bench(args):
 
 
 # ------------------------------------------------------------------------------ parser
+#
+# One way to register a command: a function register_cli(sub, parser_class) that adds the
+# command's parser (and its subcommands) to the subparsers `sub` and sets func=.  The
+# commands whose code lives in a module register there (training.train, ...); the few whose
+# code is here (list, scenario, demo, bench) have their register_* functions below.
+# build_parser calls them in COMMAND order, the order of `qoselm-mj --help`.
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="qoselm-mj", description="Q-OSELM / PSO-ELM robot navigation in MuJoCo",
@@ -325,19 +331,48 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_show_help(p, 0))
     sub = p.add_subparsers(dest="command", title="commands", metavar="COMMAND",
                            parser_class=_Parser)
+    for register in _command_registrars():
+        register(sub, _Parser)
+    return p
 
+
+def _command_registrars():
+    """Every command's register_cli, in the order `qoselm-mj --help` lists them."""
+    from .experiments import reproduce, sweep
+    from .media import render, report, viewer
+    from .studio import command as studio
+    from .training import evaluate, trace, train
+
+    here = (register_list, register_scenario, register_demo, register_bench)
+    beside_their_code = (train, evaluate, render, report, reproduce, sweep, viewer, trace,
+                         studio)
+    return here + tuple(module.register_cli for module in beside_their_code)
+
+
+def register_list(sub, parser_class):
     s = sub.add_parser("list", help="the shipped scenarios")
     s.set_defaults(func=cmd_list)
 
+
+def register_scenario(sub, parser_class):
+    """`scenario` and its subcommands: check, new, preview, export, edit."""
     sc = sub.add_parser("scenario", help="check, generate, preview and edit scenario files")
     sc.set_defaults(func=_show_help(sc, 2))
     ssub = sc.add_subparsers(dest="scenario_command", title="commands", metavar="COMMAND",
-                             parser_class=_Parser)
+                             parser_class=parser_class)
+    for register in (_register_scenario_check, _register_scenario_new,
+                     _register_scenario_preview, _register_scenario_export,
+                     _register_scenario_edit):
+        register(ssub, parser_class)
 
+
+def _register_scenario_check(ssub, parser_class):
     s = ssub.add_parser("check", help="check a scenario file")
     s.add_argument("file", help="scenario: a shipped name or an MJCF file")
     s.set_defaults(func=cmd_scenario_check)
 
+
+def _register_scenario_new(ssub, parser_class):
     s = ssub.add_parser("new", help="write a random, reachable scenario")
     s.add_argument("--obstacles", type=_nonneg_int, required=True,
                    help="number of box obstacles (required)")
@@ -352,6 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="overwrite an existing file")
     s.set_defaults(func=cmd_scenario_new)
 
+
+def _register_scenario_preview(ssub, parser_class):
     s = ssub.add_parser("preview", help="top-down PNG with start, goal and the shortest path")
     s.add_argument("file", help="scenario: a shipped name or an MJCF file")
     s.add_argument("-o", "--output", required=True, help="the PNG file to write (required)")
@@ -359,6 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace an existing output file")
     s.set_defaults(func=cmd_scenario_preview)
 
+
+def _register_scenario_export(ssub, parser_class):
     s = ssub.add_parser("export", help="one self-contained MJCF file: the arena with the robot",
                         description="Write the model the task simulates (the arena, the robot "
                                     "at the start, its rangefinders, cameras) as one MJCF file "
@@ -373,10 +412,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="overwrite an existing file")
     s.set_defaults(func=cmd_scenario_export)
 
+
+def _register_scenario_edit(ssub, parser_class):
+    """`scenario edit FILE EDIT`: one subcommand per edit, each with -o and --force."""
     ed = ssub.add_parser("edit", help="add, move, rotate, resize or remove a box; move start/goal")
     ed.add_argument("file", help="the scenario's MJCF file")
     ed.set_defaults(func=_show_help(ed, 2))
-    esub = ed.add_subparsers(dest="op", title="edits", metavar="EDIT", parser_class=_Parser)
+    esub = ed.add_subparsers(dest="op", title="edits", metavar="EDIT", parser_class=parser_class)
+    _add_edit_add(esub)
+    _add_edit_move(esub)
+    _add_edit_rotate(esub)
+    _add_edit_resize(esub)
+    _add_edit_remove(esub)
+    for e in esub.choices.values():
+        e.add_argument("-o", "--output",
+                       help="write here instead of editing in place (default: in place)")
+        e.add_argument("--force", action="store_true", help="overwrite an existing -o file")
+        e.set_defaults(func=cmd_scenario_edit)
+
+
+def _add_edit_add(esub):
     e = esub.add_parser("add", help="add a box obstacle")
     e.add_argument("name", help="the new geom's name")
     e.add_argument("--pos", type=_float, nargs=2, required=True, metavar=("X", "Y"),
@@ -385,29 +440,38 @@ def build_parser() -> argparse.ArgumentParser:
                    help="half-extents in m (required)")
     e.add_argument("--yaw", type=_float, help="degrees (default 0)")
     e.add_argument("--height", type=_positive, default=0.5, help="m")
+
+
+def _add_edit_move(esub):
     e = esub.add_parser("move", help="move a box, the start or the goal")
     e.add_argument("name", help="a box's geom name, start or goal")
     e.add_argument("--pos", type=_float, nargs=2, required=True, metavar=("X", "Y"),
                    help="new centre in m (required)")
     e.add_argument("--yaw", type=_float,
                    help="degrees (box yaw or start heading; default: unchanged)")
+
+
+def _add_edit_rotate(esub):
     e = esub.add_parser("rotate", help="set a box's yaw or the start heading")
     e.add_argument("name", help="a box's geom name or start")
     e.add_argument("--yaw", type=_float, required=True, help="degrees (required)")
+
+
+def _add_edit_resize(esub):
     e = esub.add_parser("resize", help="resize a box (half-extents, height) or the goal radius")
     e.add_argument("name", help="a box's geom name or goal")
     e.add_argument("--size", type=_positive, nargs=2, metavar=("HX", "HY"),
                    help="new half-extents in m (default: unchanged)")
     e.add_argument("--height", type=_positive, help="new height in m (default: unchanged)")
     e.add_argument("--radius", type=_positive, help="new goal radius in m (default: unchanged)")
+
+
+def _add_edit_remove(esub):
     e = esub.add_parser("remove", help="remove a box")
     e.add_argument("name", help="a box's geom name")
-    for e in esub.choices.values():
-        e.add_argument("-o", "--output",
-                       help="write here instead of editing in place (default: in place)")
-        e.add_argument("--force", action="store_true", help="overwrite an existing -o file")
-        e.set_defaults(func=cmd_scenario_edit)
 
+
+def register_demo(sub, parser_class):
     s = sub.add_parser("demo", help="the main job: train Q-OSELM on paper_fig7, video + report")
     s.add_argument("--out", default="runs/demo", help="run directory")
     s.add_argument("--episodes", type=_positive_int, default=40, help="training episodes")
@@ -417,6 +481,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_demo)
 
+
+def register_bench(sub, parser_class):
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
     s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "studio",
                                      "trust", "all"],
@@ -432,21 +498,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_engine_args(s)  # bench sweep --engine ray: Ray beside local processes
     s.set_defaults(func=cmd_bench)
-
-    _register_extra(sub)
-    return p
-
-
-def _register_extra(sub):
-    """The commands whose parsers live beside their code (training, rendering, reports,
-    experiments, sweeps, the viewer, traces)."""
-    from .experiments import reproduce, sweep
-    from .media import render, report, viewer
-    from .studio import command as studio
-    from .training import evaluate, trace, train
-
-    for module in (train, evaluate, render, report, reproduce, sweep, viewer, trace, studio):
-        module.register_cli(sub, _Parser)
 
 
 def main(argv=None) -> int:

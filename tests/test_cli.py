@@ -48,6 +48,21 @@ def test_version_and_python_dash_m(capsys):
     assert r.returncode == 0 and "paper_fig7" in r.stdout
 
 
+def test_every_command_is_registered_one_way():
+    # Each command comes from one register_cli(sub, parser_class) function (cli's own four
+    # and the modules'), and build_parser adds nothing else.
+    from qoselm_mj import cli
+
+    names = []
+    for register in cli._command_registrars():
+        sub = argparse.ArgumentParser().add_subparsers()
+        register(sub, cli._Parser)
+        assert len(sub.choices) == 1, register
+        names += list(sub.choices)
+    top = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    assert names == list(top.choices) and names[:len(COMMANDS)] == list(COMMANDS)
+
+
 def _walk(parser, path=("qoselm-mj",)):
     for a in parser._actions:
         if isinstance(a, argparse._SubParsersAction):
