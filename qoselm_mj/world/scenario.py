@@ -17,6 +17,7 @@ one-line message naming the file, and the line or element where one is known.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -341,18 +342,44 @@ def load_scenario(scenario: str | Path, *, check_reachable: bool = True,
 
 def _extract(path, spec, model, lines, check_reachable, name=None,
              check_placement=True) -> Scenario:
+    """The Scenario of a compiled file, checked step by step (each step ScenarioError on
+    the first problem): a static arena, one floor, box obstacles, the start and goal sites;
+    then where start and goal are, and the shortest path."""
     robot = robot_info()
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
+    _check_static(path, model, lines)
+    floor, bounds = _floor(path, model, data, lines)
+    boxes = tuple(_box(path, spec, model, data, lines, i, bounds, robot)
+                  for i in range(model.ngeom) if i != floor)
+    if len(boxes) > MAX_BOXES:
+        _fail(path, f"{len(boxes)} boxes; scenarios are limited to {MAX_BOXES}")
+    start, goal, goal_radius = _sites(path, model, data, lines)
+    sc = Scenario(name=name or path.stem, path=path, bounds=bounds, boxes=boxes,
+                  start=start, goal=goal, goal_radius=goal_radius,
+                  robot_radius=robot.radius)
+    if not check_placement:
+        return sc
+    _check_start_and_goal(path, sc, lines)
+    if not check_reachable:
+        return sc
+    return dataclasses.replace(sc, shortest=_shortest_or_fail(path, sc))
 
+
+def _check_static(path, model, lines) -> None:
+    """Nothing in the arena moves: no joint, mocap body or actuator."""
     for b in range(1, model.nbody):
         if model.body_jntnum[b] > 0 or model.body_mocapid[b] >= 0:
-            name = model.body(b).name or f"#{b}"
-            _fail(path, f"body '{name}' can move (joint or mocap); scenario obstacles must "
-                        f"be static", lines.get(("body", name)))
+            body = model.body(b).name or f"#{b}"
+            _fail(path, f"body '{body}' can move (joint or mocap); scenario obstacles must "
+                        f"be static", lines.get(("body", body)))
     if model.nu or model.njnt:
         _fail(path, "scenario has actuators or joints; it must hold a static arena only")
 
+
+def _floor(path, model, data, lines) -> tuple[int, tuple[float, float, float, float]]:
+    """The one floor plane's geom index and its bounds (xmin, ymin, xmax, ymax): horizontal,
+    at z = 0, finite and within the arena limits."""
     planes = [i for i in range(model.ngeom) if model.geom_type[i] == mujoco.mjtGeom.mjGEOM_PLANE]
     if not planes:
         _fail(path, "no floor: add a <geom type=\"plane\"> with a finite size")
@@ -379,78 +406,70 @@ def _extract(path, spec, model, lines, check_reachable, name=None,
         _fail(path, f"floor {label} has half-sizes {fsize[0]:.4g} x {fsize[1]:.4g} m at "
                     f"({fpos[0]:.4g}, {fpos[1]:.4g}); arenas are limited to {MAX_ARENA:g} m "
                     f"a side within {10 * MAX_ARENA:g} m of the origin")
+    return f, bounds
 
-    boxes = []
-    for i in range(model.ngeom):
-        if i == f:
-            continue
-        label = _geom_label(model, i, lines)
-        gtype = mujoco.mjtGeom(model.geom_type[i]).name.replace("mjGEOM_", "").lower()
-        if model.geom_type[i] != mujoco.mjtGeom.mjGEOM_BOX:
-            _fail(path, f"{label} is a {gtype}; obstacles must be boxes")
-        pos = data.geom_xpos[i]
-        mat = data.geom_xmat[i].reshape(3, 3)
-        size = model.geom_size[i]
-        if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(mat))):
-            _fail(path, f"{label} has a position or orientation that is not finite")
-        if not np.all(np.isfinite(size)) or np.any(size <= 0):
-            _fail(path, f"{label} has a size that is not positive and finite")
-        if np.any(size > MAX_ARENA):
-            _fail(path, f"{label} has a size of {size.max():.4g} m; box half-extents are "
-                        f"limited to {MAX_ARENA:g} m")
-        if abs(abs(mat[2, 2]) - 1.0) > 1e-6:
-            _fail(path, f"{label} is tilted; boxes may only be rotated about the vertical axis")
-        bottom, top = pos[2] - size[2], pos[2] + size[2]
-        if bottom > robot.base_bottom:
-            _fail(path, f"{label} floats {bottom:g} m above the floor; obstacles must reach "
-                        f"below {robot.base_bottom:g} m so the robot cannot pass under them")
-        if top < robot.sensor_height + 0.02:
-            _fail(path, f"{label} is {top:g} m tall; obstacles must rise above the "
-                        f"rangefinder plane at {robot.sensor_height:g} m (make them at "
-                        f"least {robot.sensor_height + 0.02:g} m tall)")
-        # The box's own x axis, in the floor plane; a flipped box (z down) is still upright.
-        yaw = math.atan2(mat[1, 0], mat[0, 0])
-        ex = abs(math.cos(yaw)) * size[0] + abs(math.sin(yaw)) * size[1]
-        ey = abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
-        gap = math.hypot(max(bounds[0] - (pos[0] + ex), (pos[0] - ex) - bounds[2], 0.0),
-                         max(bounds[1] - (pos[1] + ey), (pos[1] - ey) - bounds[3], 0.0))
-        if gap > MAX_OUTSIDE:
-            _fail(path, f"{label} stands {gap:.4g} m outside the floor; obstacles must stand "
-                        f"on it (or touch its edge, as walls do)")
-        gname = model.geom(i).name or f"geom_{i}"
-        boxes.append(Box(name=gname, center=(float(pos[0]), float(pos[1])),
-                         half=(float(size[0]), float(size[1])), yaw=float(yaw),
-                         top=float(top), wall=_is_wall(spec, model.geom(i).name)))
-    if len(boxes) > MAX_BOXES:
-        _fail(path, f"{len(boxes)} boxes; scenarios are limited to {MAX_BOXES}")
 
-    start, goal, goal_radius = _sites(path, model, data, lines)
-    sc = Scenario(name=name or path.stem, path=path, bounds=bounds, boxes=tuple(boxes),
-                  start=start, goal=goal, goal_radius=goal_radius,
-                  robot_radius=robot.radius)
-    if not check_placement:
-        return sc
+def _box(path, spec, model, data, lines, i, bounds, robot) -> Box:
+    """Geom `i` as a Box: a finite, upright box that reaches below the robot's base, rises
+    above its rangefinders and stands on (or at the edge of) the floor."""
+    label = _geom_label(model, i, lines)
+    gtype = mujoco.mjtGeom(model.geom_type[i]).name.replace("mjGEOM_", "").lower()
+    if model.geom_type[i] != mujoco.mjtGeom.mjGEOM_BOX:
+        _fail(path, f"{label} is a {gtype}; obstacles must be boxes")
+    pos = data.geom_xpos[i]
+    mat = data.geom_xmat[i].reshape(3, 3)
+    size = model.geom_size[i]
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(mat))):
+        _fail(path, f"{label} has a position or orientation that is not finite")
+    if not np.all(np.isfinite(size)) or np.any(size <= 0):
+        _fail(path, f"{label} has a size that is not positive and finite")
+    if np.any(size > MAX_ARENA):
+        _fail(path, f"{label} has a size of {size.max():.4g} m; box half-extents are "
+                    f"limited to {MAX_ARENA:g} m")
+    if abs(abs(mat[2, 2]) - 1.0) > 1e-6:
+        _fail(path, f"{label} is tilted; boxes may only be rotated about the vertical axis")
+    bottom, top = pos[2] - size[2], pos[2] + size[2]
+    if bottom > robot.base_bottom:
+        _fail(path, f"{label} floats {bottom:g} m above the floor; obstacles must reach "
+                    f"below {robot.base_bottom:g} m so the robot cannot pass under them")
+    if top < robot.sensor_height + 0.02:
+        _fail(path, f"{label} is {top:g} m tall; obstacles must rise above the "
+                    f"rangefinder plane at {robot.sensor_height:g} m (make them at "
+                    f"least {robot.sensor_height + 0.02:g} m tall)")
+    # The box's own x axis, in the floor plane; a flipped box (z down) is still upright.
+    yaw = math.atan2(mat[1, 0], mat[0, 0])
+    ex = abs(math.cos(yaw)) * size[0] + abs(math.sin(yaw)) * size[1]
+    ey = abs(math.sin(yaw)) * size[0] + abs(math.cos(yaw)) * size[1]
+    gap = math.hypot(max(bounds[0] - (pos[0] + ex), (pos[0] - ex) - bounds[2], 0.0),
+                     max(bounds[1] - (pos[1] + ey), (pos[1] - ey) - bounds[3], 0.0))
+    if gap > MAX_OUTSIDE:
+        _fail(path, f"{label} stands {gap:.4g} m outside the floor; obstacles must stand "
+                    f"on it (or touch its edge, as walls do)")
+    return Box(name=model.geom(i).name or f"geom_{i}", center=(float(pos[0]), float(pos[1])),
+               half=(float(size[0]), float(size[1])), yaw=float(yaw), top=float(top),
+               wall=_is_wall(spec, model.geom(i).name))
+
+
+def _check_start_and_goal(path, sc: Scenario, lines) -> None:
+    """Start and goal are clear of boxes and the floor's edge, the start outside the goal."""
+    start, goal = sc.start, sc.goal
     _check_placement(path, sc, "start", start[:2])
     _check_placement(path, sc, "goal", goal)
-    gap = math.hypot(start[0] - goal[0], start[1] - goal[1])
-    if gap <= goal_radius:
+    if math.hypot(start[0] - goal[0], start[1] - goal[1]) <= sc.goal_radius:
         _fail(path, f"start ({start[0]:g}, {start[1]:g}) is inside the goal disc (radius "
-                    f"{goal_radius:g} m around ({goal[0]:g}, {goal[1]:g})): every episode would "
-                    f"be over before it starts", lines.get(("site", "start")))
-    if check_reachable:
-        from .planner import shortest_path
-
-        plan = shortest_path(sc)
-        if plan is None:
-            _fail(path, f"goal is unreachable from start for the robot's disc (radius "
-                        f"{sc.robot_radius:g} m + margin {sc.margin:g} m)")
-        sc = _with_plan(sc, plan)
-    return sc
+                    f"{sc.goal_radius:g} m around ({goal[0]:g}, {goal[1]:g})): every episode "
+                    f"would be over before it starts", lines.get(("site", "start")))
 
 
-def _with_plan(sc: Scenario, plan) -> Scenario:
-    object.__setattr__(sc, "shortest", plan)
-    return sc
+def _shortest_or_fail(path, sc: Scenario):
+    """The shortest path from start to goal for the robot's disc (ScenarioError if none)."""
+    from .planner import shortest_path
+
+    plan = shortest_path(sc)
+    if plan is None:
+        _fail(path, f"goal is unreachable from start for the robot's disc (radius "
+                    f"{sc.robot_radius:g} m + margin {sc.margin:g} m)")
+    return plan
 
 
 def _is_wall(spec, name: str) -> bool:
