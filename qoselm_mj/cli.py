@@ -398,6 +398,8 @@ def _register_scenario_preview(ssub, parser_class):
 
 
 def _register_scenario_export(ssub, parser_class):
+    from .world.options import ENV_OPTIONS
+
     s = ssub.add_parser("export", help="one self-contained MJCF file: the arena with the robot",
                         description="Write the model the task simulates (the arena, the robot "
                                     "at the start, its rangefinders, cameras) as one MJCF file "
@@ -405,10 +407,13 @@ def _register_scenario_export(ssub, parser_class):
                                     "python -m mujoco.viewer --mjcf FILE.")
     s.add_argument("file", help="scenario: a shipped name or an MJCF file")
     s.add_argument("-o", "--output", required=True, help="the MJCF file to write (required)")
-    s.add_argument("--n-beams", type=argtypes.integer(1, 360), default=16,
-                   help="rangefinder beams (1-360)")
-    s.add_argument("--fov", type=_positive, default=360.0, help="field of view of the fan (deg)")
-    s.add_argument("--cutoff", type=_positive, default=4.0, help="rangefinder cutoff (m)")
+    fan = {k: ENV_OPTIONS[k] for k in ("n_beams", "fov", "cutoff")}  # the env's options
+    s.add_argument("--n-beams", type=argtypes.integer(fan["n_beams"].low, fan["n_beams"].high),
+                   default=fan["n_beams"].default, help="rangefinder beams (1-360)")
+    s.add_argument("--fov", type=_positive, default=fan["fov"].default,
+                   help="field of view of the fan (deg)")
+    s.add_argument("--cutoff", type=_positive, default=fan["cutoff"].default,
+                   help="rangefinder cutoff (m)")
     s.add_argument("--force", action="store_true", help="overwrite an existing file")
     s.set_defaults(func=cmd_scenario_export)
 

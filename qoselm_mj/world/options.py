@@ -103,7 +103,8 @@ ENV_OPTIONS: dict[str, Option] = {o.name: o for o in (
            "face; a run configuration holds finite numbers)", low=0, low_open=True,
            inf_ok=True),
     Option("control_timestep", 0.25, "s", "one decision: a whole number of 5 ms physics steps "
-           "(0.25 s = 50)", low=0, high=10.0, low_open=True),
+           "(0.25 s = 50); at most 10 s (1e9 s would be 2e11 physics steps a decision)",
+           low=0, high=10.0, low_open=True),
     Option("n_beams", 16, "beams", "rangefinders in the fan", low=1, high=360),
     Option("fov", 360.0, "deg", "the angle the fan spans", low=0, high=360, low_open=True),
     Option("cutoff", 4.0, "m", "a beam's range", low=0, low_open=True),

@@ -24,6 +24,7 @@ from dm_env import specs
 
 from . import reward as rw
 from .geometry import ClearanceTracker
+from .options import ENV_DEFAULTS, EnvOptions
 from .robot import (
     DEFAULT_BEAMS,
     DEFAULT_CUTOFF,
@@ -32,7 +33,6 @@ from .robot import (
     robot_info,
     robot_spec,
 )
-from .options import ENV_DEFAULTS, EnvOptions
 from .scenario import Scenario, load_scenario
 
 DEFAULT_TIME_LIMIT = ENV_DEFAULTS["time_limit"]  # seconds
@@ -304,7 +304,7 @@ class Navigation(base.Task):
             self._reward += self.options.goal_bonus  # 0 in the paper
         self._state = now
 
-    def _measure(self, physics, x, y, yaw) -> "Measure":
+    def _measure(self, physics, x, y, yaw) -> Measure:
         clearance = self._tracker.query(x, y) - self._robot.radius
         goal_dist = math.hypot(self._gx - x, self._gy - y)
         off_floor = not (self._xmin < x < self._xmax and self._ymin < y < self._ymax)
