@@ -11,9 +11,10 @@ import json
 import sys
 
 from . import argtypes
+from .errors import QoselmError
 
 
-class UsageError(ValueError):
+class UsageError(QoselmError, ValueError):
     """A bad command-line request (one-line message)."""
 
 
@@ -68,26 +69,10 @@ def _version() -> str:
 
 
 def _user_errors():
-    """Exception classes whose message is shown as the one-line error."""
-    from .config import ConfigError
-    from .experiments.executor import ExecutorError
-    from .experiments.reproduce import ExperimentError
-    from .experiments.sweep import GridError
-    from .fileio import OutputError
-    from .media.gl import RenderError
-    from .media.report import ReportError
-    from .studio.document import StudioError
-    from .training.rundir import RunError
-    from .training.trace import TraceError
-    from .training.train import TrainError
-    from .world.editing import EditError
-    from .world.generator import GenerationError
-    from .world.scenario import ScenarioError
-
-    errs = [UsageError, ScenarioError, EditError, GenerationError, OutputError, RenderError,
-            TrainError, ConfigError, RunError, ReportError, ExperimentError, GridError,
-            ExecutorError, TraceError, StudioError]
-    return tuple(errs)
+    """Exception classes whose message is shown as the one-line error: every user error
+    derives from :class:`qoselm_mj.errors.QoselmError` (UsageError too), so a new error
+    class needs no entry here."""
+    return (QoselmError,)
 
 
 _float = argtypes.number()

@@ -13,6 +13,8 @@ import copy
 import math
 from pathlib import Path
 
+from .errors import QoselmError
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
@@ -27,7 +29,7 @@ ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo")
 PROVENANCE_TABLE = "provenance"
 
 
-class ConfigError(ValueError):
+class ConfigError(QoselmError, ValueError):
     """A configuration problem (one-line message)."""
 
 

@@ -11,8 +11,10 @@ import os
 import tempfile
 from pathlib import Path
 
+from .errors import QoselmError
 
-class OutputError(OSError):
+
+class OutputError(QoselmError, OSError):
     """An output path cannot be written (one-line message naming it)."""
 
 

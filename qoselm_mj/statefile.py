@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import QoselmError
+
 FORMAT = "qoselm-mj-state"
 VERSION = 1
 TREE_MEMBER = "tree"
@@ -41,7 +43,7 @@ MAX_RATIO = 200
 MAX_PLAIN_BYTES = 64 * 2**20
 
 
-class StateFileError(ValueError):
+class StateFileError(QoselmError, ValueError):
     """A state tree cannot be written or a state file cannot be read (one line)."""
 
 

@@ -2,7 +2,7 @@
 -> studio.
 
 A module imports only from its own layer, the layers before it and the ground modules
-(config, statefile, fileio, argtypes); the ground imports no layer.  The entry points
+(config, statefile, fileio, argtypes, errors); the ground imports no layer.  The entry points
 (cli, __init__, __main__ and the public `qoselm_mj.gym` name) may import anything.
 """
 
@@ -15,7 +15,7 @@ import qoselm_mj
 
 PKG = Path(qoselm_mj.__file__).parent
 LAYERS = ("world", "learn", "training", "media", "experiments", "studio")
-GROUND = ("config", "statefile", "fileio", "argtypes")
+GROUND = ("config", "statefile", "fileio", "argtypes", "errors")
 ENTRY = ("cli", "__init__", "__main__", "gym")
 # config.validate asks, when it runs, which action sets, activations and physics step
 # exist: the settings name things the layers define.  Nothing at import time.

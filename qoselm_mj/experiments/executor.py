@@ -37,6 +37,7 @@ import time
 from collections import deque
 from pathlib import Path
 
+from ..errors import QoselmError
 from .transfer import InstallError, install, pack, tree, unpack
 
 ENGINES = ("local", "ray")
@@ -45,7 +46,7 @@ RETRIES = 1  # a failed task runs once more
 _POLL_S = 0.5  # how often waiting loops wake (Ctrl-C is handled between waits)
 
 
-class ExecutorError(ValueError):
+class ExecutorError(QoselmError, ValueError):
     """An engine that cannot be used as asked (one-line message)."""
 
 

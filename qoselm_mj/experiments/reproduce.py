@@ -26,6 +26,7 @@ import statistics
 import time
 from pathlib import Path
 
+from ..errors import QoselmError
 from ..training.rundir import RunDir
 from .beyond_paper import ABLATION_SEEDS, HAND_ARENAS, exp_ablate, exp_hand, exp_heldout
 from .runs import json_default, make_spec, pso_sets, run_many
@@ -65,7 +66,7 @@ EXPERIMENTS = ("table1", "pso10", "pso14", "adapt", "fig13", "heldout", "hand", 
 EXTRA_EXPERIMENTS = ("ablate",)
 
 
-class ExperimentError(ValueError):
+class ExperimentError(QoselmError, ValueError):
     """A reproduction request that cannot be carried out (one-line message)."""
 
 

@@ -26,11 +26,12 @@ import time
 from pathlib import Path
 
 from ..config import ConfigError, resolve
+from ..errors import QoselmError
 from .runs import dqn_reads, dqn_spec, json_default, run_many, slug
 from .stats import group_stats
 
 
-class GridError(ValueError):
+class GridError(QoselmError, ValueError):
     """A sweep request that cannot be carried out (one-line message)."""
 
 

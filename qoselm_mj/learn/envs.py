@@ -18,8 +18,10 @@ import math
 
 import numpy as np
 
+from ..errors import QoselmError
 
-class LearnerError(ValueError):
+
+class LearnerError(QoselmError, ValueError):
     """A learner cannot be built, saved or loaded as asked (one-line message)."""
 
 

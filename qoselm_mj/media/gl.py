@@ -15,8 +15,10 @@ import warnings
 
 import mujoco
 
+from ..errors import QoselmError
 
-class RenderError(RuntimeError):
+
+class RenderError(QoselmError, RuntimeError):
     """Rendering is impossible here (one-line message naming the GL backend)."""
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import QoselmError
 from ..fileio import OutputError, check_output, check_writable, write_text
 from ..training.rundir import VIDEO_NAME, RunDir, RunError
 from .curves import config_groups, curves_png, flatten_config
@@ -34,7 +35,7 @@ from .curves import config_groups, curves_png, flatten_config
 EMBED_LIMIT_MB = 20.0
 
 
-class ReportError(ValueError):
+class ReportError(QoselmError, ValueError):
     """A report that cannot be made (one-line message)."""
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import QoselmError
 from ..world.editing import EditError, ScenarioEditor, check_name
 from ..world.geometry import BoxSet, point_in_rect
 from ..world.planner import plan
@@ -36,7 +37,7 @@ MAX_COORD = 10 * MAX_ARENA
 _FILE_REF = re.compile(rb"<include\b|\bfile(back|down|front|left|right|up)?\s*=")
 
 
-class StudioError(ValueError):
+class StudioError(QoselmError, ValueError):
     """A request the studio refuses; str(error) is the one line the page shows."""
 
 

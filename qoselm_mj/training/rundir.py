@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import PROVENANCE_TABLE, ConfigError, read_toml, to_toml
+from ..errors import QoselmError
 from ..fileio import atomic_path, write_bytes, write_text
 
 METRIC_FIELDS = (
@@ -67,7 +68,7 @@ _SUBDIRS = {"episodes": re.compile(r"\d{6,}\.npz"), "arenas": re.compile(r"\d{6,
 _PART = re.compile(r"\.(?P<name>.+)\.[A-Za-z0-9_]{8}\.part(\.[a-z0-9]+)?")
 
 
-class RunError(ValueError):
+class RunError(QoselmError, ValueError):
     """A run directory problem (one-line message)."""
 
 

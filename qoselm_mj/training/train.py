@@ -16,6 +16,7 @@ from pathlib import Path
 
 from .. import argtypes
 from ..config import ConfigError, resolve
+from ..errors import QoselmError
 from ..fileio import deferred_interrupt
 from ..learn.learners import from_config, one_blas_thread
 from ..world.scenario import load_scenario
@@ -26,7 +27,7 @@ from .rundir import RunDir, RunError
 from .tblog import episode_logger
 
 
-class TrainError(RuntimeError):
+class TrainError(QoselmError, RuntimeError):
     """A training request that cannot be carried out (one-line message)."""
 
 

@@ -17,11 +17,12 @@ import xml.parsers.expat
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..errors import QoselmError
 from ..fileio import check_writable
 from .scenario import ScenarioError, load_scenario
 
 
-class EditError(ValueError):
+class EditError(QoselmError, ValueError):
     """An edit cannot be made (one-line message)."""
 
 

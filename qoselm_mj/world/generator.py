@@ -13,12 +13,13 @@ import math
 
 import numpy as np
 
+from ..errors import QoselmError
 from .geometry import BoxSet
 from .robot import robot_info
 from .scenario import MAX_BOXES, PLAN_MARGIN, scenario_xml
 
 
-class GenerationError(ValueError):
+class GenerationError(QoselmError, ValueError):
     """The requested scenario cannot be generated (one-line message)."""
 
 

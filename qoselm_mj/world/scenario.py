@@ -28,6 +28,7 @@ from xml.sax.saxutils import quoteattr
 import mujoco
 import numpy as np
 
+from ..errors import QoselmError
 from .geometry import BoxSet, point_in_rect
 from .robot import models_dir, robot_info
 
@@ -47,7 +48,7 @@ _NUMERIC_ATTRS = {"pos", "size", "euler", "quat", "axisangle", "xyaxes", "zaxis"
                   "rgba"}
 
 
-class ScenarioError(ValueError):
+class ScenarioError(QoselmError, ValueError):
     """A scenario file is unusable; str(error) is one line naming the file."""
 
 
