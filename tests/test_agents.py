@@ -241,20 +241,24 @@ def test_pso_elm_swarm_chooses_the_hidden_layer_of_q_oselms_learner():
     def run():
         ag = _agent("pso-elm", n_particles=12, pso_iterations=4, n_hidden=8, refit_rounds=0)
         _terminal_experience(ag)
-        W0 = ag.W.copy()
+        W0, b0 = ag.W.copy(), ag.b.copy()
         mem = ag.memory
         q_sa = ag._q_batch(mem.X[:mem.n])[np.arange(mem.n), mem.A[:mem.n]]
         y = q_sa + 0.7 * (mem.R[:mem.n] - q_sa)  # eq. 1 on terminal transitions
         stats = ag.end_episode()
-        return ag, stats, W0, y
+        return ag, stats, (W0, b0), y
 
-    a1, s1, W0, y = run()
+    a1, s1, (W0, b0), y = run()
     a2, s2, _, _ = run()
     assert s1 == s2 and np.array_equal(a1.W, a2.W) and np.array_equal(a1.B, a2.B)
-    # The swarm started from the current layer and kept the best: never worse.
-    assert s1["fitness_after"] <= s1["fitness_before"]
-    assert s1["fitness_after"] < s1["fitness_before"] and not np.array_equal(a1.W, W0)
     mem = a1.memory
+    # fitness_before is Step 3's RMSE of the layer the episode ended with, on the same
+    # eq. 1 targets (computed here from W0, b0, not read back from the agent) ...
+    before = pso_elm_fitness(pack_weights(W0, b0)[None], mem.X[:mem.n], y, 8, 0.01,
+                             outputs=mem.A[:mem.n], n_outputs=3)[0]
+    assert s1["fitness_before"] == pytest.approx(before, rel=1e-9)
+    # ... and the swarm found a layer that fits them better, and adopted it.
+    assert s1["adopted"] and s1["fitness_after"] < before and not np.array_equal(a1.W, W0)
     cost = pso_elm_fitness(pack_weights(a1.W, a1.b)[None], mem.X[:mem.n], y, 8, 0.01,
                            outputs=mem.A[:mem.n], n_outputs=3)[0]
     assert cost == pytest.approx(s1["fitness_after"], rel=1e-9)
@@ -266,6 +270,16 @@ def test_pso_elm_swarm_chooses_the_hidden_layer_of_q_oselms_learner():
         np.testing.assert_allclose(a1.B[:, k], ref, rtol=1e-8, atol=1e-10)
         np.testing.assert_allclose(a1.outputs[k].full_P(),
                                    np.linalg.inv(H[m].T @ H[m] + 0.01 * np.eye(8)), rtol=1e-8)
+
+
+def test_pso_elm_keeps_its_layer_when_the_swarm_gains_less_than_swarm_tol():
+    ag = _agent("pso-elm", n_particles=12, pso_iterations=4, n_hidden=8, refit_rounds=0,
+                swarm_tol=10.0)  # the same search as above must gain 1000 %: it cannot
+    _terminal_experience(ag)
+    W0, b0 = ag.W.copy(), ag.b.copy()
+    stats = ag.end_episode()
+    assert stats["adopted"] is False and stats["fitness_after"] == stats["fitness_before"]
+    assert np.array_equal(ag.W, W0) and np.array_equal(ag.b, b0) and ag.stalls == 1
 
 
 def test_pso_elm_swarm_patience_stops_the_search():

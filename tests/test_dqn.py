@@ -1,6 +1,7 @@
 """The SB3 DQN baseline: result bookkeeping, determinism, the missing-dependency error.
 
-The runs are skipped unless torch and stable-baselines3 are installed (the 'bench' extra).
+The runs need torch and stable-baselines3 (the 'bench' extra, which CI installs); without
+them they are skipped, saying so.
 """
 
 import sys
@@ -16,11 +17,13 @@ KEYS = {"converged", "converged_at_episode", "env_steps_to_convergence",
         "eval_env_steps", "total_wall_s", "episodes", "greedy_successes", "shortest_length",
         "rows", "seed", "scenario", "step_budget"}
 
+BENCH = "the DQN baseline needs the 'bench' extra (torch, stable-baselines3, gymnasium)"
+
 
 def _needs_sb3():
-    pytest.importorskip("torch")
-    pytest.importorskip("stable_baselines3")
-    pytest.importorskip("gymnasium")
+    pytest.importorskip("torch", reason=BENCH)
+    pytest.importorskip("stable_baselines3", reason=BENCH)
+    pytest.importorskip("gymnasium", reason=BENCH)
 
 
 def _strip(rows):

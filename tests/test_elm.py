@@ -423,7 +423,7 @@ def test_repair_and_reset_guards():
     ids=["ELM", "OSELM", "OSELM-forgetting"],
 )
 def test_check_estimator(estimator):
-    pytest.importorskip("sklearn")
+    pytest.importorskip("sklearn", reason="needs scikit-learn (the 'dev' extra)")
     from sklearn.utils.estimator_checks import check_estimator
 
     with warnings.catch_warnings():

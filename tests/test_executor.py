@@ -66,7 +66,7 @@ def _specs(tmp_path, modes):
 
 @pytest.fixture(scope="module")
 def ray_local():
-    ray = pytest.importorskip("ray")
+    ray = pytest.importorskip("ray", reason="the Ray tests need the 'cluster' extra (ray)")
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     # The workers cannot import this test module: send its functions by value.
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])

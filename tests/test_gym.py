@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import pytest
 
-gymnasium = pytest.importorskip("gymnasium")
+gymnasium = pytest.importorskip("gymnasium", reason="needs gymnasium (the 'dev' extra)")
 
 import qoselm_mj  # noqa: E402
 from qoselm_mj.world.actions import ActionSet  # noqa: E402

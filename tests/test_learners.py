@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-gymnasium = pytest.importorskip("gymnasium")
+gymnasium = pytest.importorskip("gymnasium", reason="needs gymnasium (the 'dev' extra)")
 
 import qoselm_mj  # noqa: E402
 from qoselm_mj import PSOELM, QOSELM, QOSELMLOO, TabularTD  # noqa: E402
@@ -227,7 +227,7 @@ def test_tabular_td_and_pso_elm_on_a_generic_env(tmp_path):
 
 
 def test_evaluate_policy_on_a_loaded_model(trained):
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="SB3's DQN needs the 'bench' extra")
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -371,7 +371,7 @@ def test_stop_at_reward_stops_at_the_first_evaluation_reaching_it():
 
 
 def test_sb3_eval_callback_and_reward_threshold_drive_the_learner(tmp_path):
-    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("stable_baselines3", reason="SB3's DQN needs the 'bench' extra")
     from stable_baselines3.common.callbacks import (
         CheckpointCallback,
         EvalCallback,

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import pytest
 
-mktestdocs = pytest.importorskip("mktestdocs")
+mktestdocs = pytest.importorskip("mktestdocs",
+                                 reason="reads README.md with mktestdocs (the 'dev' extra)")
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 FULL = os.environ.get("QOSELM_MJ_README_FULL") == "1"
@@ -136,6 +137,13 @@ def test_readme_lines_are_found_and_every_rule_matches_a_line():
     idx = {ln.split(" -o ")[0]: i for i, ln in enumerate(lines)}
     assert idx["qoselm-mj scenario new --obstacles 12 --seed 7"] < idx[
         "qoselm-mj scenario check my_arena.xml"]
+
+
+def test_ci_runs_the_readmes_second_command():
+    """.ci/run ends with the README's second command, word for word."""
+    ci = (README.parent / ".ci" / "run").read_text(encoding="utf-8").strip().splitlines()[-1]
+    assert shlex.join(shlex.split(ci)) == shell_lines()[1]
+    assert "bench" in ci and " -rs" in ci  # the DQN tests run; every skip says why
 
 
 @pytest.fixture(scope="module")

@@ -1,9 +1,13 @@
 """Scenario files: shipped ones, the generator, editing, and every class of bad input."""
 
+import contextlib
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 
@@ -148,12 +152,34 @@ def test_absurd_sizes_are_refused_quickly(tmp_path):
     assert "more than" in _err(p2)
 
 
-def test_unreadable_file(tmp_path):
-    if os.geteuid() == 0:
-        pytest.skip("root can read any file")
-    p = _write(tmp_path, BASE)
-    p.chmod(0)
-    assert "cannot read" in _err(p)
+@contextlib.contextmanager
+def _without_root():
+    """As root (CI runs as root), read files as the user nobody: the effective uid drops
+    to 65534 and root's right to read any file with it; the real uid stays 0, so the
+    effective one comes back after.  As any other user, nothing changes."""
+    if os.geteuid() != 0:
+        yield
+        return
+    os.seteuid(65534)
+    try:
+        yield
+    finally:
+        os.seteuid(0)
+
+
+def test_unreadable_file():
+    # a folder nobody may enter (pytest's tmp_path is root's alone), a file no one may read
+    folder = Path(tempfile.mkdtemp(prefix="qoselm-unreadable-"))
+    try:
+        folder.chmod(0o755)
+        p = _write(folder, BASE)
+        p.chmod(0)
+        with _without_root():
+            assert "cannot read: Permission denied" in _err(p)
+        p.chmod(0o644)
+        assert load_scenario(p).name  # the same file, readable again
+    finally:
+        shutil.rmtree(folder)
 
 
 def test_include_of_a_good_file_works(tmp_path):

@@ -8,8 +8,10 @@ from qoselm_mj.config import resolve
 from qoselm_mj.training.rundir import RunDir
 from qoselm_mj.training.train import train
 
-pytest.importorskip("tensorboardX")
-event_accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
+pytest.importorskip("tensorboardX", reason="needs tensorboardX (the 'dev' extra)")
+event_accumulator = pytest.importorskip(
+    "tensorboard.backend.event_processing.event_accumulator",
+    reason="reads the logs back with TensorBoard (the 'dev' extra)")
 
 
 def _scalars(logdir):
