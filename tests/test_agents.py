@@ -7,7 +7,7 @@ import pytest
 
 from qoselm_mj.config import defaults
 from qoselm_mj.learn.agents import ActionSet, make_agent
-from qoselm_mj.learn.agents.base import eq1_target, linear_epsilon
+from qoselm_mj.learn.agents.base import eq1_target, linear_epsilon, next_q
 from qoselm_mj.learn.agents.features import Discretizer, FeatureMap
 from qoselm_mj.world.robot import beam_angles, robot_info
 
@@ -416,3 +416,12 @@ def test_q_oselm_loo_chooses_its_ridge_term_by_press_each_refit():
         from qoselm_mj.config import resolve
 
         resolve("q-oselm-loo", None, ["agent.loo_alpha_min=1", "agent.loo_alpha_max=0.1"])
+
+
+def test_next_q_is_the_greedy_value_or_with_sarsa_the_next_action_taken():
+    Q2 = np.array([[1.0, 5.0, 2.0], [1.0, 5.0, 2.0], [3.0, 0.0, 4.0]])
+    taken = np.array([0, -1, 1])  # action 0 is an action; -1: none taken (greedy)
+    np.testing.assert_array_equal(next_q(Q2, taken, sarsa=True), [1.0, 5.0, 0.0])
+    np.testing.assert_array_equal(next_q(Q2, taken, sarsa=False), [5.0, 5.0, 4.0])
+    assert next_q(Q2[0], 0, True) == 1.0 and next_q(Q2[0], None, True) == 5.0
+    assert next_q(Q2[0], 0, False) == 5.0

@@ -131,6 +131,26 @@ def test_ridge_fallback_when_cholesky_fails():
     assert rel(H @ beta, H @ (np.linalg.pinv(H) @ T)) < 1e-8
 
 
+@pytest.mark.parametrize("shape", [(), (2,)])
+def test_ridge_fallback_is_the_same_ridge_solution(monkeypatch, shape):
+    """The stacked least squares [H; sqrt(alpha) I] beta = [T; 0] that replaces a failed
+    Cholesky solve gives eq. 6's (H'H + alpha I)^-1 H'T, for a 1-D and a 2-D T."""
+    import scipy.linalg
+
+    def refuse(*a, **k):
+        raise np.linalg.LinAlgError("not positive definite")
+
+    rng = np.random.default_rng(3)
+    H = rng.normal(size=(12, 4))
+    T = rng.normal(size=(12,) + shape)
+    alpha = 0.7  # far from 1: alpha I in place of sqrt(alpha) I would show
+    exact = np.linalg.solve(H.T @ H + alpha * np.eye(4), H.T @ T)
+    monkeypatch.setattr(scipy.linalg, "cho_factor", refuse)
+    beta = output_weights_ridge(H, T, alpha)
+    assert beta.shape == exact.shape
+    np.testing.assert_allclose(beta, exact, rtol=1e-10, atol=1e-12)
+
+
 def test_seed_determinism_and_param_validation(data):
     X, Y = data
     a = ELMRegressor(n_hidden=8, random_state=7).fit(X, Y)

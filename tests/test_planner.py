@@ -135,3 +135,26 @@ def test_goal_distance_field_is_the_shortest_path_length():
     read = np.array([field(*p) for p in pts])
     assert np.all(np.abs(read - exact) < 0.05)
     assert np.all(np.diff(exact) < 0)  # along the path the distance only falls
+
+
+def test_a_gap_between_a_box_and_the_floor_edge_narrower_than_the_robot_is_closed():
+    # A wall from y = 2.1 to 9.5 on a 10 x 10 floor: above it 0.5 m to the floor's edge,
+    # less than the disc's 0.6 m.  The grown wall's top corners (y about 9.8) lie on the
+    # floor but within the radius of its edge: no path may bend there, so it goes below.
+    bounds, r = (0.0, 0.0, 10.0, 10.0), 0.3
+    res = plan(bounds, [((5.0, 5.8), (0.3, 3.7), 0.0)], (3.0, 8.0), (7.0, 8.0), 1e-9, r)
+    assert res is not None
+    x, y = res.waypoints.T
+    assert np.all((x >= r - 1e-6) & (x <= 10 - r + 1e-6) & (y >= r - 1e-6)
+                  & (y <= 10 - r + 1e-6))
+    assert y.min() < 2.1 and res.length > 2 * (8.0 - 2.1)  # round the bottom end
+
+
+def test_a_goal_inside_a_grown_box_is_unreachable():
+    # The goal (5.65, 5) is 0.15 m off the box's side: closer than the disc's radius, so
+    # the robot's centre can never be there, although the goal disc's far edge (5.85, 5)
+    # is in free space and visible from the start.
+    box = [((5.0, 5.0), (0.5, 0.5), 0.0)]
+    assert plan(BIG, box, (9.0, 5.0), (5.65, 5.0), 0.2, 0.3) is None
+    assert plan(BIG, box, (9.0, 5.0), (5.9, 5.0), 0.2, 0.3) is not None  # just outside
+    assert plan(BIG, box, (5.65, 5.0), (9.0, 5.0), 0.2, 0.3) is None  # the start, too
