@@ -7,7 +7,7 @@ import pytest
 
 from qoselm_mj.config import defaults
 from qoselm_mj.learn.agents import ActionSet, make_agent
-from qoselm_mj.learn.agents.base import eq1_target, linear_epsilon, next_q
+from qoselm_mj.learn.agents.base import check_rows, eq1_target, linear_epsilon, next_q
 from qoselm_mj.learn.agents.features import Discretizer, FeatureMap
 from qoselm_mj.world.robot import beam_angles, robot_info
 
@@ -425,3 +425,75 @@ def test_next_q_is_the_greedy_value_or_with_sarsa_the_next_action_taken():
     np.testing.assert_array_equal(next_q(Q2, taken, sarsa=False), [5.0, 5.0, 4.0])
     assert next_q(Q2[0], 0, True) == 1.0 and next_q(Q2[0], None, True) == 5.0
     assert next_q(Q2[0], 0, False) == 5.0
+
+
+# ------------------------------------------------------------------------- the base's bookkeeping
+
+def test_epsilon_without_a_decay_is_the_end_value():
+    assert linear_epsilon(0, 0.3, 0.05, 0) == 0.05
+    assert linear_epsilon(7, 0.3, 0.05, -1) == 0.05
+
+
+def test_td_error_statistic_is_the_mean_absolute_bracket_of_one_episode():
+    ag = _agent("td")
+    ag.record_td_error(-0.5)  # the per-step form (a float)
+    ag.record_td_error(1.5)
+    ag.record_td_error(np.array([1.0, -2.0]))  # the batch form
+    assert ag.end_episode()["td_error"] == pytest.approx((0.5 + 1.5 + 1.0 + 2.0) / 4)
+    assert ag.episode == 1
+    assert ag.end_episode()["td_error"] is None and ag.episode == 2  # nothing recorded
+
+
+def test_act_explores_unless_greedy():
+    ag = _agent("td", epsilon_start=1.0, epsilon_end=1.0)
+    o = _obs()
+    assert len({ag.act(o) for _ in range(60)}) > 1  # epsilon 1: random actions
+    assert len({ag.act(o, greedy=True) for _ in range(20)}) == 1
+    ag.apply_config(dict(ag.cfg, epsilon_start=0.0, epsilon_end=0.0))
+    assert ag.epsilon == 0.0 and len({ag.act(o) for _ in range(20)}) == 1
+
+
+def test_set_state_refuses_what_is_not_a_count_or_not_finite():
+    ag = _agent("td")
+    good = ag.get_state()
+    for k in ("episode", "steps", "td_n"):
+        for v in (1.5, -1, 2**62):
+            with pytest.raises(ValueError, match=rf"^agent\.{k}: .* is not a count$"):
+                ag.set_state(dict(good, **{k: v}))
+        with pytest.raises(ValueError, match=rf"^agent\.{k}: "):
+            ag.set_state(dict(good, **{k: True}))
+        ag.set_state(dict(good, **{k: 2**62 - 1}))  # the largest count
+    with pytest.raises(ValueError, match=r"^agent\.td_abs: holds NaN or infinite values$"):
+        ag.set_state(dict(good, td_abs=float("nan")))
+    q = good["q"].copy()
+    q.flat[3] = np.inf
+    with pytest.raises(ValueError, match=r"^agent\.q: holds NaN or infinite values$"):
+        ag.set_state(dict(good, q=q))
+
+
+def test_check_state_messages_name_the_entry():
+    ag = _agent("td")
+    good = ag.get_state()
+    missing = {k: v for k, v in good.items() if k != "q"}
+    with pytest.raises(ValueError, match=r"^agent: missing q$"):
+        ag.set_state(missing)
+    with pytest.raises(ValueError, match=r"^agent: unexpected extra$"):
+        ag.set_state(dict(good, extra=1))
+    rng = {k: v for k, v in good["rng"].items() if k != "state"}
+    with pytest.raises(ValueError, match=r"^agent\.rng: missing state$"):
+        ag.set_state(dict(good, rng=rng))
+    rng = dict(good["rng"], bit_generator="Mersenne")
+    with pytest.raises(ValueError, match=r"^agent\.rng: unknown random generator"):
+        ag.set_state(dict(good, rng=rng))
+    batch = _agent("pso-elm-batch", n_particles=4, pso_iterations=2, n_hidden=8)
+    state = batch.get_state()
+    with pytest.raises(ValueError, match=r"^agent\.last_fitness: expected a list, got str$"):
+        batch.set_state(dict(state, last_fitness="x"))
+
+
+def test_check_rows_names_the_shape_it_expects():
+    check_rows(None, (4,), "agent.x")
+    check_rows(np.zeros((2, 4)), (4,), "agent.x")
+    with pytest.raises(ValueError, match=r"^agent\.x: expected an array of shape \(k, 4\), "
+                                         r"got float64 \(2, 3\)$"):
+        check_rows(np.zeros((2, 3)), (4,), "agent.x")
