@@ -506,3 +506,66 @@ def test_input_validation_messages(data):
     with pytest.raises(ValueError, match="y to be passed"):
         ELMRegressor().fit(X, None)
     assert elm.activation_function("tanh") is elm.ACTIVATIONS["tanh"]
+
+
+def _swarm_problem(n_particles=5, d=3, L=4, n=60, seed=11):
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(-1, 1, (n_particles, d * L + L))
+    X = rng.normal(size=(n, d))
+    T = rng.normal(size=n)
+    A = rng.integers(0, 3, n)
+    return P, X, T, A, L
+
+
+def _fitness_by_hand(P, X, T, A, L, alpha, Xv=None, Tv=None, Av=None):
+    """Step 3 written out: per particle and output, eq. 6's ridge beta on that output's
+    rows, the RMSE over all (validation) values."""
+    d = X.shape[1]
+    out = []
+    for p in P:
+        W, b = unpack_weights(p, d, L)
+        H = hidden_layer(X, W, b)
+        Hv = H if Xv is None else hidden_layer(Xv, W, b)
+        tv, av = (T, A) if Xv is None else (Tv, Av)
+        sse = 0.0
+        for k in range(3):
+            m = A == k
+            beta = np.linalg.lstsq(H[m].T @ H[m] + alpha * np.eye(L), H[m].T @ T[m],
+                                   rcond=None)[0]
+            sse += float(np.sum((tv[av == k] - Hv[av == k] @ beta) ** 2))
+        out.append(np.sqrt(sse / len(tv)))
+    return np.array(out)
+
+
+def test_pso_elm_fitness_per_output_on_training_and_validation_rows():
+    P, X, T, A, L = _swarm_problem()
+    got = pso_elm_fitness(P, X, T, L, 1e-3, outputs=A, n_outputs=3)
+    np.testing.assert_allclose(got, _fitness_by_hand(P, X, T, A, L, 1e-3), rtol=1e-8)
+    _, Xv, Tv, Av, _ = _swarm_problem(seed=12)
+    got = pso_elm_fitness(P, X, T, L, 1e-3, outputs=A, n_outputs=3, X_val=Xv, T_val=Tv,
+                          outputs_val=Av)
+    np.testing.assert_allclose(got, _fitness_by_hand(P, X, T, A, L, 1e-3, Xv, Tv, Av),
+                               rtol=1e-8)
+    # alpha's default is 1e-6
+    np.testing.assert_array_equal(pso_elm_fitness(P, X, T, L, outputs=A, n_outputs=3),
+                                  pso_elm_fitness(P, X, T, L, 1e-6, outputs=A, n_outputs=3))
+    with pytest.raises(ValueError, match=r"^particles must have 16 values, got 15$"):
+        pso_elm_fitness(P[:, :-1], X, T, L)
+
+
+def test_pso_elm_fitness_falls_back_to_the_pseudo_inverse(monkeypatch):
+    """alpha = 0 and a singular Gram matrix: each particle's Moore-Penrose solution."""
+    P, X, T, A, L = _swarm_problem()
+    exact = _fitness_by_hand(P, X, T, A, L, 0.0)
+
+    def singular(*a, **k):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(np.linalg, "solve", singular)
+    got = pso_elm_fitness(P, X, T, L, 0.0, outputs=A, n_outputs=3)
+    np.testing.assert_allclose(got, exact, rtol=1e-7)
+
+
+def test_unpack_weights_names_the_particle_length():
+    with pytest.raises(ValueError, match=r"^particle must have 8 values \("):
+        unpack_weights(np.zeros(7), 3, 2)
