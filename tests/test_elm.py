@@ -569,3 +569,62 @@ def test_pso_elm_fitness_falls_back_to_the_pseudo_inverse(monkeypatch):
 def test_unpack_weights_names_the_particle_length():
     with pytest.raises(ValueError, match=r"^particle must have 8 values \("):
         unpack_weights(np.zeros(7), 3, 2)
+
+
+# ------------------------------------------------------------------------- OS-ELM's guards
+
+def _core(L=4, **kw):
+    from qoselm_mj.learn.oselm import OSELMCore
+
+    return OSELMCore(L, 1, **kw)
+
+
+def test_paper_start_defaults_to_alpha_0_and_its_prior_is_the_start_p():
+    from qoselm_mj.learn.oselm import gram_factor, oselm_initial_state
+
+    rng = np.random.default_rng(5)
+    H0, T0 = rng.normal(size=(9, 4)), rng.normal(size=(9, 1))
+    P0, beta0 = oselm_initial_state(H0, T0)  # alpha's default: 0, the paper's eq. 7
+    np.testing.assert_allclose(P0, np.linalg.inv(H0.T @ H0), rtol=1e-9)
+    np.testing.assert_array_equal(gram_factor(H0)[0], gram_factor(H0, 0.0)[0])
+    with pytest.raises(np.linalg.LinAlgError, match="the paper's start needs N0 >= L linearly "
+                                                    "independent hidden rows"):
+        gram_factor(H0[:2])
+    core = _core(alpha=0.0).initialize(H0, T0)
+    # no ridge prior: the prior (and trace cap) comes from the start's P0
+    assert core.p_prior == pytest.approx(np.trace(P0) / 4, rel=1e-12)
+    assert core.trace_cap == pytest.approx(np.trace(P0), rel=1e-12)
+
+
+def test_chunk_update_with_forgetting_keeps_the_trace_at_the_cap():
+    from qoselm_mj.learn.oselm import oselm_update_chunk
+
+    rng = np.random.default_rng(6)
+    core = _core(alpha=1.0, forgetting=0.5, max_trace=5.0).reset()  # P0 = I: trace 4
+    H, T = rng.normal(size=(3, 4)) * 0.1, rng.normal(size=(3, 1))
+    free, _ = oselm_update_chunk(np.eye(4), np.zeros((4, 1)), H, T, 0.5)  # unguarded
+    assert np.trace(free) > 5.0  # lambda^-3 = 8: far above the cap
+    core.update_chunk(H, T)
+    P = core.full_P()
+    factor = max(0.5 ** 3, 5.0 / np.trace(free))
+    np.testing.assert_allclose(P, factor * free, rtol=1e-10)
+    assert np.trace(P) == pytest.approx(5.0, rel=1e-10)
+
+
+def test_repair_floors_eigenvalues_relative_to_the_largest():
+    rng = np.random.default_rng(7)
+    V, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    w = np.array([-1.0, 1e-3, 1.0, 1e3])
+    core = _core(alpha=1.0).reset()
+    core.P[...] = (V * w) @ V.T
+    with pytest.warns(RuntimeWarning, match="eigenvalues were floored") as rec:
+        core.check()  # Cholesky fails: repair
+    assert rec[0].filename == __file__  # reported where the caller is
+    got = np.linalg.eigvalsh(core.full_P())
+    assert got[0] == pytest.approx(1e3 * 4 * 1e-14, rel=0.05)
+    np.testing.assert_allclose(got[1:], w[1:], rtol=1e-9)
+    core.P[0, 1] = np.nan
+    with pytest.warns(RuntimeWarning, match="reset to the prior") as rec:
+        core.check()
+    assert rec[0].filename == __file__
+    np.testing.assert_array_equal(core.full_P(), np.eye(4))
