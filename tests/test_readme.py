@@ -42,6 +42,8 @@ SKIP = (
     (r"^tensorboard ", "a server that runs until stopped (tests/test_tblog.py reads its files)"),
     (r"^qoselm-mj studio ", "a server that runs until stopped (tests/test_studio_browser.py "
                             "drives it in Chromium, the README's walkthrough included)"),
+    (r"^tools/mutation/run", "the mutation test: tens of minutes to hours, the suite's "
+                             "fast tests once per mutant (not in CI)"),
 )
 # (pattern, replacement argv): the environment is what CI (.ci/run) set up; run the command.
 REPLACE = (
