@@ -158,3 +158,65 @@ def test_a_goal_inside_a_grown_box_is_unreachable():
     assert plan(BIG, box, (9.0, 5.0), (5.65, 5.0), 0.2, 0.3) is None
     assert plan(BIG, box, (9.0, 5.0), (5.9, 5.0), 0.2, 0.3) is not None  # just outside
     assert plan(BIG, box, (5.65, 5.0), (9.0, 5.0), 0.2, 0.3) is None  # the start, too
+    two = box + [((-5.0, -5.0), (0.5, 0.5), 0.0)]  # a second box, listed after it
+    assert plan(BIG, two, (9.0, 5.0), (5.65, 5.0), 0.2, 0.3) is None
+
+
+def test_a_start_or_goal_off_the_floor_is_refused_and_one_touching_its_edge_is_not():
+    floor, r = (0.0, 0.0, 10.0, 10.0), 0.3
+    assert plan(floor, [], (0.1, 5.0), (5.0, 5.0), 0.2, r) is None  # the start's disc
+    assert plan(floor, [], (5.0, 5.0), (9.9, 5.0), 0.05, r) is None  # the goal's
+    res = plan(floor, [], (5.0, 5.0), (10.0 - r, 5.0), 0.05, r)  # the disc touches the wall
+    assert res.length == pytest.approx(10.0 - r - 5.0 - 0.05, abs=1e-12)
+
+
+def _scene(bounds, boxes, goal, goal_radius):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(bounds=bounds, goal=np.asarray(goal, float), goal_radius=goal_radius,
+                           boxes=[SimpleNamespace(center=np.asarray(c, float),
+                                                  half=np.asarray(h, float), yaw=y)
+                                  for c, h, y in boxes])
+
+
+def test_distance_field_is_the_planners_length_and_reads_its_grid_bilinearly():
+    from qoselm_mj.world.planner import DistanceField
+
+    bounds = (-5.0, -3.0, 5.0, 4.0)  # the grid's origin is not (0, 0)
+    boxes = [((0.0, 0.0), (1.0, 0.5), 0.3), ((2.5, 2.0), (0.4, 0.4), 0.0)]
+    goal, g_r, r, step = (3.5, -1.5), 0.4, 0.25, 0.5
+    field = DistanceField(_scene(bounds, boxes, goal, g_r), radius=r, resolution=step)
+    assert field.exact([goal])[0] == 0.0  # inside the goal disc
+    assert field.exact([(3.5, 1.0)])[0] == pytest.approx(2.5 - g_r, abs=1e-12)  # in sight
+    for p in [(-3.0, 1.0), (0.0, 2.0), (-2.0, -2.5), (4.5, 3.5)]:
+        assert field.exact([p])[0] == pytest.approx(plan(bounds, boxes, p, goal, g_r, r).length,
+                                                    rel=1e-9)
+    rng = np.random.default_rng(8)
+    pts = np.concatenate([rng.uniform([-4.7, -2.7], [4.7, 3.7], (40, 2)),
+                          [(0.0, -2.7), (-3.0, -2.6), (4.7, 0.2)]])  # next to the floor's edge
+    for x, y in pts:
+        fx, fy = (x - bounds[0]) / step, (y - bounds[1]) / step
+        j, i = int(fx), int(fy)
+        cx, cy = bounds[0] + step * np.array([j, j + 1]), bounds[1] + step * np.array([i, i + 1])
+        v = field.exact([(cx[0], cy[0]), (cx[1], cy[0]), (cx[0], cy[1]), (cx[1], cy[1])])
+        tx, ty = fx - j, fy - i
+        want = ((1 - ty) * ((1 - tx) * v[0] + tx * v[1]) + ty * ((1 - tx) * v[2] + tx * v[3])
+                if np.isfinite(v).all() else field.exact([(x, y)])[0])
+        assert field(x, y) == pytest.approx(want, rel=1e-12, abs=1e-12), (x, y)
+
+
+def test_many_boxes_give_a_free_path_of_its_stated_length():
+    # 20 boxes: 640 polygon vertices, more than one block of the visibility graph's rows
+    rng = np.random.default_rng(9)
+    boxes = [((x + rng.uniform(-0.3, 0.3), y + rng.uniform(-0.3, 0.3)), (0.4, 0.3), 0.0)
+             for x in (3.0, 7.0, 11.0, 15.0, 19.0) for y in (3.0, 7.0, 11.0, 15.0)]
+    r = 0.3
+    res = plan((0.0, 0.0, 22.0, 18.0), boxes, (1.0, 1.0), (21.0, 17.0), 0.3, r)
+    seg = np.diff(res.waypoints, axis=0)
+    assert res.length == pytest.approx(np.hypot(*seg.T).sum(), rel=1e-9)
+    assert res.length < np.hypot(20.0, 16.0) * 1.1  # a few bends, no long detour
+    pts = res.waypoints[:-1, None] + np.linspace(0, 1, 200)[None, :, None] * seg[:, None]
+    pts = pts.reshape(-1, 2)
+    for c, h, _ in boxes:
+        out = np.maximum(np.abs(pts - c) - h, 0.0)
+        assert np.hypot(*out.T).min() >= r - 1e-6  # the disc never enters a box
