@@ -280,3 +280,40 @@ def test_swarm_path_ignores_last_bit_noise_in_costs():
     assert not np.array_equal(a, b)
     with pytest.raises(ValueError, match="rtol"):
         ParticleSwarm(rtol=-1.0).reset(2)
+
+
+def test_parameters_are_checked_one_by_one_with_a_message():
+    def refused(match, **kw):
+        with pytest.raises(ValueError, match=match):
+            ParticleSwarm(max_iter=2, random_state=0, **kw).minimize(sphere, 3)
+
+    refused(r"^c1 and c2 must be non-negative$", c1=-1.0)
+    refused(r"^c1 and c2 must be non-negative$", c2=-1.0)  # either one alone
+    refused(r"^v_max_fraction must be in \(0, 1\], got 0\.0$", v_max_fraction=0.0)
+    refused(r"^bounds must be finite with hi > lo in every dimension$", bounds=(1.0, 1.0))
+    a = ParticleSwarm(inertia=0.7, max_iter=3, random_state=1).minimize(sphere, 3)
+    b = ParticleSwarm(inertia=(0.7, 0.7), max_iter=3, random_state=1).minimize(sphere, 3)
+    assert a.best_cost == b.best_cost  # a number is a constant inertia
+    assert ParticleSwarm().n_particles == 30
+
+
+def test_a_nan_cost_never_becomes_the_best_and_a_scalar_cost_is_explained():
+    def nan_first(X):
+        c = sphere(X)
+        c[0] = np.nan
+        return c
+
+    res = ParticleSwarm(n_particles=6, max_iter=3, random_state=2).minimize(nan_first, 2)
+    assert np.isfinite(res.best_cost)
+    with pytest.raises(ValueError, match=r"Did you pass a per-particle function f\(x\) -> "
+                                         r"float\? Wrap it with qoselm_mj\.learn\.pso"):
+        ParticleSwarm(max_iter=2, random_state=0).minimize(lambda X: 1.0, 2)
+
+
+def test_a_bad_random_state_is_named():
+    swarm = ParticleSwarm(n_particles=4, max_iter=2, random_state=3)
+    swarm.minimize(sphere, 2)
+    state = swarm.get_state()
+    state["rng_state"] = dict(state["rng_state"], bit_generator="Nope")
+    with pytest.raises(ValueError, match=r"^swarm\.rng_state: unknown random generator"):
+        ParticleSwarm().set_state(state)
