@@ -628,3 +628,12 @@ def test_repair_floors_eigenvalues_relative_to_the_largest():
         core.check()
     assert rec[0].filename == __file__
     np.testing.assert_array_equal(core.full_P(), np.eye(4))
+
+
+def test_rbf_and_identity_hidden_layers_are_eq4_written_out():
+    rng = np.random.default_rng(13)
+    X, C, widths = rng.normal(size=(6, 3)), rng.normal(size=(3, 4)), rng.uniform(0.2, 2.0, 4)
+    want = np.exp(-widths * ((X[:, :, None] - C[None]) ** 2).sum(axis=1))
+    np.testing.assert_allclose(hidden_layer(X, C, widths, "rbf"), want, rtol=1e-12)
+    W, b = rng.normal(size=(3, 4)), rng.normal(size=4)
+    np.testing.assert_allclose(hidden_layer(X, W, b, "identity"), X @ W + b, rtol=1e-12)
