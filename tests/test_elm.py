@@ -637,3 +637,52 @@ def test_rbf_and_identity_hidden_layers_are_eq4_written_out():
     np.testing.assert_allclose(hidden_layer(X, C, widths, "rbf"), want, rtol=1e-12)
     W, b = rng.normal(size=(3, 4)), rng.normal(size=4)
     np.testing.assert_allclose(hidden_layer(X, W, b, "identity"), X @ W + b, rtol=1e-12)
+
+
+def test_oselm_core_defaults_storage_checks_and_scale_folding():
+    from qoselm_mj.learn.oselm import oselm_prior_state, oselm_update_one
+
+    with pytest.raises(ValueError, match=r"^the ridge start P0 = I/alpha needs alpha > 0, "
+                                         r"got 0\.0$"):
+        oselm_prior_state(3, 1, 0.0)
+    core = _core(alpha=0.5)
+    assert core.beta.shape == (4, 1)  # one output by default
+    assert core.p_prior == 2.0 and core.trace_cap == 8.0  # the prior I/alpha
+    with pytest.raises(ValueError, match="Fortran-contiguous float64 array of shape"):
+        _core(beta=np.zeros((4, 2), order="F"))  # contiguous, but the wrong shape
+    rng = np.random.default_rng(14)
+    core.reset()
+    for h, t in zip(rng.normal(size=(5, 4)), rng.normal(size=5)):
+        core.update_one(h, np.array([t]))
+    P = core.full_P()
+    core.P /= 4.0
+    core.scale = 4.0  # the same matrix, stored as scale * P
+    core.check()  # folds the scale into the matrix
+    assert core.scale == 1.0
+    np.testing.assert_allclose(core.full_P(), P, rtol=1e-14)
+    core.beta[0, 0] = np.nan
+
+    def an_update():  # check() runs inside an update: the warning names its caller
+        core.check()
+
+    with pytest.warns(RuntimeWarning, match="non-finite beta was reset to 0") as rec:
+        an_update()
+    assert rec[0].filename == __file__ and not core.beta.any()
+    # oselm_update_one's scale defaults to 1 (P is the true matrix)
+    P1, b1 = np.asfortranarray(np.eye(4)), np.zeros((4, 1), order="F")
+    P2, b2 = P1.copy(order="F"), b1.copy(order="F")
+    h = rng.normal(size=4)
+    oselm_update_one(P1, b1, h, np.array([1.0]), np.empty(4))
+    oselm_update_one(P2, b2, h, np.array([1.0]), np.empty(4), 1.0)
+    np.testing.assert_array_equal(np.triu(P1), np.triu(P2))
+    np.testing.assert_array_equal(b1, b2)
+
+
+def test_forgetting_folds_a_large_scale_into_the_matrix():
+    # lambda = 0.5 doubles the scale every sample: past 1e8 it is folded into P
+    core = _core(alpha=1.0, forgetting=0.5, max_trace=1e30).reset()
+    h = np.zeros(4)  # no information: P only grows by 1/lambda per sample
+    for _ in range(30):
+        core.update_one(h, np.array([0.0]))
+    assert core.scale < 1e8
+    np.testing.assert_allclose(core.full_P(), np.eye(4) * 2.0 ** 30, rtol=1e-12)
