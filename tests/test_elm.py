@@ -686,3 +686,11 @@ def test_forgetting_folds_a_large_scale_into_the_matrix():
         core.update_one(h, np.array([0.0]))
     assert core.scale < 1e8
     np.testing.assert_allclose(core.full_P(), np.eye(4) * 2.0 ** 30, rtol=1e-12)
+
+
+def test_hidden_layer_writes_into_the_buffer_it_is_given():
+    rng = np.random.default_rng(15)
+    X, W, b = rng.normal(size=(6, 3)), rng.normal(size=(3, 4)), rng.normal(size=4)
+    buf = np.empty((6, 4))
+    H = hidden_layer(X, W, b, out=buf)
+    assert H is buf and np.array_equal(buf, hidden_layer(X, W, b))

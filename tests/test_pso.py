@@ -317,3 +317,28 @@ def test_a_bad_random_state_is_named():
     state["rng_state"] = dict(state["rng_state"], bit_generator="Nope")
     with pytest.raises(ValueError, match=r"^swarm\.rng_state: unknown random generator"):
         ParticleSwarm().set_state(state)
+
+
+def test_bounds_reflect_by_default_and_a_coordinate_on_the_wall_keeps_its_velocity():
+    X, V = np.array([[1.5, 1.0, -1.2]]), np.array([[1.0, 1.0, -1.0]])
+    apply_bounds(X, V, -1.0, 1.0)  # "reflect"
+    np.testing.assert_allclose(X, [[0.5, 1.0, -0.8]])
+    np.testing.assert_array_equal(V, [[-1.0, 1.0, 1.0]])  # on the wall: not reversed
+
+
+def test_defaults_compare_costs_exactly():
+    from qoselm_mj.learn.pso import better, update_global_best
+
+    assert better(1.0 - 1e-12, 1.0)  # rtol 0: any improvement counts
+    g, c = update_global_best(np.array([[3.0]]), np.array([1.0 - 1e-12]), np.array([0.0]), 1.0)
+    assert c == 1.0 - 1e-12 and g[0] == 3.0
+
+
+def test_warm_start_is_clipped_into_the_box_and_ask_tell_reports_an_early_stop():
+    swarm = ParticleSwarm(n_particles=4, bounds=(-1.0, 1.0), max_iter=5, random_state=4)
+    swarm.reset(2, init_positions=np.array([[-5.0, 0.25]]))
+    np.testing.assert_array_equal(swarm.ask()[0], [-1.0, 0.25])
+    with pytest.raises(ValueError, match=r"^tell expects 4 costs, got shape \(3,\)$"):
+        swarm.tell(np.zeros(3))
+    swarm.tell(sphere(swarm.ask()))
+    assert swarm.result().message == "stopped early"
