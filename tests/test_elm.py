@@ -131,6 +131,26 @@ def test_ridge_fallback_when_cholesky_fails():
     assert rel(H @ beta, H @ (np.linalg.pinv(H) @ T)) < 1e-8
 
 
+@pytest.mark.parametrize("shape", [(), (2,)])
+def test_ridge_fallback_is_the_same_ridge_solution(monkeypatch, shape):
+    """The stacked least squares [H; sqrt(alpha) I] beta = [T; 0] that replaces a failed
+    Cholesky solve gives eq. 6's (H'H + alpha I)^-1 H'T, for a 1-D and a 2-D T."""
+    import scipy.linalg
+
+    def refuse(*a, **k):
+        raise np.linalg.LinAlgError("not positive definite")
+
+    rng = np.random.default_rng(3)
+    H = rng.normal(size=(12, 4))
+    T = rng.normal(size=(12,) + shape)
+    alpha = 0.7  # far from 1: alpha I in place of sqrt(alpha) I would show
+    exact = np.linalg.solve(H.T @ H + alpha * np.eye(4), H.T @ T)
+    monkeypatch.setattr(scipy.linalg, "cho_factor", refuse)
+    beta = output_weights_ridge(H, T, alpha)
+    assert beta.shape == exact.shape
+    np.testing.assert_allclose(beta, exact, rtol=1e-10, atol=1e-12)
+
+
 def test_seed_determinism_and_param_validation(data):
     X, Y = data
     a = ELMRegressor(n_hidden=8, random_state=7).fit(X, Y)
@@ -423,7 +443,7 @@ def test_repair_and_reset_guards():
     ids=["ELM", "OSELM", "OSELM-forgetting"],
 )
 def test_check_estimator(estimator):
-    pytest.importorskip("sklearn")
+    pytest.importorskip("sklearn", reason="needs scikit-learn (the 'dev' extra)")
     from sklearn.utils.estimator_checks import check_estimator
 
     with warnings.catch_warnings():
@@ -486,3 +506,191 @@ def test_input_validation_messages(data):
     with pytest.raises(ValueError, match="y to be passed"):
         ELMRegressor().fit(X, None)
     assert elm.activation_function("tanh") is elm.ACTIVATIONS["tanh"]
+
+
+def _swarm_problem(n_particles=5, d=3, L=4, n=60, seed=11):
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(-1, 1, (n_particles, d * L + L))
+    X = rng.normal(size=(n, d))
+    T = rng.normal(size=n)
+    A = rng.integers(0, 3, n)
+    return P, X, T, A, L
+
+
+def _fitness_by_hand(P, X, T, A, L, alpha, Xv=None, Tv=None, Av=None):
+    """Step 3 written out: per particle and output, eq. 6's ridge beta on that output's
+    rows, the RMSE over all (validation) values."""
+    d = X.shape[1]
+    out = []
+    for p in P:
+        W, b = unpack_weights(p, d, L)
+        H = hidden_layer(X, W, b)
+        Hv = H if Xv is None else hidden_layer(Xv, W, b)
+        tv, av = (T, A) if Xv is None else (Tv, Av)
+        sse = 0.0
+        for k in range(3):
+            m = A == k
+            beta = np.linalg.lstsq(H[m].T @ H[m] + alpha * np.eye(L), H[m].T @ T[m],
+                                   rcond=None)[0]
+            sse += float(np.sum((tv[av == k] - Hv[av == k] @ beta) ** 2))
+        out.append(np.sqrt(sse / len(tv)))
+    return np.array(out)
+
+
+def test_pso_elm_fitness_per_output_on_training_and_validation_rows():
+    P, X, T, A, L = _swarm_problem()
+    got = pso_elm_fitness(P, X, T, L, 1e-3, outputs=A, n_outputs=3)
+    np.testing.assert_allclose(got, _fitness_by_hand(P, X, T, A, L, 1e-3), rtol=1e-8)
+    _, Xv, Tv, Av, _ = _swarm_problem(seed=12)
+    got = pso_elm_fitness(P, X, T, L, 1e-3, outputs=A, n_outputs=3, X_val=Xv, T_val=Tv,
+                          outputs_val=Av)
+    np.testing.assert_allclose(got, _fitness_by_hand(P, X, T, A, L, 1e-3, Xv, Tv, Av),
+                               rtol=1e-8)
+    # alpha's default is 1e-6
+    np.testing.assert_array_equal(pso_elm_fitness(P, X, T, L, outputs=A, n_outputs=3),
+                                  pso_elm_fitness(P, X, T, L, 1e-6, outputs=A, n_outputs=3))
+    with pytest.raises(ValueError, match=r"^particles must have 16 values, got 15$"):
+        pso_elm_fitness(P[:, :-1], X, T, L)
+
+
+def test_pso_elm_fitness_falls_back_to_the_pseudo_inverse(monkeypatch):
+    """alpha = 0 and a singular Gram matrix: each particle's Moore-Penrose solution."""
+    P, X, T, A, L = _swarm_problem()
+    exact = _fitness_by_hand(P, X, T, A, L, 0.0)
+
+    def singular(*a, **k):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(np.linalg, "solve", singular)
+    got = pso_elm_fitness(P, X, T, L, 0.0, outputs=A, n_outputs=3)
+    np.testing.assert_allclose(got, exact, rtol=1e-7)
+
+
+def test_unpack_weights_names_the_particle_length():
+    with pytest.raises(ValueError, match=r"^particle must have 8 values \("):
+        unpack_weights(np.zeros(7), 3, 2)
+
+
+# ------------------------------------------------------------------------- OS-ELM's guards
+
+def _core(L=4, **kw):
+    from qoselm_mj.learn.oselm import OSELMCore
+
+    return OSELMCore(L, 1, **kw)
+
+
+def test_paper_start_defaults_to_alpha_0_and_its_prior_is_the_start_p():
+    from qoselm_mj.learn.oselm import gram_factor, oselm_initial_state
+
+    rng = np.random.default_rng(5)
+    H0, T0 = rng.normal(size=(9, 4)), rng.normal(size=(9, 1))
+    P0, beta0 = oselm_initial_state(H0, T0)  # alpha's default: 0, the paper's eq. 7
+    np.testing.assert_allclose(P0, np.linalg.inv(H0.T @ H0), rtol=1e-9)
+    np.testing.assert_array_equal(gram_factor(H0)[0], gram_factor(H0, 0.0)[0])
+    with pytest.raises(np.linalg.LinAlgError, match="the paper's start needs N0 >= L linearly "
+                                                    "independent hidden rows"):
+        gram_factor(H0[:2])
+    core = _core(alpha=0.0).initialize(H0, T0)
+    # no ridge prior: the prior (and trace cap) comes from the start's P0
+    assert core.p_prior == pytest.approx(np.trace(P0) / 4, rel=1e-12)
+    assert core.trace_cap == pytest.approx(np.trace(P0), rel=1e-12)
+
+
+def test_chunk_update_with_forgetting_keeps_the_trace_at_the_cap():
+    from qoselm_mj.learn.oselm import oselm_update_chunk
+
+    rng = np.random.default_rng(6)
+    core = _core(alpha=1.0, forgetting=0.5, max_trace=5.0).reset()  # P0 = I: trace 4
+    H, T = rng.normal(size=(3, 4)) * 0.1, rng.normal(size=(3, 1))
+    free, _ = oselm_update_chunk(np.eye(4), np.zeros((4, 1)), H, T, 0.5)  # unguarded
+    assert np.trace(free) > 5.0  # lambda^-3 = 8: far above the cap
+    core.update_chunk(H, T)
+    P = core.full_P()
+    factor = max(0.5 ** 3, 5.0 / np.trace(free))
+    np.testing.assert_allclose(P, factor * free, rtol=1e-10)
+    assert np.trace(P) == pytest.approx(5.0, rel=1e-10)
+
+
+def test_repair_floors_eigenvalues_relative_to_the_largest():
+    rng = np.random.default_rng(7)
+    V, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    w = np.array([-1.0, 1e-3, 1.0, 1e3])
+    core = _core(alpha=1.0).reset()
+    core.P[...] = (V * w) @ V.T
+    with pytest.warns(RuntimeWarning, match="eigenvalues were floored") as rec:
+        core.check()  # Cholesky fails: repair
+    assert not rec[0].filename.endswith("oselm.py")  # reported at a caller
+    got = np.linalg.eigvalsh(core.full_P())
+    assert got[0] == pytest.approx(1e3 * 4 * 1e-14, rel=0.05)
+    np.testing.assert_allclose(got[1:], w[1:], rtol=1e-9)
+    core.P[0, 1] = np.nan
+    with pytest.warns(RuntimeWarning, match="reset to the prior") as rec:
+        core.check()
+    assert not rec[0].filename.endswith("oselm.py")
+    np.testing.assert_array_equal(core.full_P(), np.eye(4))
+
+
+def test_rbf_and_identity_hidden_layers_are_eq4_written_out():
+    rng = np.random.default_rng(13)
+    X, C, widths = rng.normal(size=(6, 3)), rng.normal(size=(3, 4)), rng.uniform(0.2, 2.0, 4)
+    want = np.exp(-widths * ((X[:, :, None] - C[None]) ** 2).sum(axis=1))
+    np.testing.assert_allclose(hidden_layer(X, C, widths, "rbf"), want, rtol=1e-12)
+    W, b = rng.normal(size=(3, 4)), rng.normal(size=4)
+    np.testing.assert_allclose(hidden_layer(X, W, b, "identity"), X @ W + b, rtol=1e-12)
+
+
+def test_oselm_core_defaults_storage_checks_and_scale_folding():
+    from qoselm_mj.learn.oselm import oselm_prior_state, oselm_update_one
+
+    with pytest.raises(ValueError, match=r"^the ridge start P0 = I/alpha needs alpha > 0, "
+                                         r"got 0\.0$"):
+        oselm_prior_state(3, 1, 0.0)
+    core = _core(alpha=0.5)
+    assert core.beta.shape == (4, 1)  # one output by default
+    assert core.p_prior == 2.0 and core.trace_cap == 8.0  # the prior I/alpha
+    with pytest.raises(ValueError, match="Fortran-contiguous float64 array of shape"):
+        _core(beta=np.zeros((4, 2), order="F"))  # contiguous, but the wrong shape
+    rng = np.random.default_rng(14)
+    core.reset()
+    for h, t in zip(rng.normal(size=(5, 4)), rng.normal(size=5)):
+        core.update_one(h, np.array([t]))
+    P = core.full_P()
+    core.P /= 4.0
+    core.scale = 4.0  # the same matrix, stored as scale * P
+    core.check()  # folds the scale into the matrix
+    assert core.scale == 1.0
+    np.testing.assert_allclose(core.full_P(), P, rtol=1e-14)
+    core.beta[0, 0] = np.nan
+
+    def an_update():  # check() runs inside an update: the warning names its caller
+        core.check()
+
+    with pytest.warns(RuntimeWarning, match="non-finite beta was reset to 0") as rec:
+        an_update()
+    assert not rec[0].filename.endswith("oselm.py") and not core.beta.any()
+    # oselm_update_one's scale defaults to 1 (P is the true matrix)
+    P1, b1 = np.asfortranarray(np.eye(4)), np.zeros((4, 1), order="F")
+    P2, b2 = P1.copy(order="F"), b1.copy(order="F")
+    h = rng.normal(size=4)
+    oselm_update_one(P1, b1, h, np.array([1.0]), np.empty(4))
+    oselm_update_one(P2, b2, h, np.array([1.0]), np.empty(4), 1.0)
+    np.testing.assert_array_equal(np.triu(P1), np.triu(P2))
+    np.testing.assert_array_equal(b1, b2)
+
+
+def test_forgetting_folds_a_large_scale_into_the_matrix():
+    # lambda = 0.5 doubles the scale every sample: past 1e8 it is folded into P
+    core = _core(alpha=1.0, forgetting=0.5, max_trace=1e30).reset()
+    h = np.zeros(4)  # no information: P only grows by 1/lambda per sample
+    for _ in range(30):
+        core.update_one(h, np.array([0.0]))
+    assert core.scale < 1e8
+    np.testing.assert_allclose(core.full_P(), np.eye(4) * 2.0 ** 30, rtol=1e-12)
+
+
+def test_hidden_layer_writes_into_the_buffer_it_is_given():
+    rng = np.random.default_rng(15)
+    X, W, b = rng.normal(size=(6, 3)), rng.normal(size=(3, 4)), rng.normal(size=4)
+    buf = np.empty((6, 4))
+    H = hidden_layer(X, W, b, out=buf)
+    assert H is buf and np.array_equal(buf, hidden_layer(X, W, b))

@@ -280,3 +280,65 @@ def test_swarm_path_ignores_last_bit_noise_in_costs():
     assert not np.array_equal(a, b)
     with pytest.raises(ValueError, match="rtol"):
         ParticleSwarm(rtol=-1.0).reset(2)
+
+
+def test_parameters_are_checked_one_by_one_with_a_message():
+    def refused(match, **kw):
+        with pytest.raises(ValueError, match=match):
+            ParticleSwarm(max_iter=2, random_state=0, **kw).minimize(sphere, 3)
+
+    refused(r"^c1 and c2 must be non-negative$", c1=-1.0)
+    refused(r"^c1 and c2 must be non-negative$", c2=-1.0)  # either one alone
+    refused(r"^v_max_fraction must be in \(0, 1\], got 0\.0$", v_max_fraction=0.0)
+    refused(r"^bounds must be finite with hi > lo in every dimension$", bounds=(1.0, 1.0))
+    a = ParticleSwarm(inertia=0.7, max_iter=3, random_state=1).minimize(sphere, 3)
+    b = ParticleSwarm(inertia=(0.7, 0.7), max_iter=3, random_state=1).minimize(sphere, 3)
+    assert a.best_cost == b.best_cost  # a number is a constant inertia
+    assert ParticleSwarm().n_particles == 30
+
+
+def test_a_nan_cost_never_becomes_the_best_and_a_scalar_cost_is_explained():
+    def nan_first(X):
+        c = sphere(X)
+        c[0] = np.nan
+        return c
+
+    res = ParticleSwarm(n_particles=6, max_iter=3, random_state=2).minimize(nan_first, 2)
+    assert np.isfinite(res.best_cost)
+    with pytest.raises(ValueError, match=r"Did you pass a per-particle function f\(x\) -> "
+                                         r"float\? Wrap it with qoselm_mj\.learn\.pso"):
+        ParticleSwarm(max_iter=2, random_state=0).minimize(lambda X: 1.0, 2)
+
+
+def test_a_bad_random_state_is_named():
+    swarm = ParticleSwarm(n_particles=4, max_iter=2, random_state=3)
+    swarm.minimize(sphere, 2)
+    state = swarm.get_state()
+    state["rng_state"] = dict(state["rng_state"], bit_generator="Nope")
+    with pytest.raises(ValueError, match=r"^swarm\.rng_state: unknown random generator"):
+        ParticleSwarm().set_state(state)
+
+
+def test_bounds_reflect_by_default_and_a_coordinate_on_the_wall_keeps_its_velocity():
+    X, V = np.array([[1.5, 1.0, -1.2]]), np.array([[1.0, 1.0, -1.0]])
+    apply_bounds(X, V, -1.0, 1.0)  # "reflect"
+    np.testing.assert_allclose(X, [[0.5, 1.0, -0.8]])
+    np.testing.assert_array_equal(V, [[-1.0, 1.0, 1.0]])  # on the wall: not reversed
+
+
+def test_defaults_compare_costs_exactly():
+    from qoselm_mj.learn.pso import better, update_global_best
+
+    assert better(1.0 - 1e-12, 1.0)  # rtol 0: any improvement counts
+    g, c = update_global_best(np.array([[3.0]]), np.array([1.0 - 1e-12]), np.array([0.0]), 1.0)
+    assert c == 1.0 - 1e-12 and g[0] == 3.0
+
+
+def test_warm_start_is_clipped_into_the_box_and_ask_tell_reports_an_early_stop():
+    swarm = ParticleSwarm(n_particles=4, bounds=(-1.0, 1.0), max_iter=5, random_state=4)
+    swarm.reset(2, init_positions=np.array([[-5.0, 0.25]]))
+    np.testing.assert_array_equal(swarm.ask()[0], [-1.0, 0.25])
+    with pytest.raises(ValueError, match=r"^tell expects 4 costs, got shape \(3,\)$"):
+        swarm.tell(np.zeros(3))
+    swarm.tell(sphere(swarm.ask()))
+    assert swarm.result().message == "stopped early"

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import pytest
 
-mktestdocs = pytest.importorskip("mktestdocs")
+mktestdocs = pytest.importorskip("mktestdocs",
+                                 reason="reads README.md with mktestdocs (the 'dev' extra)")
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 FULL = os.environ.get("QOSELM_MJ_README_FULL") == "1"
@@ -41,6 +42,8 @@ SKIP = (
     (r"^tensorboard ", "a server that runs until stopped (tests/test_tblog.py reads its files)"),
     (r"^qoselm-mj studio ", "a server that runs until stopped (tests/test_studio_browser.py "
                             "drives it in Chromium, the README's walkthrough included)"),
+    (r"^tools/mutation/run", "the mutation test: tens of minutes to hours, the suite's "
+                             "fast tests once per mutant (not in CI)"),
 )
 # (pattern, replacement argv): the environment is what CI (.ci/run) set up; run the command.
 REPLACE = (
@@ -136,6 +139,13 @@ def test_readme_lines_are_found_and_every_rule_matches_a_line():
     idx = {ln.split(" -o ")[0]: i for i, ln in enumerate(lines)}
     assert idx["qoselm-mj scenario new --obstacles 12 --seed 7"] < idx[
         "qoselm-mj scenario check my_arena.xml"]
+
+
+def test_ci_runs_the_readmes_second_command():
+    """.ci/run ends with the README's second command, word for word."""
+    ci = (README.parent / ".ci" / "run").read_text(encoding="utf-8").strip().splitlines()[-1]
+    assert shlex.join(shlex.split(ci)) == shell_lines()[1]
+    assert "bench" in ci and " -rs" in ci  # the DQN tests run; every skip says why
 
 
 @pytest.fixture(scope="module")
