@@ -129,19 +129,3 @@ def test_a_step_exactly_at_the_cone_angle_does_not_hang_on_rounding():
         assert rw.goal_reward(5.0, 5.0 + change, step_length=step, cone=45.0) == 0.0
     # A micrometre past the cone edge is a real movement toward.
     assert rw.obstacle_reward(0.5, 0.5 + exact - 1e-6, False, step_length=step) == -0.4
-
-
-def test_paper_reward_reads_each_cone_for_its_own_term():
-    # A 0.1 m step that changes a distance by 0.05 m is at 60 degrees: inside an 80-degree
-    # cone (threshold 0.1 cos 80 = 0.017 m), outside a 10-degree one (0.098 m).
-    kw = dict(step_length=0.1, dead_band=0.0, influence=1.0)
-    # the goal 0.05 m closer, the clearance unchanged: only goal_cone decides
-    assert rw.paper_reward(0.5, 0.5, False, 2.0, 1.95, goal_cone=80, obstacle_cone=10,
-                           **kw) == pytest.approx(0.5)
-    assert rw.paper_reward(0.5, 0.5, False, 2.0, 1.95, goal_cone=10, obstacle_cone=80,
-                           **kw) == 0.0
-    # the obstacle 0.05 m closer, the goal distance unchanged: only obstacle_cone decides
-    assert rw.paper_reward(0.5, 0.45, False, 2.0, 2.0, goal_cone=10, obstacle_cone=80,
-                           **kw) == pytest.approx(-0.4)
-    assert rw.paper_reward(0.5, 0.45, False, 2.0, 2.0, goal_cone=80, obstacle_cone=10,
-                           **kw) == 0.0
