@@ -67,6 +67,26 @@ def test_discretizer_bins():
     assert behind // 27 == 4
 
 
+def test_discretizer_is_the_per_group_minimum():
+    # the one-gather reduceat gives each group's minimum: the state of the table's reading
+    rng = np.random.default_rng(0)
+    for n in (16, 7, 36):
+        angles = np.linspace(-np.pi, np.pi, n, endpoint=False)
+        d = Discretizer(angles, 4.0)
+        for _ in range(200):
+            ranges = rng.choice([0.05, 0.2, 0.3, 1.0], n) * rng.uniform(0.5, 1.0, n)
+            a = rng.uniform(-4, 4)
+            obs = {"ranges": ranges, "goal": np.array([3.0, math.sin(a), math.cos(a)])}
+            code = 0
+            for g in d.groups:
+                m = float(ranges[g].min())
+                code = code * 3 + (0 if m < d.thresholds[0] else 1 if m < d.thresholds[1] else 2)
+            b = math.atan2(obs["goal"][1], obs["goal"][2])
+            w = 2 * math.pi / d.bearing_bins
+            sector = int(((b + w / 2) % (2 * math.pi)) // w) % d.bearing_bins
+            assert d(obs) == sector * 27 + code
+
+
 def test_feature_map():
     f = FeatureMap("sectors", ANGLES, 4.0, n_sectors=5, span=180.0, near=1.5)
     x = f(_obs())

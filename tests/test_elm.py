@@ -122,6 +122,42 @@ def test_fit_with_weights_and_functional_helpers(data):
         assert c == pytest.approx(np.sqrt(np.mean(np.concatenate(res) ** 2)), rel=1e-9)
 
 
+
+def test_fitness_particle_by_particle_is_the_stacked_computation_bit_for_bit():
+    # pso_elm_fitness walks the particles one by one (hidden matrix, sigmoid with the sign
+    # folded into W and b, Gram blocks): the costs must equal, bit for bit, those of the
+    # stacked (p, N, L) computation it replaced, here written out as the reference.
+    from qoselm_mj.learn.elm import _sigmoid_exp
+
+    rng = np.random.default_rng(11)
+    d, L, nA = 8, 12, 3
+    for N in (1, 40, 333):
+        X = rng.uniform(-1, 1, (N, d))
+        T = rng.normal(size=N)
+        A = rng.integers(0, nA, N)
+        swarm = rng.uniform(-1, 1, (9, d * L + L))
+        order = np.argsort(A, kind="stable")
+        Xs, Ts = X[order], T[order].reshape(-1, 1)
+        edges = np.concatenate([[0], np.cumsum(np.bincount(A, minlength=nA))])
+        W = swarm[:, :d * L].reshape(-1, d, L)
+        H = np.matmul(Xs, W)
+        H += swarm[:, None, d * L:]
+        _sigmoid_exp(H, H)
+        sse = np.zeros(len(swarm))
+        for a, z in zip(edges[:-1], edges[1:]):
+            if z <= a:
+                continue
+            Hg = H[:, a:z, :]
+            G = np.matmul(Hg.transpose(0, 2, 1), Hg)
+            G[:, np.arange(L), np.arange(L)] += 0.01
+            C = np.matmul(Hg.transpose(0, 2, 1), Ts[a:z])
+            beta = np.linalg.solve(G, C)
+            sse += (float(np.sum(Ts[a:z] ** 2)) - np.einsum("plm,plm->p", beta, C)
+                    - 0.01 * np.einsum("plm,plm->p", beta, beta))
+        ref = np.sqrt(np.maximum(sse, 0.0) / N)
+        got = pso_elm_fitness(swarm, X, T, L, 0.01, outputs=A, n_outputs=nA, block=4)
+        assert np.array_equal(got, ref), (N, got - ref)
+
 def test_ridge_fallback_when_cholesky_fails():
     # exactly singular H'H with a tiny alpha that Cholesky may reject -> stacked lstsq
     H = np.ones((10, 4))

@@ -153,3 +153,46 @@ class NavigationConformanceTest(test_utils.EnvironmentTestMixin, unittest.TestCa
         kinds = [self.environment.step(a).step_type for a in self.make_action_sequence()]
         assert dm_env.StepType.LAST in kinds
         assert kinds[kinds.index(dm_env.StepType.LAST) + 1] == dm_env.StepType.FIRST
+
+
+def test_physics_step_is_dm_controls_step_bit_for_bit():
+    # Physics.step computes the sensors at the last substep only and checks the warning
+    # counters without dm_control's context manager: qpos, qvel and the rangefinders after
+    # each decision must be those of dm_control's own step (the base class's).
+    from dm_control import mujoco as dm_mujoco
+
+    env = qoselm_mj.load("paper_pso14")
+    ph = env.physics
+    rng = np.random.default_rng(3)
+    env.reset()
+    state = ph.get_state().copy()
+    ctrls = rng.uniform(-15, 15, (40, 2)) * 0.5 + 7.0
+    ours, theirs = [], []
+    for step in (Physics.step, dm_mujoco.Physics.step):
+        ph.set_state(state)
+        ph.forward()
+        out = ours if step is Physics.step else theirs
+        for c in ctrls:
+            ph.data.ctrl[:] = c
+            step(ph, 50)
+            out.append(np.concatenate([ph.data.qpos, ph.data.qvel, ph.data.sensordata]))
+    assert np.array_equal(np.array(ours), np.array(theirs))
+    assert np.ptp(np.array(ours)[:, -ph.model.nsensor:]) > 0  # the readings did change
+
+
+def test_physics_step_raises_dm_controls_physics_error():
+    from dm_control.rl.control import PhysicsError
+
+    env = qoselm_mj.load("paper_fig7")
+    env.reset()
+    ph = env.physics
+    ph.data.qpos[:] = np.nan
+    with pytest.raises(PhysicsError, match="Physics state is invalid. Warning\\(s\\) raised: "
+                                           "mjWARN_BADQPOS"):
+        ph.step(50)
+    ph.reset()
+    ph.data.qpos[:] = np.nan
+    with ph.suppress_physics_errors():  # dm_control's: logged, not raised
+        ph.step(50)
+    ph.reset()
+    ph.step(50)  # counters unchanged since the reset: no error

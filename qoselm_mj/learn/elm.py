@@ -274,6 +274,25 @@ def _output_groups(T, outputs, n_outputs):
                                            for k in range(int(n_outputs))]
 
 
+def _hidden_into(X, W, b, S, fused, out):
+    """Eq. 4-5 for one particle into ``out``: ``S(X W + b)``, or with ``fused`` (W and b
+    negated, S the float64 sigmoid) ``1 / (1 + exp(X W + b))`` -- the same values bit for
+    bit, as IEEE rounding is symmetric in the sign, one pass fewer."""
+    np.matmul(X, W, out=out)
+    out += b
+    if not fused:
+        return S(out, out)
+    with np.errstate(over="ignore"):
+        np.exp(out, out=out)
+    np.add(out, 1.0, out=out)
+    return np.reciprocal(out, out=out)
+
+
+def _hidden_rows(X, W, b, S, fused):
+    return _hidden_into(X, W, b, S, fused, np.empty((len(X), W.shape[1]), W.dtype)).astype(
+        np.float64)
+
+
 def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid", outputs=None,
                     n_outputs=None, X_val=None, T_val=None, outputs_val=None, block=16,
                     dtype=np.float64):
@@ -318,38 +337,59 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
     if n_values == 0:
         return np.zeros(n_p)
     diag = np.arange(L)
+    fused = S is _sigmoid_exp  # 1 / (1 + exp(X(-W) - b)): the negation folded into W, b
+    # One particle at a time through its hidden matrix, its sigmoid and its Gram blocks,
+    # so that each (N, L) matrix stays in the cache between these passes; the solves and
+    # sums of `block` particles are batched.  Every product is the same BLAS call on the
+    # same operands as a stacked matmul, so the costs are the same bit for bit.
+    Hp = np.empty((len(Xs), L), dtype)
+    Hvp = np.empty((len(Xv), L), dtype) if validate else None
     for lo in range(0, n_p, int(block)):
         P = positions[lo:lo + int(block)]
         W = P[:, :d * L].reshape(-1, d, L).astype(dtype)
         b = P[:, d * L:].astype(dtype)
-        H = np.matmul(Xs, W)  # (p, N, L): eq. 4-5 for every particle
-        H += b[:, None, :]
-        S(H, H)
+        if fused:
+            np.negative(W, out=W)
+            np.negative(b, out=b)
+        k = len(P)
+        G = np.zeros((len(groups), k, L, L))
+        C = np.zeros((len(groups), k, L, Ts.shape[1]))
+        Rv = [None] * len(groups)  # validation rows' hidden matrices, per group
         if validate:
-            Hv = np.matmul(Xv, W)
-            Hv += b[:, None, :]
-            S(Hv, Hv)
-        sse = np.zeros(len(P))
+            Rv = [np.empty((k, vz - va, L), dtype) for va, vz in vgroups]
+        for p in range(k):
+            _hidden_into(Xs, W[p], b[p], S, fused, Hp)  # eq. 4-5 for particle p
+            if validate:
+                _hidden_into(Xv, W[p], b[p], S, fused, Hvp)
+            for g, (a, z) in enumerate(groups):
+                if z <= a:
+                    continue
+                Hg = Hp[a:z]
+                G[g, p] = np.matmul(Hg.T, Hg)
+                C[g, p] = np.matmul(Hg.T, Ts[a:z].astype(dtype))
+                if validate:
+                    va, vz = vgroups[g]
+                    Rv[g][p] = Hvp[va:vz]
+        sse = np.zeros(k)
         for g, (a, z) in enumerate(groups):
             if z <= a:
                 continue
-            Hg = H[:, a:z, :]
             Tg = Ts[a:z]
-            HgT = Hg.transpose(0, 2, 1)
-            G = np.matmul(HgT, Hg).astype(np.float64, copy=False)  # (p, L, L)
-            G[:, diag, diag] += alpha
-            C = np.matmul(HgT, Tg.astype(dtype)).astype(np.float64, copy=False)  # (p, L, m)
+            Gg, Cg = G[g], C[g]
+            Gg[:, diag, diag] += alpha
             try:
-                beta = np.linalg.solve(G, C)  # eq. 6 with the ridge term, batched
+                beta = np.linalg.solve(Gg, Cg)  # eq. 6 with the ridge term, batched
             except np.linalg.LinAlgError:  # singular (alpha = 0): the pseudo-inverse
-                beta = np.stack([output_weights_pinv(h.astype(np.float64), Tg) for h in Hg])
+                beta = np.stack([output_weights_pinv(_hidden_rows(Xs[a:z], W[p], b[p], S,
+                                                                  fused), Tg)
+                                 for p in range(k)])
             if validate:
                 va, vz = vgroups[g]
                 if vz > va:
-                    r = Tv[va:vz] - np.matmul(Hv[:, va:vz, :].astype(np.float64), beta)
+                    r = Tv[va:vz] - np.matmul(Rv[g].astype(np.float64), beta)
                     sse += np.einsum("pij,pij->p", r, r)
             else:
-                sse += (float(np.sum(Tg * Tg)) - np.einsum("plm,plm->p", beta, C)
+                sse += (float(np.sum(Tg * Tg)) - np.einsum("plm,plm->p", beta, Cg)
                         - alpha * np.einsum("plm,plm->p", beta, beta))
         with np.errstate(invalid="ignore"):
             c = np.sqrt(np.maximum(sse, 0.0) / n_values)

@@ -11,11 +11,13 @@ time limit cuts it with discount 1.
 from __future__ import annotations
 
 import collections
+import logging
 import math
 
 import mujoco as mj
 import numpy as np
 from dm_control import mujoco
+from dm_control.mujoco import engine as _engine
 from dm_control.mujoco.wrapper import core as mjcore
 from dm_control.rl import control
 from dm_control.suite import base
@@ -103,24 +105,42 @@ class Physics(mujoco.Physics):
         m, d = self.model.ptr, self.data.ptr
         flags = m.opt.disableflags
         legacy = self.legacy_step and m.opt.integrator != _RK4
-        with self.check_invalid_state():
-            m.opt.disableflags = flags | _SENSOR_OFF
-            try:
-                if legacy:  # dm_control's legacy order: finish the step, then mj_step1
-                    mj.mj_step2(m, d)
-                    if nstep > 1:
-                        mj.mj_step(m, d, nstep - 1)
-                elif nstep > 1:
+        # dm_control's check_invalid_state, without its generator and Python any(): the
+        # warning counters compared as bytes; only a change goes through its checks.
+        warnings = self._warnings
+        before = warnings.tobytes()
+        m.opt.disableflags = flags | _SENSOR_OFF
+        try:
+            if legacy:  # dm_control's legacy order: finish the step, then mj_step1
+                mj.mj_step2(m, d)
+                if nstep > 1:
                     mj.mj_step(m, d, nstep - 1)
-            finally:
-                m.opt.disableflags = flags
-            if legacy:
-                mj.mj_step1(m, d)
-            elif self.legacy_step:  # RK4: dm_control's mj_step then mj_step1
-                mj.mj_step(m, d, 1)
-                mj.mj_step1(m, d)
-            else:
-                mj.mj_step(m, d, 1)
+            elif nstep > 1:
+                mj.mj_step(m, d, nstep - 1)
+        finally:
+            m.opt.disableflags = flags
+        if legacy:
+            mj.mj_step1(m, d)
+        elif self.legacy_step:  # RK4: dm_control's mj_step then mj_step1
+            mj.mj_step(m, d, 1)
+            mj.mj_step1(m, d)
+        else:
+            mj.mj_step(m, d, 1)
+        if warnings.tobytes() != before:
+            self._warned(np.frombuffer(before, warnings.dtype))
+
+    def _warned(self, before) -> None:
+        """dm_control's exit check of check_invalid_state for counters that moved from
+        `before`: PhysicsError naming the new warnings (a logged warning inside
+        suppress_physics_errors)."""
+        np.greater(self._warnings, before, out=self._new_warnings)
+        if not self._new_warnings.any():
+            return
+        names = np.compress(self._new_warnings, list(mj.mjtWarning.__members__))
+        message = _engine._INVALID_PHYSICS_STATE.format(warning_names=", ".join(names))
+        if self._warnings_cause_exception:
+            raise control.PhysicsError(message)
+        logging.warning(message)
 
     def _ix(self):
         ix = self.__dict__.get("_index")

@@ -107,6 +107,9 @@ class Discretizer:
         self.bearing_bins = int(bearing_bins)
         self.thresholds = (range_near / cutoff, range_mid / cutoff)
         self.n_states = self.bearing_bins * 27
+        # The three minima in one gather and one reduceat (the same values as r[g].min()).
+        self._order = np.concatenate(self.groups)
+        self._starts = np.cumsum([0] + [len(g) for g in self.groups[:-1]])
 
     def __call__(self, obs) -> int:
         r = obs["ranges"]
@@ -116,8 +119,7 @@ class Discretizer:
         sector = int(((b + width / 2) % (2 * math.pi)) // width) % self.bearing_bins
         code = 0
         near, mid = self.thresholds
-        for g in self.groups:
-            m = float(r[g].min())
+        for m in np.minimum.reduceat(r[self._order], self._starts).tolist():
             code = code * 3 + (0 if m < near else 1 if m < mid else 2)
         return sector * 27 + code
 
