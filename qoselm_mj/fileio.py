@@ -86,18 +86,24 @@ def umask() -> int:
     return mask
 
 
-def write_text(path, text: str) -> None:
-    """Write text atomically, with an fsync before the rename."""
-    write_bytes(path, text.encode("utf-8"))
+def write_text(path, text: str, sync: bool = True) -> None:
+    """Write text atomically, with an fsync before the rename (see write_bytes)."""
+    write_bytes(path, text.encode("utf-8"), sync=sync)
 
 
-def write_bytes(path, data: bytes, suffix: str | None = None) -> None:
-    """Write bytes atomically (temporary file beside `path`, fsync, rename)."""
+def write_bytes(path, data: bytes, suffix: str | None = None, sync: bool = True) -> None:
+    """Write bytes atomically (temporary file beside `path`, fsync, rename).
+
+    sync=False leaves out the fsync (about 8 ms on an ext4 disk): the rename still makes
+    the file whole after a kill (also -9), but after a power loss it may be an older or an
+    empty version -- for records rebuilt from another (a run's metrics.csv and status.json
+    from its checkpoint, which is written before them with its fsync)."""
     with atomic_path(path, suffix) as tmp:
         with open(tmp, "wb") as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+            if sync:
+                f.flush()
+                os.fsync(f.fileno())
 
 
 @contextlib.contextmanager

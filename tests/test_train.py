@@ -242,3 +242,30 @@ def test_progress_bar_and_quiet(tmp_path):
                        text=True)
     assert r.returncode == 0 and r.stderr == ""
     assert "converged at episode" in r.stdout
+
+
+def test_fsyncs_per_episode_the_trajectory_and_the_checkpoint(tmp_path, monkeypatch):
+    # Per episode only the files nothing else rebuilds are synced to the disk: the
+    # trajectory and the checkpoint (metrics.csv and status.json come from the checkpoint
+    # on --resume, and are synced only where a run starts or resumes); every file is still
+    # renamed into place whole.
+    import os
+
+    synced = []
+    real = os.fsync
+
+    def counting(fd):
+        # temporary names: ".<name>.<8 random characters>.part<suffix>"
+        synced.append(Path(os.readlink(f"/proc/self/fd/{fd}")).name.split(".part")[0]
+                      .rsplit(".", 1)[0])
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", counting)
+    run = train(_cfg(episodes=3), tmp_path / "r", quiet=True)
+    per_episode = [n for n in synced if n in (".metrics.csv", ".status.json", ".checkpoint.npz")
+                   or n.endswith(".npz") and n[1:7].isdigit()]
+    assert per_episode.count(".checkpoint.npz") == 3
+    assert sorted(n for n in per_episode if n[1:7].isdigit()) == [
+        ".000001.npz", ".000002.npz", ".000003.npz"]
+    assert per_episode.count(".metrics.csv") <= 1 and per_episode.count(".status.json") <= 1
+    assert run.read_metrics()[-1]["episode"] == 3 and run.status()["complete"]

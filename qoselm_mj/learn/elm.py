@@ -282,15 +282,15 @@ def _hidden_into(X, W, b, S, fused, out):
     out += b
     if not fused:
         return S(out, out)
-    with np.errstate(over="ignore"):
-        np.exp(out, out=out)
+    np.exp(out, out=out)  # (the caller holds np.errstate(over="ignore"))
     np.add(out, 1.0, out=out)
     return np.reciprocal(out, out=out)
 
 
 def _hidden_rows(X, W, b, S, fused):
-    return _hidden_into(X, W, b, S, fused, np.empty((len(X), W.shape[1]), W.dtype)).astype(
-        np.float64)
+    with np.errstate(over="ignore"):
+        H = _hidden_into(X, W, b, S, fused, np.empty((len(X), W.shape[1]), W.dtype))
+    return H.astype(np.float64)
 
 
 def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid", outputs=None,
@@ -357,19 +357,24 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
         Rv = [None] * len(groups)  # validation rows' hidden matrices, per group
         if validate:
             Rv = [np.empty((k, vz - va, L), dtype) for va, vz in vgroups]
-        for p in range(k):
-            _hidden_into(Xs, W[p], b[p], S, fused, Hp)  # eq. 4-5 for particle p
-            if validate:
-                _hidden_into(Xv, W[p], b[p], S, fused, Hvp)
-            for g, (a, z) in enumerate(groups):
-                if z <= a:
-                    continue
-                Hg = Hp[a:z]
-                G[g, p] = np.matmul(Hg.T, Hg)
-                C[g, p] = np.matmul(Hg.T, Ts[a:z].astype(dtype))
+        blocks = [(g, Hp[a:z], Ts[a:z].astype(dtype)) for g, (a, z) in enumerate(groups)
+                  if z > a]
+        with np.errstate(over="ignore"):  # exp(-z) = inf gives exactly 0
+            for p in range(k):
+                _hidden_into(Xs, W[p], b[p], S, fused, Hp)  # eq. 4-5 for particle p
                 if validate:
-                    va, vz = vgroups[g]
-                    Rv[g][p] = Hvp[va:vz]
+                    _hidden_into(Xv, W[p], b[p], S, fused, Hvp)
+                for g, Hg, Tg in blocks:
+                    HgT = Hg.T
+                    if dtype == np.float64:
+                        np.matmul(HgT, Hg, out=G[g, p])
+                        np.matmul(HgT, Tg, out=C[g, p])
+                    else:
+                        G[g, p] = np.matmul(HgT, Hg)
+                        C[g, p] = np.matmul(HgT, Tg)
+                    if validate:
+                        va, vz = vgroups[g]
+                        Rv[g][p] = Hvp[va:vz]
         sse = np.zeros(k)
         for g, (a, z) in enumerate(groups):
             if z <= a:

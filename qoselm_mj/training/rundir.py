@@ -722,13 +722,15 @@ class RunDir:
 
     # -- metrics and status ----------------------------------------------------------------------
 
-    def write_metrics(self, rows: list[dict]) -> None:
+    def write_metrics(self, rows: list[dict], sync: bool = True) -> None:
+        """sync=False: no fsync (fileio.write_bytes), for the per-episode rewrite that a
+        --resume rebuilds from the checkpoint."""
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, lineterminator="\n")
         w.writeheader()
         for row in rows:
             w.writerow({k: format_cell(row.get(k)) for k in METRIC_FIELDS})
-        write_text(self.metrics_path, buf.getvalue())
+        write_text(self.metrics_path, buf.getvalue(), sync=sync)
 
     def read_metrics(self) -> list[dict]:
         p = self.metrics_path
@@ -759,10 +761,10 @@ class RunDir:
             raise RunError(f"{p}: damaged: {_one_line(e)}") from None
         return rows
 
-    def write_status(self, done: int, planned: int) -> None:
+    def write_status(self, done: int, planned: int, sync: bool = True) -> None:
         write_text(self.status_path, json.dumps(
             {"episodes_done": done, "episodes_planned": planned, "complete": done >= planned},
-            indent=2) + "\n")
+            indent=2) + "\n", sync=sync)
 
     def status(self) -> dict:
         p = self.status_path

@@ -302,8 +302,9 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
                 run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
                                      "task_random": env.task.random.get_state(legacy=False),
                                      "config": cfg, "scenario_sha256": digest})
-                run.write_metrics(rows)
-                run.write_status(len(rows), total)
+                # the checkpoint (synced) is the truth; --resume rebuilds these from it
+                run.write_metrics(rows, sync=False)
+                run.write_status(len(rows), total, sync=False)
             if log is not None:
                 log(row)
             if bar is not None:
