@@ -180,7 +180,7 @@ def test_physics_step_is_dm_controls_step_bit_for_bit():
     assert np.ptp(np.array(ours)[:, -ph.model.nsensor:]) > 0  # the readings did change
 
 
-def test_physics_step_raises_dm_controls_physics_error():
+def test_physics_step_raises_dm_controls_physics_error(caplog):
     from dm_control.rl.control import PhysicsError
 
     env = qoselm_mj.load("paper_fig7")
@@ -194,5 +194,6 @@ def test_physics_step_raises_dm_controls_physics_error():
     ph.data.qpos[:] = np.nan
     with ph.suppress_physics_errors():  # dm_control's: logged, not raised
         ph.step(50)
+    assert "Physics state is invalid" in caplog.text
     ph.reset()
     ph.step(50)  # counters unchanged since the reset: no error

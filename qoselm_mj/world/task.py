@@ -11,7 +11,6 @@ time limit cuts it with discount 1.
 from __future__ import annotations
 
 import collections
-import logging
 import math
 
 import mujoco as mj
@@ -140,7 +139,7 @@ class Physics(mujoco.Physics):
         message = _engine._INVALID_PHYSICS_STATE.format(warning_names=", ".join(names))
         if self._warnings_cause_exception:
             raise control.PhysicsError(message)
-        logging.warning(message)
+        _engine.logging.warning(message)  # dm_control's (absl) logger, as its own check
 
     def _ix(self):
         ix = self.__dict__.get("_index")
