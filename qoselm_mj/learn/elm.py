@@ -302,8 +302,9 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
     weights of eq. 6 on ``(X, T)`` -- with ``outputs`` each output column fitted on its
     own rows (:func:`output_weights_per_output`).  The fitness is the RMSE of "the output
     matrix of the training samples" (Step 3) against T, or with ``X_val`` the RMSE on the
-    validation samples.  Hidden matrices of ``block`` particles at a time are stacked
-    (block, N, L), their Gram matrices formed and solved in batched LAPACK calls; the
+    validation samples.  Each particle's hidden matrix (N, L) is formed and reduced to its
+    Gram blocks while it is in the cache; the Gram matrices of ``block`` particles at a
+    time are solved in batched LAPACK calls; the
     training error comes from the normal equations, ``||T - H beta||^2 = T'T - beta'H'T
     - alpha ||beta||^2``, without forming the predictions.  The hidden matrices and their
     Gram products are computed in ``dtype``, the solves and sums in float64.  float64 (the
