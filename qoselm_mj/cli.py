@@ -242,7 +242,8 @@ def _demo_locked(args, cfg, out, run):
     video = out / "video_greedy.mp4"
     with RunRenderer(run) as rr:
         ep = rr.episode("greedy")
-        rr.video(ep, video, fps=args.fps)
+        with run.output(video) as made:  # recorded in the run's manifest.json
+            rr.video(ep, made, fps=args.fps)
     rep = write_report([out], out / "report.html", video=True)
     conv = s["converged_at"]
     err = s["path_error_at_convergence"]

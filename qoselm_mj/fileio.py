@@ -31,7 +31,7 @@ def check_writable(path) -> Path:
 
 # A run directory's records (training.rundir writes them): never a command's output.
 RUN_RECORDS = ("config.toml", "metrics.csv", "checkpoint.npz", "checkpoint.pkl",
-               "status.json", "scenario.xml", "scenario.json", ".lock")
+               "status.json", "scenario.xml", "scenario.json", ".lock", "manifest.json")
 
 
 def run_holding(path) -> Path | None:

@@ -1261,6 +1261,7 @@ def _old_pickle_run(ctx, protocol):
     run = ctx.run()
     st = _base_state(ctx)
     (run / "checkpoint.npz").unlink()
+    (run / "manifest.json").unlink()  # old runs were made before runs kept records
     (run / "checkpoint.pkl").write_bytes(pickle.dumps(st, protocol=protocol))
     return run
 
@@ -1614,10 +1615,21 @@ def _held_then_unlinked(ctx, argv_of):
     return argv_of(ctx, run)
 
 
-def _first_file_killed(ctx, with_lock=True):
+def _first_file_killed(ctx, with_lock=True, at="config.toml"):
+    """A folder as a writer killed at its first file leaves it: the records name
+    config.toml as being written and its temporary file is there (at="config.toml"), or
+    the records themselves were being written (at="manifest.json")."""
+    from qoselm_mj.training.rundir import MANIFEST_FORMAT
+
     run = ctx.tmp / "killed"
     run.mkdir()
-    (run / ".config.toml.k3j9x0ab.part").write_text("algo = 'td'\n[env")
+    if at == "config.toml":
+        (run / "manifest.json").write_text(json.dumps({
+            "format": MANIFEST_FORMAT, "version": 1, "files": {"config.toml": ["a" * 64]},
+            "writing": ["config.toml"]}))
+        (run / ".config.toml.k3j9x0ab.part").write_text("algo = 'td'\n[env")
+    else:
+        (run / ".manifest.json.k3j9x0ab.part.json").write_text('{"format"')
     if with_lock:
         (run / ".lock").write_text("")
     return run
@@ -1650,6 +1662,13 @@ def round2_lock_cases():
         Case("r2-killed-at-first-file-train", lambda c: [
             "train", "--out", _first_file_killed(c, False), "--algo", "td", "--episodes", "1",
             "--quiet"] + T5, refuse=False, check=_started),
+        Case("r3-killed-at-first-manifest-resume", lambda c: [
+            "train", "--out", _first_file_killed(c, at="manifest.json"), "--resume", "--algo",
+            "td", "--episodes", "1", "--quiet"] + T5, refuse=False, check=_started),
+        Case("r3-user-part-file-alone-not-empty", lambda c: (
+            c.file("killed/.config.toml.mybackup.part", "mine"), [
+                "train", "--out", c.tmp / "killed", "--algo", "td", "--episodes", "1",
+                "--quiet"] + T5)[-1], words="already exists"),
         Case("r2-foreign-part-file-not-empty", lambda c: (
             c.file("killed/.config.toml.k3j9x0ab.part", "mine"),
             c.file("killed/notes.txt", "mine"), [
@@ -1994,13 +2013,286 @@ def round2_reproduce_cases():  # item 6 (and issue 22's hand-over): reproduce's 
 
 #@@ROUND2@@
 
+# ------------------------------------------------------------------------------ round 3
+# Issue 21's leftovers: a run's records (RUN/manifest.json, the sha256 of every file the
+# project wrote) against another run's or an edited file (item 11), --force and the lock
+# deleting only what the records name (item 7), report A B over ./report.html (item 6),
+# an image-sized PSO-ELM (item 4).
+
+def _r3_edit(name):
+    def change(p: Path):
+        if name == "metrics.csv":
+            lines = p.read_text().splitlines()
+            head, row = lines[0].split(","), lines[1].split(",")
+            i = head.index("greedy_return")
+            row[i] = repr(float(row[i]) + 1.0)
+            p.write_text("\n".join([lines[0], ",".join(row)] + lines[2:]) + "\n")
+        elif name == "status.json":
+            p.write_text('{"episodes_done": 2, "episodes_planned": 60, "complete": false}\n')
+        elif name == "config.toml":
+            p.write_text(p.read_text() + "\n# the same settings\n")
+        elif name == "scenario.json":
+            p.write_text(json.dumps(dict(json.loads(p.read_text()), source="elsewhere.xml")))
+        else:  # an episode or the checkpoint: a valid file with other values
+            z = _load(p)
+            k = "greedy_reward" if "greedy_reward" in z else None
+            if k is None:
+                from qoselm_mj import statefile
+
+                st = statefile.load(p)
+                st["rows"][0]["wall_s"] = 123.0
+                statefile.save(p, st)
+                return
+            z[k] = z[k] + 0.5
+            p.write_bytes(_npz(z))
+    return change
+
+
+R3_FILES = ("config.toml", "metrics.csv", "status.json", "episodes/000001.npz",
+            "episodes/000002.npz", "checkpoint.npz", "scenario.json")
+R3_READERS = {
+    "report": lambda c, r: ["report", r, "--no-video", "-o", c.tmp / "r.html"],
+    "render": lambda c, r: ["render", r, "--episode", "1", "-o", c.tmp / "v.mp4"],
+    "evaluate": lambda c, r: ["evaluate", r, "--episodes", "1"],
+    "trace": lambda c, r: ["trace", r, "-o", c.tmp / "t.json"],
+}
+
+
+def _r3_foreign(name, how, reader):
+    def act(ctx):
+        run = ctx.run()
+        if how == "other-run":
+            shutil.copy(ctx.other / name, run / name)
+        else:
+            _r3_edit(name)(run / name)
+        return R3_READERS[reader](ctx, run)
+    return act
+
+
+def r3_foreign_cases():
+    out = []
+    for name in R3_FILES:
+        readers = ["report", "render", "trace"] + (
+            ["evaluate"] if name in ("config.toml", "checkpoint.npz", "scenario.json") else [])
+        if name == "episodes/000002.npz":
+            readers = ["report", "trace"]  # (render --episode 1 does not read episode 2)
+        for how in ("other-run", "edited"):
+            if how == "other-run" and name == "scenario.json":
+                continue  # (the same scenario: the other run's scenario.json is the same)
+            words = ("not this run's checkpoint" if (how, name) == ("other-run",
+                                                                    "checkpoint.npz")
+                     else "this run wrote")
+            out += [Case(f"r3-{how}-{name.replace('/', '-')}-{r}", _r3_foreign(name, how, r),
+                         words=words) for r in readers]
+    return out
+
+
+def _legacy_run(ctx) -> Path:
+    run = ctx.run()
+    (run / "manifest.json").unlink()  # a run from before the records
+    return run
+
+
+def _extra_row(ctx):
+    run = _legacy_run(ctx)
+    lines = (run / "metrics.csv").read_text().splitlines()
+    (run / "metrics.csv").write_text("\n".join(lines + [lines[-1].replace("2,", "3,", 1)])
+                                     + "\n")
+    return run
+
+
+def _cell(ctx, value, legacy=True):
+    run = _legacy_run(ctx) if legacy else ctx.run()
+    lines = (run / "metrics.csv").read_text().splitlines()
+    head, row = lines[0].split(","), lines[1].split(",")
+    row[head.index("path_length")] = value
+    (run / "metrics.csv").write_text("\n".join([lines[0], ",".join(row)] + lines[2:]) + "\n")
+    return run
+
+
+def _episode_value(ctx, array, value):
+    run = _legacy_run(ctx)
+    p = run / "episodes" / "000001.npz"
+    z = _load(p)
+    z[array] = z[array].copy()
+    z[array].flat[0] = value
+    p.write_bytes(_npz(z))
+    return run
+
+
+def r3_cross_check_cases():
+    report = R3_READERS["report"]
+    out = [
+        Case("r3-legacy-extra-metrics-row-report", lambda c: report(c, _extra_row(c)),
+             words="not one run's records"),
+        Case("r3-legacy-other-run-metrics-report", lambda c: (
+            _legacy_run(c), (c.run() / "metrics.csv").write_text("\n".join(
+                (c.other / "metrics.csv").read_text().splitlines()[:3]) + "\n"),
+            report(c, c.run()))[-1], words="not this run's metrics"),
+        Case("r3-legacy-other-run-status-count-report", lambda c: (
+            _legacy_run(c), (c.run() / "status.json").write_text(
+                '{"episodes_done": 1, "episodes_planned": 1, "complete": true}'),
+            report(c, c.run()))[-1], words="not one run's records"),
+        Case("r3-status-complete-contradicts-count", lambda c: (
+            (c.run() / "status.json").write_text(
+                '{"episodes_done": 2, "episodes_planned": 9, "complete": true}'),
+            report(c, c.run()))[-1], words="complete"),
+        Case("r3-damaged-manifest-report", lambda c: (
+            (c.run() / "manifest.json").write_text('{"files": 3}'), report(c, c.run()))[-1],
+             words="manifest.json"),
+        Case("r3-manifest-path-outside-report", lambda c: (
+            (c.run() / "manifest.json").write_text(json.dumps(dict(
+                json.loads((c.run() / "manifest.json").read_text()),
+                files={"../x": ["a" * 64]}, writing=[]))), report(c, c.run()))[-1],
+             words="manifest.json"),
+    ]
+    for v in ("nan", "inf", "-inf", "1e999"):
+        out += [Case(f"r3-metrics-cell-{v}-report", lambda c, v=v: report(c, _cell(c, v)),
+                     words="not a finite number"),
+                Case(f"r3-metrics-cell-{v}-render", lambda c, v=v: [
+                    "render", _cell(c, v), "-o", c.tmp / "v.mp4"], words="not a finite number")]
+    for array in ("greedy_reward", "train_reward", "train_q", "greedy_q"):
+        for v in (np.nan, np.inf):
+            out.append(Case(f"r3-episode-{array}-{v}-render", lambda c, a=array, v=v: [
+                "render", _episode_value(c, a, v), "--episode", "1", "-o", c.tmp / "v.mp4"],
+                words="not finite"))
+    return out
+
+
+R3_LOOK_ALIKES = ("report.html", "video_best.mp4", "video_greedy.mp4", "video_3_train.gif",
+                  "video_last.mp4", "paths.png", "paths_train.png", "paths_greedy.png",
+                  "report_run.mp4", "checkpoint.pkl", ".config.toml.mybackup.part",
+                  ".status.json.ab12cd34.part.json", ".metrics.csv.ab12cd34.part.csv",
+                  "episodes/.000001.npz.ab12cd34.part.npz", "arenas/000001.xml",
+                  "episodes/000003.npz")
+
+
+def _look_alike(rel):
+    def act(ctx):
+        ctx.file(f"run/{rel}", _npz({"x": np.zeros(2)}) if rel.endswith(".npz") else "mine")
+        return FORCE + ["--out", ctx.run()]
+    return act
+
+
+def _copied_config_beside(ctx, what):
+    ctx.file("mine/config.toml", (ctx.base / "config.toml").read_bytes())
+    ctx.file(f"mine/{what}", "mine")
+    return FORCE + ["--out", ctx.tmp / "mine"]
+
+
+def _made_by_project(ctx):
+    run = ctx.run()
+    for argv in (["render", run, "--still", "--kind", "train", "--size", "160x128"],
+                 ["render", run, "--episode", "1", "--gif", "--size", "160x128"],
+                 ["report", run, "--size", "160x128", "--embed-limit", "0"]):
+        if main([str(a) for a in argv]) != 0:
+            raise Wrong(f"{argv[0]} failed")
+    return FORCE + ["--out", run]
+
+
+def _only_records_left(ctx):
+    names = sorted(p.name for p in (ctx.tmp / "run").iterdir())
+    want = sorted([".lock", "checkpoint.npz", "config.toml", "episodes", "manifest.json",
+                   "metrics.csv", "scenario.json", "scenario.xml", "status.json"])
+    return None if names == want else ("silent wrong result", f"left {names}")
+
+
+def _user_part(ctx):
+    ctx.protected.append(ctx.file("run/.config.toml.mybackup.part", "my backup"))
+
+
+def _lock_taker(argv_of):
+    def act(ctx):
+        _user_part(ctx)
+        return argv_of(ctx, ctx.run())
+    return act
+
+
+def _report_two(ctx, force):
+    ctx.file("cwd/report.html", "my page")
+    os.chdir(ctx.tmp / "cwd")
+    return ["report", ctx.base, ctx.other, "--no-video"] + (["--force"] if force else [])
+
+
+def _report_replaced(ctx):
+    page = (ctx.tmp / "cwd" / "report.html").read_text()
+    return None if "Training report" in page else ("silent wrong result", "not replaced")
+
+
+def _counted_img(ctx):
+    def go():
+        import gymnasium as gym
+        from gymnasium import spaces
+
+        from qoselm_mj.learn.learners import PSOELM
+
+        calls = []
+
+        class Img(gym.Env):
+            observation_space = spaces.Box(0, 255, (84, 84, 3), np.uint8)
+            action_space = spaces.Discrete(3)
+
+            def reset(self, seed=None, options=None):
+                calls.append("reset")
+                return np.zeros((84, 84, 3), np.uint8), {}
+
+            def step(self, a):
+                calls.append("step")
+                return np.zeros((84, 84, 3), np.uint8), 0.0, False, True, {}
+
+        try:
+            PSOELM(Img(), seed=0)
+        finally:
+            if calls:
+                raise Wrong(f"refused only after {calls}")
+    return go
+
+
+def r3_force_cases():
+    out = [Case(f"r3-force-keeps-{rel.replace('/', '-')}", _look_alike(rel),
+                words="refusing to delete") for rel in R3_LOOK_ALIKES]
+    out += [Case(f"r3-force-copied-config-beside-{w}", lambda c, w=w: _copied_config_beside(
+        c, w), words="refusing to delete") for w in ("metrics.csv", "status.json",
+                                                      "report.html")]
+    out += [Case("r3-force-deletes-the-projects-outputs", _made_by_project, refuse=False,
+                 check=_only_records_left)]
+    takers = {
+        "render-episode": lambda c, r: ["render", r, "--episode", "1", "--size", "160x128"],
+        "render-still": lambda c, r: ["render", r, "--still", "--size", "160x128"],
+        "report-into-run": lambda c, r: ["report", r, "--no-video"],
+        "resume": lambda c, r: ["train", "--out", r, "--resume", "--episodes", "3",
+                                "--quiet"],
+    }
+    out += [Case(f"r3-lock-{k}-keeps-user-part", _lock_taker(f), refuse=False)
+            for k, f in takers.items()]
+    out += [Case("r3-render-over-user-paths-png", lambda c: (
+        c.file("run/paths.png", "mine"), ["render", c.run(), "--still", "--size",
+                                          "160x128"])[-1], words="already exists")]
+    out += [Case("r3-report-two-runs-over-report-html", lambda c: _report_two(c, False),
+                 words="already exists"),
+            Case("r3-report-two-runs-over-report-html-force", lambda c: _report_two(c, True),
+                 refuse=False, check=_report_replaced)]
+    out += [Case("r3-psoelm-84x84x3-before-any-step", _counted_img, words="21168 inputs")]
+    return out
+
+
+def round3_cases():
+    return r3_foreign_cases() + r3_cross_check_cases() + r3_force_cases()
+
 ALL = (checkpoint_cases() + damage_cases() + force_cases() + lock_cases() + scenario_cases()
-       + edit_cases() + api_cases() + flag_cases() + round2_cases())
+       + edit_cases() + api_cases() + flag_cases() + round2_cases() + round3_cases())
 
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory):
     return make_run(tmp_path_factory.mktemp("hostile") / "base", episodes=2, time_limit=5.0).path
+
+
+@pytest.fixture(scope="module")
+def other(tmp_path_factory):
+    """Another run of the same settings, seed 1, 3 episodes (its files are another run's)."""
+    return make_run(tmp_path_factory.mktemp("hostile") / "other", episodes=3, time_limit=5.0,
+                    seed=1).path
 
 
 @pytest.fixture
@@ -2012,8 +2304,10 @@ def counts(request):
 
 
 @pytest.mark.parametrize("case", ALL, ids=[c.id for c in ALL])
-def test_hostile_input(case, base, tmp_path, capfd, monkeypatch, counts):
+def test_hostile_input(case, base, other, tmp_path, capfd, monkeypatch, counts):
+    monkeypatch.chdir(tmp_path)  # (a case may change the working folder)
     ctx = Ctx(tmp_path, base)
+    ctx.other = other
     ctx.holder = None
     try:
         cls, detail = classify(case, ctx, capfd, monkeypatch)

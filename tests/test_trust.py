@@ -7,6 +7,7 @@ give one line, 7 hostile scenario files, 8 scenario edit, 9 the Python API's che
 """
 
 import errno
+import json
 import hashlib
 import os
 import pickle
@@ -226,14 +227,26 @@ def test_defect4_force_leaves_user_files_in_place(base, tmp_path, capsys, user_f
 
 def test_defect4_force_deletes_exactly_what_the_project_wrote(base, tmp_path):
     run = _copy(base, tmp_path)
-    for name in ("video_best.mp4", "video_2_train.gif", "paths.png", "report.html",
-                 ".metrics.csv.ab12cd34.part.csv", "episodes/.000009.npz.x1y2z3w4.part.npz"):
+    # What the project writes into a run besides training (issue 21 item 7: written by
+    # the project itself, so its records name them), and a killed writer's leftovers.
+    for argv in (["render", str(run), "--still", "--size", "160x128"],
+                 ["render", str(run), "--episode", "2", "--kind", "train", "--gif",
+                  "--size", "160x128"],
+                 ["report", str(run), "--size", "160x128"]):
+        assert main(argv) == 0
+    assert {"paths.png", "video_2_train.gif", "video_best.mp4", "report.html"} <= \
+        {p.name for p in run.iterdir()}
+    doc = json.loads((run / "manifest.json").read_text())
+    doc["files"]["episodes/000009.npz"] = ["b" * 64]
+    doc["writing"] = ["metrics.csv", "episodes/000009.npz"]
+    (run / "manifest.json").write_text(json.dumps(doc))
+    for name in (".metrics.csv.ab12cd34.part.csv", "episodes/.000009.npz.x1y2z3w4.part.npz"):
         (run / name).write_bytes(b"x")
     assert main(["train", "--algo", "td", "--episodes", "1", "--out", str(run), "--force",
                  "--quiet"] + FAST) == 0
     assert sorted(p.name for p in run.iterdir()) == sorted(
         [".lock", "checkpoint.npz", "config.toml", "episodes", "metrics.csv", "scenario.json",
-         "scenario.xml", "status.json"])
+         "scenario.xml", "status.json", "manifest.json"])
     assert [p.name for p in (run / "episodes").iterdir()] == ["000001.npz"]
 
 
@@ -516,12 +529,20 @@ def test_defect10_flags_refused_before_anything_is_written(tmp_path, monkeypatch
 def test_defect10_stale_part_files_are_cleaned_and_resume_starts_a_new_run(base, tmp_path,
                                                                            capsys):
     run = _copy(base, tmp_path)
+    # A writer killed in a group: its records name the files it was writing.
+    doc = json.loads((run / "manifest.json").read_text())
+    doc["files"]["episodes/000003.npz"] = ["b" * 64]
+    doc["writing"] = ["metrics.csv", "episodes/000003.npz"]
+    (run / "manifest.json").write_text(json.dumps(doc))
     stale = [run / ".metrics.csv.k3j4h5g6.part.csv",
              run / "episodes" / ".000003.npz.abcdefgh.part.npz"]
     for p in stale:
         p.write_bytes(b"half")
+    users = run / ".status.json.mybackup.part"  # named like ours, not being written
+    users.write_text("mine")
     assert main(["train", "--out", str(run), "--resume", "--quiet"]) == 0
     assert not any(p.exists() for p in stale)
+    assert users.read_text() == "mine"
     new = tmp_path / "not_yet"
     assert main(["train", "--out", str(new), "--resume", "--algo", "td", "--episodes", "1",
                  "--quiet"] + FAST) == 0
@@ -538,3 +559,228 @@ def test_a_killed_writers_part_file_is_not_a_stored_episode(tmp_path):
     (run.episodes_dir / ".000003.npz.abcdefgh.part.npz").write_bytes(b"half")
     (run.episodes_dir / "notes.npz").write_bytes(b"mine")
     assert run.stored_episodes() == [1, 2]
+
+
+# ------------------------------------------------------------------------------ issue 21, round 3
+# The run's records (RUN/manifest.json: every file the project wrote, with its sha256):
+# item 11 (files from another run or edited, checked against the records and each other),
+# item 7 (--force and the lock delete only what the records name), item 6 (report A B
+# over ./report.html), item 4 (an image-sized PSO-ELM refused before any step).
+
+@pytest.fixture(scope="module")
+def other(tmp_path_factory):
+    """Another finished run of the same settings but another seed and length."""
+    return make_run(tmp_path_factory.mktemp("trust_other") / "other", episodes=3,
+                    time_limit=5.0, seed=1)
+
+
+def _edit_metrics(p: Path):
+    lines = p.read_text().splitlines()
+    head, row = lines[0].split(","), lines[1].split(",")
+    i = head.index("greedy_return")
+    row[i] = repr(float(row[i]) + 1.0)  # still a number: passes the per-file checks
+    p.write_text("\n".join([lines[0], ",".join(row)] + lines[2:]) + "\n")
+
+
+def _edit_status(p: Path):
+    st = json.loads(p.read_text())
+    p.write_text(json.dumps(dict(st, episodes_planned=60, complete=False)) + "\n")
+
+
+def _edit_config(p: Path):
+    p.write_text(p.read_text() + "\n# a comment: still the same settings\n")
+
+
+def _edit_episode(p: Path):
+    with np.load(p) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["greedy_reward"] = arrays["greedy_reward"] + 0.5
+    np.savez_compressed(p, **arrays)
+
+
+EDITS = {"config.toml": _edit_config, "metrics.csv": _edit_metrics,
+         "status.json": _edit_status, "episodes/000001.npz": _edit_episode}
+
+
+@pytest.mark.parametrize("how", ["another-run", "edited"])
+@pytest.mark.parametrize("name", list(EDITS))
+def test_r3_item11_report_refuses_another_runs_or_an_edited_file(base, other, tmp_path,
+                                                                 capsys, name, how):
+    """Each of these passes the per-file checks; the records refuse it, in one line."""
+    run = _copy(base, tmp_path)
+    if how == "another-run":
+        shutil.copy(other.path / name, run / name)
+    else:
+        EDITS[name](run / name)
+    before = _tree_digest(run)
+    line = _one_line_error(capsys, main(["report", str(run), "--no-video", "-o",
+                                         str(tmp_path / "r.html")]))
+    assert name.split("/")[-1] in line and "this run wrote" in line, line
+    assert not (tmp_path / "r.html").exists() and _tree_digest(run) == before
+    if name == "episodes/000001.npz":  # every reader of the file, not report alone
+        for argv in (["render", str(run), "--episode", "1", "-o", str(tmp_path / "v.mp4")],
+                     ["trace", str(run), "-o", str(tmp_path / "t.json")]):
+            assert "this run wrote" in _one_line_error(capsys, main(argv))
+
+
+def _legacy(base, tmp_path) -> Path:
+    """A run as made before runs kept records (no manifest.json)."""
+    run = _copy(base, tmp_path)
+    (run / "manifest.json").unlink()
+    return run
+
+
+def test_r3_item11_records_are_cross_checked_without_a_manifest(base, other, tmp_path,
+                                                                capsys):
+    """Runs from before the records: metrics.csv, status.json and the checkpoint must still
+    be one run's (an extra metrics row, another run's metrics.csv or status.json)."""
+    report = ["report", "--no-video", "-o", str(tmp_path / "r.html")]
+    run = _legacy(base, tmp_path)
+    lines = (run / "metrics.csv").read_text().splitlines()
+    (run / "metrics.csv").write_text("\n".join(lines + [lines[-1].replace("2,", "3,", 1)])
+                                     + "\n")
+    assert "not one run's records" in _one_line_error(capsys, main(report + [str(run)]))
+    lines = (other.path / "metrics.csv").read_text().splitlines()[:3]  # 2 of its rows
+    (run / "metrics.csv").write_text("\n".join(lines) + "\n")
+    assert "not this run's metrics" in _one_line_error(capsys, main(report + [str(run)]))
+    shutil.copy(base.path / "metrics.csv", run / "metrics.csv")
+    (run / "status.json").write_text('{"episodes_done": 1, "episodes_planned": 1, '
+                                     '"complete": true}\n')
+    assert "not one run's records" in _one_line_error(capsys, main(report + [str(run)]))
+    shutil.copy(base.path / "status.json", run / "status.json")
+    assert main(report + [str(run)]) == 0  # the run's own files again: shown
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("cell", ["nan", "inf", "-inf"])
+def test_r3_item11_non_finite_metrics_are_refused(base, tmp_path, capsys, cell):
+    run = _legacy(base, tmp_path)  # (no records: the per-file check is what refuses it)
+    lines = (run / "metrics.csv").read_text().splitlines()
+    head, row = lines[0].split(","), lines[1].split(",")
+    row[head.index("path_length")] = cell
+    (run / "metrics.csv").write_text("\n".join([lines[0], ",".join(row)] + lines[2:]) + "\n")
+    line = _one_line_error(capsys, main(["report", str(run), "--no-video", "-o",
+                                         str(tmp_path / "r.html")]))
+    assert "path_length" in line and "not a finite number" in line
+
+
+@pytest.mark.parametrize("array", ["greedy_reward", "train_q"])
+def test_r3_item11_non_finite_episode_values_are_refused(base, tmp_path, capsys, array):
+    run = _legacy(base, tmp_path)
+    p = run / "episodes" / "000001.npz"
+    with np.load(p) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays[array] = arrays[array].copy()
+    arrays[array].flat[0] = np.inf
+    np.savez_compressed(p, **arrays)
+    line = _one_line_error(capsys, main(["render", str(run), "--episode", "1", "-o",
+                                         str(tmp_path / "v.mp4")]))
+    assert array in line and "not finite" in line
+
+
+LOOK_ALIKES = ["report.html", "video_best.mp4", "video_3_train.gif", "paths_train.png",
+               "report_run.mp4", "checkpoint.pkl", ".config.toml.mybackup.part",
+               ".status.json.ab12cd34.part.json", "episodes/.000001.npz.ab12cd34.part.npz"]
+
+
+@pytest.mark.parametrize("name", LOOK_ALIKES)
+def test_r3_item7_force_keeps_a_users_file_with_the_projects_name(base, tmp_path, capsys,
+                                                                   name):
+    run = _copy(base, tmp_path)  # (named "run": report_run.mp4 is report's beside-video)
+    (run / name).write_bytes(b"a user's file")
+    before = _tree_digest(run)
+    line = _one_line_error(capsys, main(["train", "--algo", "td", "--episodes", "1",
+                                         "--out", str(run), "--force", "--quiet"] + FAST))
+    assert "refusing to delete" in line and name.split("/")[-1] in line
+    assert _tree_digest(run) == before
+
+
+def test_r3_item7_force_replaces_what_the_project_wrote_into_the_run(base, tmp_path):
+    """The project's own outputs in a run (render, report) are in its records: --force
+    deletes them (and a user's file of the same name, as above, it does not)."""
+    run = _copy(base, tmp_path)
+    for argv in (["render", str(run), "--still", "--kind", "train", "--size", "160x128"],
+                 ["report", str(run), "--size", "160x128", "--embed-limit", "0"]):
+        assert main(argv) == 0
+    names = {p.name for p in run.iterdir()}
+    assert {"paths_train.png", "video_best.mp4", "report.html", "report_run.mp4"} <= names
+    records = json.loads((run / "manifest.json").read_text())["files"]
+    assert {"paths_train.png", "video_best.mp4", "report.html", "report_run.mp4"} <= set(records)
+    assert main(["train", "--algo", "td", "--episodes", "1", "--out", str(run), "--force",
+                 "--quiet"] + FAST) == 0
+    assert sorted(p.name for p in run.iterdir()) == sorted(
+        [".lock", "checkpoint.npz", "config.toml", "episodes", "manifest.json", "metrics.csv",
+         "scenario.json", "scenario.xml", "status.json"])
+
+
+def test_r3_item7_force_keeps_a_metrics_csv_beside_a_copied_config(base, tmp_path, capsys):
+    d = tmp_path / "mine"
+    d.mkdir()
+    shutil.copy(base.path / "config.toml", d / "config.toml")
+    (d / "metrics.csv").write_text("episode,steps\n1,5\n")  # a user's table
+    before = _tree_digest(d)
+    line = _one_line_error(capsys, main(["train", "--algo", "td", "--episodes", "1", "--out",
+                                         str(d), "--force", "--quiet"] + FAST))
+    assert "refusing to delete" in line and _tree_digest(d) == before
+
+
+@pytest.mark.parametrize("argv", [["render", "{run}", "--episode", "1", "--size", "160x128"],
+                                  ["render", "{run}", "--still", "--size", "160x128"],
+                                  ["train", "--out", "{run}", "--resume", "--episodes", "3",
+                                   "--quiet"]])
+def test_r3_item7_the_lock_keeps_a_users_part_file(base, tmp_path, argv):
+    run = _copy(base, tmp_path)
+    mine = run / ".config.toml.mybackup.part"
+    mine.write_text("my backup")
+    assert main([a.format(run=run) for a in argv]) == 0
+    assert mine.read_text() == "my backup"
+
+
+def test_r3_item7_render_over_a_users_look_alike_needs_force(base, tmp_path, capsys):
+    run = _copy(base, tmp_path)
+    (run / "paths.png").write_bytes(b"my picture")
+    line = _one_line_error(capsys, main(["render", str(run), "--still", "--size", "160x128"]))
+    assert "already exists" in line and (run / "paths.png").read_bytes() == b"my picture"
+    assert main(["render", str(run), "--still", "--size", "160x128", "--force"]) == 0
+    assert (run / "paths.png").read_bytes() != b"my picture"
+
+
+def test_r3_item6_report_of_two_runs_over_report_html_needs_force(base, other, tmp_path,
+                                                                  capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "report.html").write_text("my page")
+    argv = ["report", str(base.path), str(other.path), "--no-video"]
+    line = _one_line_error(capsys, main(argv))
+    assert "report.html" in line and "already exists" in line and "--force" in line
+    assert (tmp_path / "report.html").read_text() == "my page"
+    assert main(argv + ["--force"]) == 0
+    assert "Training report" in (tmp_path / "report.html").read_text()
+
+
+def test_r3_item4_an_image_sized_pso_elm_is_refused_before_any_step():
+    """84x84x3 = 21,168 inputs: PSOELM refuses at construction, before the env is reset or
+    stepped once, and the refusal names the size, the limit and what it would cost."""
+    import gymnasium as gym
+    from gymnasium import spaces
+
+    from qoselm_mj.learn.learners import PSOELM
+
+    calls = []
+
+    class Img(gym.Env):
+        observation_space = spaces.Box(0, 255, (84, 84, 3), np.uint8)
+        action_space = spaces.Discrete(3)
+
+        def reset(self, seed=None, options=None):
+            calls.append("reset")
+            return np.zeros((84, 84, 3), np.uint8), {}
+
+        def step(self, a):
+            calls.append("step")
+            return np.zeros((84, 84, 3), np.uint8), 0.0, False, True, {}
+
+    with pytest.raises(ValueError) as e:
+        PSOELM(Img(), seed=0)
+    msg = str(e.value)
+    assert calls == [] and "\n" not in msg
+    assert "21168 inputs" in msg and "at most 128" in msg and " s " in msg, msg

@@ -650,7 +650,9 @@ def bench_trust(episodes: int = 3, time_limit: float = 8.0, algo: str = "q-oselm
     """What issue 21's checks cost a normal run, beside the run's own time: a real training
     run of `episodes` episodes, then a --resume of one more, with each new check wrapped
     to count its calls and their time (lstat of a run's folders, the zip-directory scan of
-    every .npz read, the generator-state checks, the agent state's counter/finite checks).
+    every .npz read, the generator-state checks, the agent state's counter/finite checks,
+    the run's records: sha256 of every file written and read, manifest.json's reads and
+    writes).
     (The .npy headers were read before issue 21 too; the zip directory scan is new.)
     """
     import shutil
@@ -681,7 +683,13 @@ def bench_trust(episodes: int = 3, time_limit: float = 8.0, algo: str = "q-oselm
 
     saved = [wrap(rundir.RunDir, "check_folders", "lstat of episodes/, arenas/"),
              wrap(statefile, "check_generator_state", "generator-state checks"),
-             wrap(base, "_not_finite", "agent arrays finite")]
+             wrap(base, "_not_finite", "agent arrays finite"),
+             # the run's records (manifest.json): digests of what is written and read,
+             # the records' own reads and writes
+             wrap(rundir, "_sha", "sha256 of bytes written or read"),
+             wrap(rundir.RunDir, "_digest_on_disk", "sha256 of files on disk"),
+             wrap(rundir.RunDir, "records", "manifest.json reads"),
+             wrap(rundir.RunDir, "_write_records", "manifest.json writes")]
     d = Path(tempfile.mkdtemp(prefix="qoselm_trust_"))
     try:
         # the zip-directory scan is the head of statefile._members: time _members whole

@@ -56,20 +56,26 @@ def _cmd_render(args):
         explicit = out is not None
         if out is None:  # the project's own output name in the run: rewritten as it is
             out = default_output(rr.run.path, which, args.kind, args.still, args.gif)
-        check_output(out, force=args.force or not explicit)
         into_run = out.resolve().parent == rr.run.path.resolve()
+        # The run's own output is rewritten as it is; a file there its records do not
+        # name (a user's look-alike) only with --force.
+        check_output(out, force=args.force or (not explicit and rr.run.is_recorded(out)))
         if args.still:
             img = rr.still(args.kind)
-            if into_run:  # writing into the run: its one writer
+            if into_run:  # writing into the run: its one writer, recorded
                 hold.enter_context(rr.run.lock("render"))
-            write_png(out, img)
+                with rr.run.output(out) as made:
+                    write_png(made, img)
+            else:
+                write_png(out, img)
             print(f"wrote {out}")
             return 0
         ep = rr.episode(which, args.kind)
         if into_run:
             hold.enter_context(rr.run.lock("render"))
-        info = rr.video(ep, out, fps=args.fps, camera=args.camera, beams=args.beams,
-                        hold_s=args.hold, text=not args.no_text)
+        with rr.run.output(out) if into_run else contextlib.nullcontext(out) as made:
+            info = rr.video(ep, made, fps=args.fps, camera=args.camera, beams=args.beams,
+                            hold_s=args.hold, text=not args.no_text)
     what = ep.title + ("" if ep.number is None or which == ep.number else f" ({which})")
     print(f"wrote {out}: {what}, {ep.steps} steps, {ep.outcome}; {info['frames']} frames "
           f"{size[0]}x{size[1]} at {info['fps']:g} fps")

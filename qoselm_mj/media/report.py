@@ -71,6 +71,7 @@ class _Run:
         self.rows = self.run.read_metrics()
         if not self.rows:
             raise RunError(f"{self.run.path}: metrics.csv has no episodes yet")
+        self.run.check_records(self.rows)  # one run's records, not a mix of several
         self.summary = run_summary(self.rows)
         self.status = self.run.status()
         self.name = self.run.path.name or str(self.run.path)
@@ -110,6 +111,9 @@ def find_video(run: RunDir) -> Path | None:
             head = f.read(12)
         if len(head) < 12 or head[4:8] != b"ftyp":
             raise ReportError(f"{v}: not an MP4 video (render it again, or use --no-video)")
+        if not run.is_recorded(v):
+            raise ReportError(f"{v}: not a video this run's records name (another run's or "
+                              f"a copied file; render it again, or use --no-video)")
     return vids[0] if vids else None
 
 
@@ -143,7 +147,11 @@ def _render_assets(r: _Run, size, video: bool, tmpdir: Path,
                 check_writable(target)
             except OutputError:
                 target = tmpdir / f"{r.name}_video_best.mp4"
-            rr.video(ep, target)
+            if target.parent == r.run.path:  # into the run: recorded as the run's
+                with r.run.output(target) as made:
+                    rr.video(ep, made)
+            else:
+                rr.video(ep, target)
             vid = target
             note = f"rendered now: {ep.title}, {ep.steps} steps, {ep.outcome}"
         elif vid is not None:
@@ -293,8 +301,10 @@ def _img(data: bytes, alt: str, role: str) -> str:
     return f'<img data-role="{role}" alt="{_e(alt)}" src="data:image/png;base64,{b64}">'
 
 
-def _video(path: Path, out: Path, name: str, limit_mb: float) -> tuple[str, str]:
-    """(HTML, how) with how 'embedded' or 'beside'."""
+def _video(path: Path, out: Path, name: str, limit_mb: float,
+           into: RunDir | None = None) -> tuple[str, str]:
+    """(HTML, how) with how 'embedded' or 'beside'.  into: the run the page is written
+    into (a video beside it is recorded there)."""
     size_mb = path.stat().st_size / 1e6
     if size_mb <= limit_mb:
         b64 = base64.b64encode(path.read_bytes()).decode("ascii")
@@ -302,13 +312,17 @@ def _video(path: Path, out: Path, name: str, limit_mb: float) -> tuple[str, str]
     else:
         beside = out.parent / f"{out.stem}_{name}.mp4"
         if beside.resolve() != path.resolve():
-            shutil.copyfile(path, beside)
+            if into is not None:
+                into.put(beside, path.read_bytes())
+            else:
+                shutil.copyfile(path, beside)
         src, how = beside.name, "beside"
     return (f'<video data-role="episode-video" controls muted playsinline preload="auto" '
             f'src="{_e(src)}"></video>'), how
 
 
-def _run_section(r: _Run, still, vid, note, out, limit_mb, index: int) -> tuple[str, str]:
+def _run_section(r: _Run, still, vid, note, out, limit_mb, index: int,
+                 into: RunDir | None = None) -> tuple[str, str]:
     parts = [f'<section class="run" id="run-{index}">',
              f"<h2>{_e(r.name)}</h2>",
              f"<p><small>{_e(r.run.path.resolve())} &middot; {_e(r.cfg.get('algo'))} on "
@@ -327,7 +341,7 @@ def _run_section(r: _Run, still, vid, note, out, limit_mb, index: int) -> tuple[
                      + "<figcaption>All stored greedy paths (red; early episodes faint, later "
                        "ones strong) and the exact shortest path (blue).</figcaption></figure>")
     if vid is not None:
-        tag, how = _video(vid, out, r.name, limit_mb)
+        tag, how = _video(vid, out, r.name, limit_mb, into)
         parts.append(f"<figure>{tag}<figcaption>{_e(note)}"
                      f"{' (file beside this page)' if how == 'beside' else ''}; "
                      f'<span class="vinfo"></span></figcaption></figure>')
@@ -400,7 +414,10 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
     out = Path(out)
     if out.suffix.lower() not in (".html", ".htm"):
         raise ReportError(f"{out}: the report must end in .html")
-    check_output(out, force=force or in_run)  # (a run's records never; others: --force)
+    # A run's records never; RUN/report.html as the run wrote it; anything else: --force.
+    check_output(out, force=force or (in_run and loaded[0].run.is_recorded(out)))
+    into = next((r.run for r in loaded if out.resolve().parent == r.run.path.resolve()),
+                None)  # a page written into a run is recorded as the run's
 
     body, hows = [], []
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as hold:
@@ -416,23 +433,26 @@ def write_report(runs, out=None, video: bool = True, size=(640, 480),
                 except RunError:
                     pass
             still, vid, note = _render_assets(r, size, video, Path(tmp), may_write)
-            section, how = _run_section(r, still, vid, note, out, embed_limit_mb, i + 1)
+            section, how = _run_section(r, still, vid, note, out, embed_limit_mb, i + 1, into)
             body.append(section)
             hows.append(how)
 
-    head = ["<h1>Training report</h1>",
-            f"<p><small>qoselm-mj, generated {_e(datetime.datetime.now().isoformat(timespec='seconds'))}"
-            f" &middot; converged at: the first episode whose greedy evaluation "
-            f"reaches the goal and so do the next 4 (as the CLI's \"converged\"); path error: greedy path length / "
-            f"shortest path - 1.</small></p>"]
-    if len(loaded) > 1:
-        head += _comparison(loaded)
-    title = "Training report: " + ", ".join(r.name for r in loaded)
-    page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<title>{_e(title)}</title><style>{CSS}</style></head><body>\n"
-            + "\n".join(head) + "\n" + "\n".join(body)
-            + f"\n<script>{JS}</script>\n</body></html>\n")
-    write_text(out, page)
+        head = ["<h1>Training report</h1>",
+                f"<p><small>qoselm-mj, generated {_e(datetime.datetime.now().isoformat(timespec='seconds'))}"
+                f" &middot; converged at: the first episode whose greedy evaluation "
+                f"reaches the goal and so do the next 4 (as the CLI's \"converged\"); path error: greedy path length / "
+                f"shortest path - 1.</small></p>"]
+        if len(loaded) > 1:
+            head += _comparison(loaded)
+        title = "Training report: " + ", ".join(r.name for r in loaded)
+        page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+                f"<title>{_e(title)}</title><style>{CSS}</style></head><body>\n"
+                + "\n".join(head) + "\n" + "\n".join(body)
+                + f"\n<script>{JS}</script>\n</body></html>\n")
+        if into is not None:  # (under the run's lock, taken above)
+            into.put(out, page.encode("utf-8"))
+        else:
+            write_text(out, page)
     return {"path": str(out), "bytes": len(page.encode()), "runs": [str(r.run.path) for r in loaded],
             "videos": hows}
 

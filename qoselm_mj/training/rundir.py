@@ -12,12 +12,21 @@
     RUN/checkpoint.npz      agent state, random state, counters, metrics rows, config
                             (qoselm_mj.statefile: arrays + JSON, no pickle)
     RUN/status.json         episodes done / planned, complete or not (JSON)
+    RUN/manifest.json       the run's records of what the project wrote into it: every
+                            file's sha256 (train, render, report); readers refuse a file
+                            the records do not name, and --force deletes only those
     RUN/.lock               held (fcntl.flock, with the run directory itself) by the one
                             process writing the run; it names that process
 
 Order of writes after each episode: trajectories, checkpoint, metrics, status.  Each is a
 temporary file renamed into place, so after a kill (even -9) every file is whole, and the
 checkpoint is the truth: resuming rewrites metrics.csv from it and redoes anything after.
+
+Every write into the run names the file and its new sha256 in manifest.json first (beside
+the old one: after a kill either is the run's), then writes it; a group (an episode's
+files) is one manifest write.  So a file the run did not write (another run's, an edited
+one, a user's file with a look-alike name) is told apart from the run's own, and --force
+deletes only what the records name.  Runs made before manifest.json are read as before.
 
 Nothing read from a run directory can run code: no pickle (an old checkpoint.pkl is read
 by statefile.read_plain_pickle, which interprets the pickle's opcodes itself and rebuilds
@@ -40,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import PROVENANCE_TABLE, ConfigError, read_toml, to_toml
-from ..fileio import atomic_path, write_bytes, write_text
+from ..fileio import write_bytes, write_text
 
 METRIC_FIELDS = (
     "episode", "steps", "return", "success", "collision", "timeout", "path_length",
@@ -55,7 +64,10 @@ OUTCOMES = ("success", "collision", "timeout")
 
 # Exact names of what the project writes into a run (--force deletes these and only these).
 _TOP_FILES = {"config.toml", "metrics.csv", "checkpoint.npz", "checkpoint.pkl", "status.json",
-              "scenario.xml", "scenario.json", "report.html", ".lock"}
+              "scenario.xml", "scenario.json", "report.html", ".lock", "manifest.json"}
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "qoselm-mj run records"
+_SHA = re.compile(r"[0-9a-f]{64}")
 # The videos `render` writes (report embeds the MP4 ones).
 VIDEO_NAME = re.compile(r"video_(first|last|best|greedy|\d+)(_(greedy|train))?\.(mp4|gif)")
 _TOP_PATTERNS = (
@@ -75,9 +87,31 @@ def _one_line(e) -> str:
     return " ".join(str(e).split())
 
 
+def _safe_rel(rel: str) -> bool:
+    """A name the records may hold: a file in the run, or in its episodes/ or arenas/."""
+    parts = rel.split("/")
+    if any(x in ("", ".", "..") for x in parts):
+        return False
+    return len(parts) == 1 or (len(parts) == 2 and parts[0] in _SUBDIRS)
+
+
+def _sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _write_or_delete(p: Path, data: bytes | None, suffix: str | None) -> None:
+    if data is None:
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+    else:
+        write_bytes(p, data, suffix=suffix)
+
+
 class RunDir:
     def __init__(self, path):
         self.path = Path(path)
+        self._records = None  # manifest.json as last read or written (a dict), or None
+        self._batch = None  # the writes held by recording()
 
     # -- layout ------------------------------------------------------------------------------
 
@@ -130,6 +164,10 @@ class RunDir:
     def arenas_dir(self):
         return self.path / "arenas"
 
+    @property
+    def manifest_path(self):
+        return self.path / MANIFEST
+
     def episode_path(self, episode: int) -> Path:
         return self.episodes_dir / f"{episode:06d}.npz"
 
@@ -150,15 +188,21 @@ class RunDir:
                                  + r"(_\d+)?\.mp4", name))
 
     def is_empty(self) -> bool:
-        """Not there, or a directory holding nothing but a writer's lock file and the
-        temporary files of a writer killed before its first file landed (a run killed
-        while writing config.toml is started afresh, not "not a run directory")."""
+        """Not there, or a directory holding nothing but a writer's lock file, its records
+        and the temporary files of a writer killed before its first file landed (a run
+        killed while writing config.toml is started afresh, not "not a run directory").
+        A temporary file counts as a writer's only where the records name its file as
+        being written (a user's `.config.toml.mybackup.part` makes a folder not empty)."""
         import stat
 
         if not self.path.is_dir():
             return True
+        try:
+            doc = self.records(fresh=True)
+        except RunError:
+            return False
         for e in self.path.iterdir():
-            if e.name == ".lock":
+            if e.name == ".lock" or (e.name == MANIFEST and doc is not None):
                 continue
             m = _PART.fullmatch(e.name)
             try:
@@ -166,9 +210,16 @@ class RunDir:
             except OSError:
                 return False
             if not (m and stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid()
-                    and self._is_project_name(e.name)):
+                    and self._writers_part(m.group("name"), doc)):
                 return False
         return True
+
+    @staticmethod
+    def _writers_part(rel: str, doc: dict | None) -> bool:
+        """Is a temporary file of `rel` one a writer of the run left (killed)?  Those of
+        manifest.json (the records' own), and of the files the records name as being
+        written when the writer stopped."""
+        return rel == MANIFEST or (doc is not None and rel in doc["writing"])
 
     def is_run(self) -> bool:
         """A directory whose config.toml is a run configuration (not any config.toml)."""
@@ -177,6 +228,217 @@ class RunDir:
         except (RunError, ConfigError):
             return False
         return isinstance(cfg, dict)
+
+    # -- the records of what the project wrote (manifest.json) --------------------------------
+
+    _landed: dict = {}  # (realpath of a run, pid) -> {name: sha256} this process wrote
+
+    def _rel(self, p) -> str:
+        """`p` (a file in the run) as the records name it: relative, with '/'."""
+        p = Path(p)
+        try:
+            rel = p.relative_to(self.path)
+        except ValueError:
+            rel = Path(os.path.realpath(p.parent), p.name).relative_to(
+                os.path.realpath(self.path))
+        return rel.as_posix()
+
+    def records(self, fresh: bool = False) -> dict | None:
+        """manifest.json, checked: {"files": {name: [sha256, ...]}, "writing": [name, ...]}
+        (None for a run made before runs kept records).  A name has two digests while its
+        file is being written (the old and the new content: after a kill either is the
+        run's); "writing" names the files of the last group written."""
+        if self._records is not None and not fresh:
+            return self._records
+        p = self.manifest_path
+        if not p.exists() and not p.is_symlink():
+            self._records = None
+            return None
+        text = self._read_text(p, "record of the run's files", 64 * 2**20)
+        try:
+            doc = json.loads(text)
+        except (ValueError, RecursionError) as e:
+            raise RunError(f"{p}: damaged: not valid JSON ({_one_line(e)[:80]})") from None
+        files = doc.get("files") if isinstance(doc, dict) else None
+        writing = doc.get("writing") if isinstance(doc, dict) else None
+        ok = (isinstance(files, dict) and isinstance(writing, list)
+              and doc.get("format") == MANIFEST_FORMAT and doc.get("version") == 1
+              and all(isinstance(k, str) and _safe_rel(k) and isinstance(v, list) and v
+                      and all(isinstance(d, str) and _SHA.fullmatch(d) for d in v)
+                      for k, v in files.items())
+              and all(isinstance(w, str) and w in files for w in writing))
+        if not ok:
+            raise RunError(f"{p}: damaged: not a run's records (format {MANIFEST_FORMAT!r}, "
+                           f"version 1, files: name -> sha256 list, writing)")
+        self._records = doc
+        return doc
+
+    def _write_records(self, doc: dict) -> None:
+        write_text(self.manifest_path, json.dumps(doc, separators=(",", ":")) + "\n")
+        self._records = doc
+
+    def _digest_on_disk(self, rel: str) -> str | None:
+        """sha256 of RUN/<rel> if it is a regular file (None if not there or not one)."""
+        import stat
+
+        p = self.path / rel
+        try:
+            if not stat.S_ISREG(os.lstat(p).st_mode):
+                return None
+            h = hashlib.sha256()
+            with open(p, "rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+        except OSError:
+            return None
+        return h.hexdigest()
+
+    def _settle(self, doc: dict) -> bool:
+        """Reduce the names of the last group written to the content that landed (known
+        to this process, else hashed on disk); True if the records changed."""
+        if not doc["writing"]:
+            return False
+        landed = RunDir._landed.get(self._lock_key(), {})
+        for rel in doc["writing"]:
+            have = doc["files"][rel]
+            d = landed.get(rel)
+            if d not in have:
+                d = self._digest_on_disk(rel)
+            if d in have:
+                doc["files"][rel] = [d]
+            elif d is None and len(have) == 1:  # a new file that never landed
+                del doc["files"][rel]
+            # else: a file the records do not name as it is: left for readers to refuse
+        doc["writing"] = []
+        return True
+
+    @contextlib.contextmanager
+    def recording(self):
+        """Hold the writes of the block (save_episode, save_checkpoint, write_metrics, ...)
+        and land them together: one manifest.json write naming each file's old and new
+        sha256, then the files in order.  Nothing is written if the block raises."""
+        if self._batch is not None:
+            yield self
+            return
+        self._batch = []
+        try:
+            yield self
+            batch = self._batch
+        finally:
+            self._batch = None
+        self._land(batch)
+
+    def put(self, path, data: bytes, suffix: str | None = None) -> None:
+        """Write `data` to `path` (a file in the run) atomically, recorded in manifest.json
+        (render and report write their outputs into a run through this)."""
+        if self._batch is not None:
+            self._batch.append((Path(path), data, suffix))
+        else:
+            self._land([(Path(path), data, suffix)])
+
+    @contextlib.contextmanager
+    def output(self, path):
+        """For a writer that makes its file itself (a video encoder): yields a path in a
+        temporary folder outside the run; what is made there is put into the run at
+        `path` (recorded, atomically) when the block ends without an error."""
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="qoselm-mj-") as tmp:
+            made = Path(tmp) / Path(path).name
+            yield made
+            self.put(path, made.read_bytes())
+
+    def is_recorded(self, path) -> bool:
+        """Is `path` (a file in the run) one its records name as it is?  A file that is
+        not there counts as recorded (nothing of anyone's to lose); so does any file of
+        a run made before the records (written by name, as then)."""
+        p = Path(path)
+        if not p.exists() and not p.is_symlink():
+            return True
+        doc = self.records(fresh=True)
+        if doc is None:
+            return True
+        want = doc["files"].get(self._rel(p))
+        return bool(want) and self._digest_on_disk(self._rel(p)) in want
+
+    def _land(self, batch: list, new: bool = False) -> None:
+        if not batch:
+            return
+        doc = None if new else self.records(fresh=True)
+        if doc is None and not new:  # a run made before runs kept records: as then
+            for p, data, suffix in batch:
+                _write_or_delete(p, data, suffix)
+            return
+        if doc is None:
+            doc = {"format": MANIFEST_FORMAT, "version": 1, "files": {}, "writing": []}
+        self._settle(doc)
+        digests = []
+        for p, data, _ in batch:
+            rel = self._rel(p)
+            if not _safe_rel(rel) or rel in (MANIFEST, ".lock"):
+                raise RuntimeError(f"internal error: {p} is not a file a run records")
+            if data is None:  # deleted after the group lands (an old checkpoint.pkl)
+                digests.append((rel, None))
+                continue
+            d = _sha(data)
+            have = doc["files"].get(rel, [])
+            doc["files"][rel] = have + ([d] if d not in have else [])
+            digests.append((rel, d))
+            if rel not in doc["writing"]:
+                doc["writing"].append(rel)
+        self._write_records(doc)
+        self._records = doc
+        landed = RunDir._landed.setdefault(self._lock_key(), {})
+        for (p, data, suffix), (rel, d) in zip(batch, digests):
+            landed.pop(rel, None)
+            _write_or_delete(p, data, suffix)
+            if d is not None:
+                landed[rel] = d
+
+    def _verify(self, p: Path, data: bytes | None = None) -> None:
+        """Refuse a file the run's records do not name as it is: another run's, a copied
+        or an edited one (after the per-file checks, which say what is damaged).  A run
+        without records (made before them) is not checked here."""
+        rel = self._rel(p)
+        got = _sha(data) if data is not None else self._digest_on_disk(rel)
+        want = None
+        for fresh in (False, True):  # a writer may have landed a group since the last read
+            doc = self.records(fresh=fresh)
+            if doc is None:
+                return
+            want = doc["files"].get(rel)
+            if want and got in want:
+                return
+        if not want:
+            raise RunError(f"{p}: not a file this run wrote ({MANIFEST} does not name it): "
+                           f"another run's or a copied file is not shown as this run's")
+        raise RunError(f"{p}: not the file this run wrote (sha256 {str(got)[:12]}..., its "
+                       f"{MANIFEST} records {want[-1][:12]}...): another run's or an edited "
+                       f"file; the run's files are not to be edited")
+
+    def check_records(self, rows: list | None = None) -> None:
+        """Cross-check the run's records against each other (RunError naming the file):
+        metrics.csv's rows are the checkpoint's first rows, and status.json's count lies
+        between (a writer killed after its checkpoint leaves them one episode behind:
+        episodes done <= metrics rows <= checkpoint rows <= episodes done + 1)."""
+        rows = self.read_metrics() if rows is None else rows
+        state = self.load_checkpoint()
+        if state is None:  # (the SB3 baseline's records have no checkpoint)
+            return
+        ck = state["rows"]
+        done = self.status()["episodes_done"]
+        where = self.checkpoint_file
+        if not (len(rows) <= len(ck) <= done + 1):
+            raise RunError(f"{where}: holds {len(ck)} episodes, {self.metrics_path.name} "
+                           f"{len(rows)} and {self.status_path.name} {done}: not one run's "
+                           f"records (another run's or an edited file)")
+        for i, (a, b) in enumerate(zip(rows, ck)):
+            if any(format_cell(a.get(k)) != format_cell(b.get(k)) for k in METRIC_FIELDS):
+                k = next(k for k in METRIC_FIELDS
+                         if format_cell(a.get(k)) != format_cell(b.get(k)))
+                raise RunError(f"{self.metrics_path}: episode {i + 1}: {k} = {a.get(k)!r}, "
+                               f"the checkpoint's {b.get(k)!r}: not this run's metrics "
+                               f"(another run's or an edited file)")
 
     # -- reading files safely ------------------------------------------------------------------
 
@@ -281,7 +543,9 @@ class RunDir:
             self._delete_project_files()
         try:
             # config.toml first: a directory killed right here is still a (resumable) run.
-            write_text(self.config_path, to_toml({**cfg, PROVENANCE_TABLE: _provenance()}))
+            # (Its records are new: a run of the project's own records from here on.)
+            text = to_toml({**cfg, PROVENANCE_TABLE: _provenance()})
+            self._land([(self.config_path, text.encode("utf-8"), None)], new=True)
             self._folder(self.episodes_dir)
         except OSError as e:
             raise RunError(f"{p}: cannot create: {e.strerror or e}") from None
@@ -311,10 +575,15 @@ class RunDir:
         return 1 <= int(base[:6]) <= upto
 
     def foreign_files(self) -> list[str]:
-        """Paths (relative to the run) of everything the project did not write: in
-        episodes/ and arenas/ only the files of the episodes its records name."""
+        """Paths (relative to the run) of everything the project did not write: what its
+        records (manifest.json) do not name as it is.  A run made before the records: in
+        episodes/ and arenas/ only the files of the episodes its records name, elsewhere
+        the project's file names."""
         import stat
 
+        doc = self.records(fresh=True)
+        if doc is not None:
+            return self._unrecorded(doc)
         foreign = []
         upto = None
         for e in sorted(self.path.iterdir()):
@@ -334,15 +603,49 @@ class RunDir:
                 foreign.append(e.name)
         return foreign
 
+    def _unrecorded(self, doc: dict) -> list[str]:
+        """What is in the run but not in its records as it is (foreign_files)."""
+        import stat
+
+        def ours(rel: str, e: Path) -> bool:
+            try:
+                st = os.lstat(e)
+            except OSError:
+                return False
+            if not stat.S_ISREG(st.st_mode):
+                return False
+            m = _PART.fullmatch(e.name)
+            if m:  # a killed writer's temporary file (of a file it was writing)
+                base = rel[:len(rel) - len(e.name)] + m.group("name")
+                return st.st_uid == os.getuid() and self._writers_part(base, doc)
+            if rel in (".lock", MANIFEST):
+                return True
+            want = doc["files"].get(rel)
+            return bool(want) and self._digest_on_disk(rel) in want
+
+        foreign = []
+        for e in sorted(self.path.iterdir()):
+            if e.name in _SUBDIRS and e.is_dir() and not e.is_symlink():
+                foreign += [f"{e.name}/{f.name}" for f in sorted(e.iterdir())
+                            if not ours(f"{e.name}/{f.name}", f)]
+            elif not ours(e.name, e):
+                foreign.append(e.name)
+        return foreign
+
     def _delete_project_files(self) -> None:
+        if self.records(fresh=True) is None:
+            raise RunError(f"{self.path}: made before runs kept records of their files "
+                           f"({MANIFEST}), so --force cannot tell the run's files from yours; "
+                           f"refusing to delete it (delete or move it yourself)")
         foreign = self.foreign_files()
         if foreign:
             shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more"
                                               if len(foreign) > 5 else "")
-            raise RunError(f"{self.path}: holds files a run does not write ({shown}); "
-                           f"refusing to delete it (move them out, or train elsewhere)")
+            raise RunError(f"{self.path}: holds files a run does not write, or not as it "
+                           f"wrote them ({shown}; {MANIFEST} names the run's); refusing to "
+                           f"delete it (move them out, or train elsewhere)")
         for e in sorted(self.path.iterdir()):
-            if e.name == ".lock":
+            if e.name in (".lock", MANIFEST):
                 continue
             if e.is_dir():
                 for f in e.iterdir():
@@ -350,21 +653,36 @@ class RunDir:
                 e.rmdir()
             else:
                 e.unlink()
+        self.manifest_path.unlink()  # last: a kill before it leaves the records standing
+        self._records = None
 
     def remove_stale_parts(self) -> list[str]:
-        """Delete temporary files of ours that a killed writer left behind (lock held)."""
+        """After a killed writer (lock held): delete its temporary files, those of the
+        files its records name as being written (and of manifest.json), owned by this
+        user, and settle the records to what landed.  Any other file named like ours
+        stays (a user's `.config.toml.mybackup.part`); so does everything in a run made
+        before the records."""
+        import stat
+
+        RunDir._landed.pop(self._lock_key(), None)  # a new writer: the disk is the truth
+        doc = self.records(fresh=True)
         removed = []
         for d, sub in ((self.path, None), (self.episodes_dir, "episodes"),
                        (self.arenas_dir, "arenas")):
             if not d.is_dir() or d.is_symlink():
                 continue
             for f in d.iterdir():
-                if _PART.fullmatch(f.name) and os.path.isfile(f) and not os.path.islink(f) \
-                        and self._is_project_name(f.name, sub) \
-                        and os.lstat(f).st_uid == os.getuid():  # ours: not another user's
-                    with contextlib.suppress(OSError):
+                m = _PART.fullmatch(f.name)
+                if not m or not self._writers_part((sub + "/" if sub else "")
+                                                   + m.group("name"), doc):
+                    continue
+                with contextlib.suppress(OSError):
+                    st = os.lstat(f)
+                    if stat.S_ISREG(st.st_mode) and st.st_uid == os.getuid():
                         f.unlink()
                         removed.append(str(f.relative_to(self.path)))
+        if doc is not None and self._settle(doc):
+            self._write_records(doc)
         return removed
 
     # -- the writer's lock ---------------------------------------------------------------------
@@ -426,8 +744,13 @@ class RunDir:
                 self.check_folders()
                 self.remove_stale_parts()
                 yield self
+                with contextlib.suppress(OSError, RunError):  # the last group landed
+                    doc = self.records(fresh=True)
+                    if doc is not None and self._settle(doc):
+                        self._write_records(doc)
             finally:
                 del RunDir._held[key]
+                RunDir._landed.pop(key, None)
                 with contextlib.suppress(OSError):
                     os.ftruncate(fd, 0)
         finally:
@@ -438,16 +761,19 @@ class RunDir:
 
     def load_provenance(self) -> dict:
         """The machine and stack recorded at creation ({} for runs made before it was)."""
-        p = self._read_config().get(PROVENANCE_TABLE)
+        doc = self._read_config()
+        self._verify(self.config_path)
+        p = doc.get(PROVENANCE_TABLE)
         return dict(p) if isinstance(p, dict) else {}
 
     def note_provenance(self, key: str, value: str) -> None:
         """Add one line to the [provenance] record (e.g. a resume on another stack)."""
         doc = self._read_config()
+        self._verify(self.config_path)
         prov = doc.setdefault(PROVENANCE_TABLE, {})
         if isinstance(prov, dict):
             prov[key] = str(value)
-            write_text(self.config_path, to_toml(doc))
+            self.put(self.config_path, to_toml(doc).encode("utf-8"))
 
     def load_config(self) -> dict:
         """The run's configuration (without the [provenance] record), completed with
@@ -462,6 +788,7 @@ class RunDir:
             if self.checkpoint_path.exists() or self.checkpoint_path.is_symlink():
                 raise RunError(f"{self.config_path}: says algo dqn, but the run holds a "
                                f"checkpoint (DQN records have none): not a consistent run")
+            self._verify(self.config_path)
             return saved
         try:
             cfg = merge(resolve(saved["algo"]), {k: v for k, v in saved.items() if k != "algo"},
@@ -472,6 +799,7 @@ class RunDir:
             if not msg.startswith(str(self.config_path)):
                 msg = f"{self.config_path}: {msg}"
             raise RunError(msg) from None
+        self._verify(self.config_path)
         return cfg
 
     # -- the scenario copy ----------------------------------------------------------------------
@@ -488,12 +816,13 @@ class RunDir:
         data = self_contained_text(reads)
         name = original.name
         try:
-            with atomic_path(self.scenario_path) as tmp:
-                Path(tmp).write_bytes(data)
             info = {"name": name, "source": str(source),
                     "source_sha256": hashlib.sha256(original.path.read_bytes()).hexdigest(),
                     "sha256": hashlib.sha256(data).hexdigest(), "arenas": {}}
-            write_text(self.scenario_info_path, json.dumps(info, indent=2) + "\n")
+            with self.recording():
+                self.put(self.scenario_path, data)
+                self.put(self.scenario_info_path,
+                         (json.dumps(info, indent=2) + "\n").encode("utf-8"))
         except OSError as e:
             raise RunError(f"{self.path}: cannot keep a copy of the scenario: "
                            f"{e.strerror or e}") from None
@@ -525,6 +854,7 @@ class RunDir:
                       for k, v in info.get("arenas", {}).items()))
         if not ok:
             raise RunError(f"{p}: damaged: expected name, sha256 and arenas")
+        self._verify(p, text.encode("utf-8"))
         return info
 
     def load_scenario(self, fallback=None):
@@ -558,10 +888,12 @@ class RunDir:
         """Write RUN/arenas/NNNNNN.xml and record its sha256 in scenario.json."""
         p = self.arena_path(episode)
         self._folder(self.arenas_dir)
-        write_text(p, text)
         info = self.scenario_info() or {"name": None, "sha256": "", "arenas": {}}
         info.setdefault("arenas", {})[p.name] = hashlib.sha256(text.encode()).hexdigest()
-        write_text(self.scenario_info_path, json.dumps(info, indent=2) + "\n")
+        with self.recording():
+            self.put(p, text.encode("utf-8"))
+            self.put(self.scenario_info_path,
+                     (json.dumps(info, indent=2) + "\n").encode("utf-8"))
 
     def arena_digest(self, episode: int) -> str | None:
         info = self.scenario_info()
@@ -595,7 +927,7 @@ class RunDir:
         self._folder(self.episodes_dir)
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
-        write_bytes(self.episode_path(episode), buf.getvalue(), suffix=".npz")
+        self.put(self.episode_path(episode), buf.getvalue(), suffix=".npz")
 
     def load_episode(self, episode: int) -> dict:
         """The arrays of a stored episode, checked (RunError naming the file if damaged)."""
@@ -613,6 +945,7 @@ class RunDir:
         problem = _episode_problem(z)
         if problem:
             raise RunError(f"{p}: damaged trajectory: {problem}")
+        self._verify(p)
         return z
 
     def stored_episodes(self) -> list[int]:
@@ -640,17 +973,17 @@ class RunDir:
     # -- checkpoint ---------------------------------------------------------------------------
 
     def save_checkpoint(self, state: dict) -> None:
-        from ..statefile import StateFileError, save
+        from ..statefile import StateFileError, encode
 
         state = dict(state, version=CHECKPOINT_VERSION)
         state["rows"] = [{k: _plain(v) for k, v in row.items()} for row in state["rows"]]
         try:
-            save(self.checkpoint_path, state)
+            data = encode(state)
         except StateFileError as e:
             raise RuntimeError(f"internal error: checkpoint not storable: {e}") from None
-        with contextlib.suppress(FileNotFoundError):  # an old pickle is now outdated
-            if self.legacy_checkpoint_path.is_file():
-                self.legacy_checkpoint_path.unlink()
+        self.put(self.checkpoint_path, data, suffix=".npz")
+        if self.legacy_checkpoint_path.is_file():  # an old pickle, outdated once it lands
+            self.put(self.legacy_checkpoint_path, None)
 
     def load_checkpoint(self) -> dict | None:
         """The checkpoint {agent, rows, task_random, config, ...}, checked for structure
@@ -668,7 +1001,28 @@ class RunDir:
             state = self._load_legacy()
         else:
             return None
-        return self._check_checkpoint(state, p if p.exists() else self.legacy_checkpoint_path)
+        where = p if p.exists() else self.legacy_checkpoint_path
+        state = self._check_checkpoint(state, where)
+        try:
+            self._verify(where)
+        except RunError:
+            self._explain_checkpoint(state)  # another run's: say how it differs, if it can
+            raise
+        return state
+
+    def _explain_checkpoint(self, state: dict) -> None:
+        """A checkpoint its records do not name: raise the reason it does not fit the
+        run, where the run's own checks find one (build.check_checkpoint, restore_agent:
+        another algorithm, other settings, unfit weights); else return."""
+        from . import build
+
+        with contextlib.suppress(ConfigError):
+            cfg = self.load_config()
+            if cfg.get("algo") == "dqn":
+                return
+            build.check_checkpoint(self, cfg, state)
+            build.restore_agent(cfg, state, self.checkpoint_file)
+            build.check_progress(self, state)
 
     def _load_legacy(self):
         """An old checkpoint.pkl, read without unpickling (statefile.read_plain_pickle:
@@ -728,7 +1082,7 @@ class RunDir:
         w.writeheader()
         for row in rows:
             w.writerow({k: format_cell(row.get(k)) for k in METRIC_FIELDS})
-        write_text(self.metrics_path, buf.getvalue())
+        self.put(self.metrics_path, buf.getvalue().encode("utf-8"))
 
     def read_metrics(self) -> list[dict]:
         p = self.metrics_path
@@ -757,12 +1111,20 @@ class RunDir:
                 rows.append(row)
         except csv.Error as e:
             raise RunError(f"{p}: damaged: {_one_line(e)}") from None
+        self._verify(p, text.encode("utf-8"))
+        if self.status_path.exists() or self.status_path.is_symlink():
+            st = self.status()  # written after metrics.csv: never ahead, at most one behind
+            done = st["episodes_done"]  # (and not behind once complete: the last write)
+            if not done <= len(rows) <= done + (0 if st["complete"] else 1):
+                raise RunError(f"{p}: {len(rows)} episodes, {self.status_path.name} says "
+                               f"{done} were done: not one run's records (another run's or "
+                               f"an edited file)")
         return rows
 
     def write_status(self, done: int, planned: int) -> None:
-        write_text(self.status_path, json.dumps(
+        self.put(self.status_path, (json.dumps(
             {"episodes_done": done, "episodes_planned": planned, "complete": done >= planned},
-            indent=2) + "\n")
+            indent=2) + "\n").encode("utf-8"))
 
     def status(self) -> dict:
         p = self.status_path
@@ -783,6 +1145,11 @@ class RunDir:
                 and isinstance(st.get("complete"), bool)):
             raise RunError(f"{p}: damaged: expected episodes_done, episodes_planned and "
                            f"complete")
+        if st["complete"] != (st["episodes_planned"] is not None
+                              and st["episodes_done"] >= st["episodes_planned"]):
+            raise RunError(f"{p}: damaged: complete = {st['complete']} with "
+                           f"{st['episodes_done']} of {st['episodes_planned']} episodes done")
+        self._verify(p, text.encode("utf-8"))
         return st
 
 
@@ -804,6 +1171,8 @@ def _row_problem(row, episode: int) -> str | None:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             if not (k in _BOOL_FIELDS and isinstance(v, bool)):
                 return f"{k} = {str(v)[:40]!r} is not a number"
+        if isinstance(v, float) and not np.isfinite(v):
+            return f"{k} = {v!r} is not a finite number"
         if k in _INT_FIELDS and (not isinstance(v, int) or v < 0):
             return f"{k} = {v!r} is not a count"
         if k in _BOOL_FIELDS and v not in (0, 1):
@@ -826,6 +1195,11 @@ def _episode_problem(z: dict) -> str | None:
             return f"{kind} rollout lacks {', '.join(missing)}"
         if a["reward"].ndim != 1 or a["reward"].dtype.kind != "f":
             return f"{kind}_reward is not a float vector"
+        if not np.all(np.isfinite(a["reward"])):
+            return f"{kind}_reward holds values that are not finite"
+        q = z.get(f"{kind}_q")
+        if q is not None and q.dtype.kind == "f" and not np.all(np.isfinite(q)):
+            return f"{kind}_q holds values that are not finite"
         T = len(a["reward"])
         for f, cols in (("pose", 3), ("qpos", None), ("qvel", None)):
             v = a[f]

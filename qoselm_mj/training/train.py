@@ -296,7 +296,7 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
                 learner.set_env(env)
             row, rollouts = _episode(learner, sc, episode + 1)
             rows.append(row)
-            with deferred_interrupt():  # the episode's files land together or not at all
+            with deferred_interrupt(), run.recording():  # the episode's files land together
                 if tcfg["save_trajectories"]:
                     run.save_episode(episode + 1, rollouts)
                 run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
