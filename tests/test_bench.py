@@ -175,3 +175,6 @@ def test_bench_trust_counts_the_checks_of_a_real_run():
     assert c["generator-state checks"]["calls"] >= 2  # task and agent generators restored
     assert 0 < r["checks_total_ms"] and 0 < r["checks_fraction_of_run"] < 1
     assert math.isfinite(r["run_wall_s"]) and r["run_wall_s"] > 0
+    # the run's records: one manifest.json write per episode at least, every write hashed
+    assert c["manifest.json writes"]["calls"] >= 3 and c["sha256 of bytes written or read"][
+        "calls"] >= 4 * 3 and 0 < r["records_fraction_of_run"] <= r["checks_fraction_of_run"]

@@ -581,7 +581,7 @@ def _only_new_run(ctx):
     r = RunDir(ctx.tmp / "run")
     names = sorted(p.name for p in r.path.iterdir())
     if names != sorted([".lock", "checkpoint.npz", "config.toml", "episodes", "metrics.csv",
-                        "scenario.json", "scenario.xml", "status.json"]):
+                        "scenario.json", "scenario.xml", "status.json", "manifest.json"]):
         return "silent wrong result", f"left {names}"
     if len(r.read_metrics()) != 1:
         return "silent wrong result", "not retrained"
@@ -630,7 +630,9 @@ def force_cases():
     out += [
         Case("force-link-inside-run", _force_link_inside, words="refusing to delete"),
         Case("force-episode-is-a-link", _force_episode_link, words="refusing to delete"),
-        Case("force-project-extras", _force_extras, refuse=False, check=_only_new_run),
+        # files of yours with the project's names: the run's records do not name them
+        # (issue 21 item 7; the project's own outputs are deleted: r3-force-deletes-...)
+        Case("force-project-extras", _force_extras, words="refusing to delete"),
         Case("force-through-link-to-run", _force_symlinked_run, refuse=False,
              check=_only_new_run),
         Case("force-not-a-run", _force_not_a_run, words="not a run directory"),
@@ -2053,6 +2055,8 @@ R3_FILES = ("config.toml", "metrics.csv", "status.json", "episodes/000001.npz",
 R3_READERS = {
     "report": lambda c, r: ["report", r, "--no-video", "-o", c.tmp / "r.html"],
     "render": lambda c, r: ["render", r, "--episode", "1", "-o", c.tmp / "v.mp4"],
+    "render-greedy": lambda c, r: ["render", r, "--episode", "greedy", "--size", "160x128",
+                                   "-o", c.tmp / "v.mp4"],
     "evaluate": lambda c, r: ["evaluate", r, "--episodes", "1"],
     "trace": lambda c, r: ["trace", r, "-o", c.tmp / "t.json"],
 }
@@ -2071,11 +2075,14 @@ def _r3_foreign(name, how, reader):
 
 def r3_foreign_cases():
     out = []
-    for name in R3_FILES:
-        readers = ["report", "render", "trace"] + (
-            ["evaluate"] if name in ("config.toml", "checkpoint.npz", "scenario.json") else [])
-        if name == "episodes/000002.npz":
-            readers = ["report", "trace"]  # (render --episode 1 does not read episode 2)
+    for name in R3_FILES:  # each with the readers that read it
+        readers = {"config.toml": ["report", "render", "trace", "evaluate"],
+                   "metrics.csv": ["report", "render"],
+                   "status.json": ["report", "render"],
+                   "episodes/000001.npz": ["report", "render", "trace"],
+                   "episodes/000002.npz": ["report", "trace"],
+                   "checkpoint.npz": ["report", "render-greedy", "evaluate"],
+                   "scenario.json": ["report", "render", "evaluate"]}[name]
         for how in ("other-run", "edited"):
             if how == "other-run" and name == "scenario.json":
                 continue  # (the same scenario: the other run's scenario.json is the same)
@@ -2169,8 +2176,10 @@ R3_LOOK_ALIKES = ("report.html", "video_best.mp4", "video_greedy.mp4", "video_3_
 
 def _look_alike(rel):
     def act(ctx):
+        run = ctx.run()  # (first: ctx.file would make the folder, and ctx.run not copy)
         ctx.file(f"run/{rel}", _npz({"x": np.zeros(2)}) if rel.endswith(".npz") else "mine")
-        return FORCE + ["--out", ctx.run()]
+        ctx.words = rel.split("/")[-1]  # the refusal names the file
+        return FORCE + ["--out", run]
     return act
 
 
@@ -2198,6 +2207,7 @@ def _only_records_left(ctx):
 
 
 def _user_part(ctx):
+    ctx.run()
     ctx.protected.append(ctx.file("run/.config.toml.mybackup.part", "my backup"))
 
 
@@ -2266,8 +2276,8 @@ def r3_force_cases():
     out += [Case(f"r3-lock-{k}-keeps-user-part", _lock_taker(f), refuse=False)
             for k, f in takers.items()]
     out += [Case("r3-render-over-user-paths-png", lambda c: (
-        c.file("run/paths.png", "mine"), ["render", c.run(), "--still", "--size",
-                                          "160x128"])[-1], words="already exists")]
+        c.run(), c.file("run/paths.png", "mine"), ["render", c.run(), "--still", "--size",
+                                                   "160x128"])[-1], words="already exists")]
     out += [Case("r3-report-two-runs-over-report-html", lambda c: _report_two(c, False),
                  words="already exists"),
             Case("r3-report-two-runs-over-report-html-force", lambda c: _report_two(c, True),

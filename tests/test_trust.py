@@ -784,3 +784,66 @@ def test_r3_item4_an_image_sized_pso_elm_is_refused_before_any_step():
     msg = str(e.value)
     assert calls == [] and "\n" not in msg
     assert "21168 inputs" in msg and "at most 128" in msg and " s " in msg, msg
+
+
+class _Killed(BaseException):
+    """A writer stopped between or inside two writes (as by kill -9: nothing after it
+    runs; the run directory is made beforehand so train's own clean-up does not apply)."""
+
+
+def _killing(monkeypatch, at: int):
+    """Make the at-th write into a run (manifest.json included) stop the writer halfway:
+    its temporary file is left with half the bytes, the destination untouched."""
+    from qoselm_mj.training import rundir
+
+    real = rundir.write_bytes
+    n = [0]
+
+    def write_bytes(path, data, suffix=None):
+        n[0] += 1
+        if n[0] == at:
+            p = Path(path)
+            sfx = suffix if suffix is not None else "".join(p.suffixes[-1:])
+            (p.parent / f".{p.name}.killed01.part{sfx}").write_bytes(data[:len(data) // 2])
+            raise _Killed(str(p))
+        return real(path, data, suffix=suffix)
+
+    monkeypatch.setattr(rundir, "write_bytes", write_bytes)
+    monkeypatch.setattr(rundir, "write_text", lambda p, t: write_bytes(p, t.encode("utf-8")))
+    return n
+
+
+@pytest.mark.parametrize("at", range(1, 20))
+def test_r3_a_kill_at_any_write_leaves_records_the_readers_and_resume_accept(
+        base, tmp_path, monkeypatch, capsys, at):
+    """The records never make a killed run unreadable: after a stop at each write of a
+    2-episode run (all 19 writes), readers refuse nothing as "not this run's", --resume
+    finishes it with the uninterrupted run's metrics, the killed writer's temporary files
+    are gone and the records name every file (so --force may delete it)."""
+    from qoselm_mj.training import rundir
+
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = resolve("td", None, ["env.time_limit=5.0"], scenario="paper_fig7", episodes=2,
+                  seed=0)
+    n = _killing(monkeypatch, at)
+    with pytest.raises(_Killed):
+        train(cfg, run, quiet=True)
+    monkeypatch.undo()
+    assert n[0] == at
+    for argv in (["report", str(run), "--no-video", "-o", str(tmp_path / "r.html")],
+                 ["evaluate", str(run), "--episodes", "1"]):
+        main(argv)
+        err = capsys.readouterr().err
+        assert "this run wrote" not in err and "not one run's" not in err, err
+    # (the settings again: a run killed before its config.toml landed is started afresh)
+    assert main(["train", "--out", str(run), "--resume", "--algo", "td", "--episodes", "2",
+                 "--quiet"] + FAST) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    r = RunDir(run)
+    strip = [{k: v for k, v in row.items() if k != "wall_s"} for row in r.read_metrics()]
+    assert strip == [{k: v for k, v in row.items() if k != "wall_s"}
+                     for row in base.read_metrics()]
+    assert not [p for p in run.rglob("*") if ".part" in p.name]
+    assert r.records()["writing"] == [] and r.foreign_files() == []
+    assert rundir.write_bytes.__module__ == "qoselm_mj.fileio"

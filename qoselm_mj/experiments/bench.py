@@ -708,9 +708,16 @@ def bench_trust(episodes: int = 3, time_limit: float = 8.0, algo: str = "q-oselm
     checks = {k: {"calls": n, "total_ms": 1e3 * t, "per_call_us": 1e6 * t / max(n, 1)}
               for k, (n, t) in spent.items()}
     total = sum(t for _, t in spent.values())
+    records = sum(t for k, (_, t) in spent.items() if k in RECORDS_CHECKS)
     return {"benchmark": "trust", "algo": algo, "episodes": episodes + 1,
             "run_wall_s": wall, "checks": checks, "checks_total_ms": 1e3 * total,
-            "checks_fraction_of_run": total / wall}
+            "checks_fraction_of_run": total / wall,
+            "records_total_ms": 1e3 * records, "records_fraction_of_run": records / wall}
+
+
+# bench_trust's timers of the run's records (manifest.json), summed as records_total_ms
+RECORDS_CHECKS = ("sha256 of bytes written or read", "sha256 of files on disk",
+                  "manifest.json reads", "manifest.json writes")
 
 
 def bench_all() -> dict:

@@ -278,8 +278,9 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         start = len(rows)
     learner = from_config(cfg, env, agent)
     total = cfg["episodes"]
-    run.write_metrics(rows)
-    run.write_status(len(rows), total)
+    with run.recording():  # (one write of the run's records for both)
+        run.write_metrics(rows)
+        run.write_status(len(rows), total)
     log = episode_logger(cfg, run.path, rows)  # TensorBoard; None unless configured
     name = f"random arenas ({arenas.n} boxes)" if arenas else scenario.name
     bar = _progress(total, start, quiet, f"{cfg['algo']} {name}")
