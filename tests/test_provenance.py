@@ -67,6 +67,7 @@ def test_resume_on_another_stack_is_recorded(tmp_path, monkeypatch, capsys):
 def test_runs_made_before_provenance_are_read(tmp_path):
     run = train(_cfg(), tmp_path / "r", quiet=True)
     run.config_path.write_text(to_toml(run.load_config()))  # an older run: no table
+    run.manifest_path.unlink()  # (and no records of its files: made before them too)
     assert run.load_provenance() == {} and run.load_config() == _cfg()
 
 

@@ -84,6 +84,7 @@ def pair(tmp_path_factory):
     shutil.copytree(a, b)
     _perturb(b, 2, "greedy_qpos", (4, 1), lambda v: np.nextafter(v, np.inf))
     _perturb(b, 3, "train_action", 2, lambda v: (v + 1) % 3)
+    (b / "manifest.json").unlink()  # (its records would refuse the edited files)
     return a, b
 
 
