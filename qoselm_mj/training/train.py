@@ -279,8 +279,9 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         start = len(rows)
     learner = from_config(cfg, env, agent)
     total = cfg["episodes"]
-    run.write_metrics(rows)
-    run.write_status(len(rows), total)
+    with run.recording():  # (one write of the run's records for both)
+        run.write_metrics(rows)
+        run.write_status(len(rows), total)
     log = episode_logger(cfg, run.path, rows)  # TensorBoard; None unless configured
     name = f"random arenas ({arenas.n} boxes)" if arenas else scenario.name
     bar = _progress(total, start, quiet, f"{cfg['algo']} {name}")
@@ -297,7 +298,7 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
                 learner.set_env(env)
             row, rollouts = _episode(learner, sc, episode + 1)
             rows.append(row)
-            with deferred_interrupt():  # the episode's files land together or not at all
+            with deferred_interrupt(), run.recording():  # the episode's files land together
                 if tcfg["save_trajectories"]:
                     run.save_episode(episode + 1, rollouts)
                 run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
