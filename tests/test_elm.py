@@ -587,8 +587,8 @@ def test_paper_start_defaults_to_alpha_0_and_its_prior_is_the_start_p():
     P0, beta0 = oselm_initial_state(H0, T0)  # alpha's default: 0, the paper's eq. 7
     np.testing.assert_allclose(P0, np.linalg.inv(H0.T @ H0), rtol=1e-9)
     np.testing.assert_array_equal(gram_factor(H0)[0], gram_factor(H0, 0.0)[0])
-    with pytest.raises(np.linalg.LinAlgError, match="the paper's start needs N0 >= L linearly "
-                                                    "independent hidden rows"):
+    with pytest.raises(np.linalg.LinAlgError, match=r"\); the paper's start needs N0 >= L "
+                                                    r"linearly independent hidden rows, or use"):
         gram_factor(H0[:2])
     core = _core(alpha=0.0).initialize(H0, T0)
     # no ridge prior: the prior (and trace cap) comes from the start's P0
