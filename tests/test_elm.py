@@ -694,3 +694,22 @@ def test_hidden_layer_writes_into_the_buffer_it_is_given():
     buf = np.empty((6, 4))
     H = hidden_layer(X, W, b, out=buf)
     assert H is buf and np.array_equal(buf, hidden_layer(X, W, b))
+
+
+def test_activation_lookups_and_the_weight_draw_of_step_1_1():
+    from qoselm_mj.learn.elm import (ACTIVATIONS, activation_function, init_hidden_weights,
+                                     one_sample_activation)
+
+    Z, out = np.array([[-1.0, 2.0]]), np.zeros((1, 2))
+    assert ACTIVATIONS["identity"](Z, out) is out and np.array_equal(out, Z)
+    for lookup in (activation_function, one_sample_activation):
+        with pytest.raises(ValueError, match=r"^activation must be one of \[.*'sigmoid'.*\], "
+                                             r"got 'nope'$"):
+            lookup("nope")
+    W, b = init_hidden_weights(3, 500, np.random.default_rng(16))  # U(-1, 1) by default
+    assert W.shape == (3, 500) and b.shape == (500,)
+    for a in (W, b):
+        assert -1.0 <= a.min() < -0.9 and 0.9 < a.max() <= 1.0
+    W2, b2 = init_hidden_weights(3, 500, np.random.default_rng(16), weight_scale=0.5)
+    np.testing.assert_allclose(W2, 0.5 * W)
+    np.testing.assert_allclose(b2, 0.5 * b)
