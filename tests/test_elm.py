@@ -713,3 +713,9 @@ def test_activation_lookups_and_the_weight_draw_of_step_1_1():
     W2, b2 = init_hidden_weights(3, 500, np.random.default_rng(16), weight_scale=0.5)
     np.testing.assert_allclose(W2, 0.5 * W)
     np.testing.assert_allclose(b2, 0.5 * b)
+
+
+def test_oselm_core_has_one_output_by_default():
+    from qoselm_mj.learn.oselm import OSELMCore
+
+    assert OSELMCore(4).beta.shape == (4, 1)

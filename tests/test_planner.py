@@ -220,3 +220,14 @@ def test_many_boxes_give_a_free_path_of_its_stated_length():
     for c, h, _ in boxes:
         out = np.maximum(np.abs(pts - c) - h, 0.0)
         assert np.hypot(*out.T).min() >= r - 1e-6  # the disc never enters a box
+
+
+def test_a_finer_arc_step_gives_a_path_closer_to_the_exact_one():
+    # The grown square's corners are circumscribed polygons of their arcs: finer steps
+    # give a shorter path, never shorter than the exact rounded-corner one.
+    t, arc = _tangent_and_arc((-3, 0), (-1, 1), 0.5, math.pi / 2)
+    exact = 2 * (t + arc) + 2.0
+    coarse = plan(BIG, [((0, 0), (1, 1), 0.0)], (-3, 0), (3, 0), 1e-9, 0.5).length
+    fine = plan(BIG, [((0, 0), (1, 1), 0.0)], (-3, 0), (3, 0), 1e-9, 0.5, arc_step=0.02).length
+    assert exact - 1e-9 <= fine < coarse
+    assert fine - exact < 0.2 * (coarse - exact)
