@@ -25,7 +25,7 @@ def load(scenario="paper_fig7", **kwargs):
     return _load(scenario, **kwargs)
 
 
-_LEARNERS = ("QOSELM", "PSOELM", "PSOELMBatch", "TabularTD", "QOSELMLOO")
+_LEARNERS = ("QOSELM", "PSOELM", "PSOELMBatch", "TabularTD", "QOSELMLOO", "QOSELMEnsemble")
 
 
 def __getattr__(name):

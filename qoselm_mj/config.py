@@ -18,7 +18,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo")
+ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo", "q-oselm-ensemble")
 
 
 # A run's config.toml also records the machine and stack it ran on in this table
@@ -119,6 +119,13 @@ AGENT_DEFAULTS = {
         "loo_alpha_min": 1e-4,  # the log grid of ridge terms PRESS chooses from
         "loo_alpha_max": 100.0,
         "loo_alphas": 13,
+    },
+    # Beyond the paper: an ensemble of Q-OSELMs on different random hidden layers; training
+    # episodes follow one member drawn at random (agents.q_ensemble).
+    "q-oselm-ensemble": {
+        **Q_OSELM,
+        "n_members": 5,
+        "ensemble_explore": "member",  # or "epsilon": epsilon-greedy on the members' mean
     },
     # The batch reading: a PSO-optimised batch ELM refitted after each episode.
     "pso-elm-batch": {
@@ -334,6 +341,7 @@ _RANGES = {
     "agent.loo_alpha_min": (0, 1e6, True, False),
     "agent.loo_alpha_max": (0, 1e6, True, False),
     "agent.loo_alphas": (1, 200, False, False),
+    "agent.n_members": (1, 64, False, False),
     "train.random_obstacles": (0, 200, False, False),  # what fits a 10 x 10 m arena
     "train.arena_seed": (0, None, False, False),
 }
@@ -342,6 +350,7 @@ _CHOICES = {
     "agent.target": ("max", "sarsa"),
     "agent.features": ("sectors", "raw"),
     "agent.init": ("ridge", "paper"),
+    "agent.ensemble_explore": ("member", "epsilon"),
 }
 
 
@@ -375,12 +384,14 @@ def validate(cfg: dict) -> None:
         sec, k = key.split(".")
         if k in cfg[sec] and cfg[sec][k] not in allowed:
             raise ConfigError(f"{key} must be one of {', '.join(allowed)}, got {cfg[sec][k]!r}")
-    if cfg["algo"] in ("q-oselm", "pso-elm", "q-oselm-loo") and a["alpha"] == 0 \
-            and a["init"] == "ridge":
+    if cfg["algo"] in ("q-oselm", "pso-elm", "q-oselm-loo", "q-oselm-ensemble") \
+            and a["alpha"] == 0 and a["init"] == "ridge":
         raise ConfigError("agent.alpha = 0 needs agent.init = 'paper' (the ridge start P0 = "
                           "I/alpha needs alpha > 0)")
     if cfg["algo"] == "q-oselm-loo" and a["loo_alpha_max"] < a["loo_alpha_min"]:
         raise ConfigError("agent.loo_alpha_max must be at least agent.loo_alpha_min")
+    if cfg["algo"] == "q-oselm-ensemble" and a["init"] != "ridge":
+        raise ConfigError("agent.init: q-oselm-ensemble supports 'ridge' only")
     if cfg["algo"] == "td" and a["range_mid"] <= a["range_near"]:
         raise ConfigError("agent.range_mid must be larger than agent.range_near")
     from .world.robot import robot_info

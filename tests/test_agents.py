@@ -173,7 +173,8 @@ def test_pso_elm_batch_refit_fits_the_experience_and_is_deterministic():
 
 
 def test_agent_state_round_trip_continues_identically():
-    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch", "q-oselm-loo"):
+    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch", "q-oselm-loo",
+                 "q-oselm-ensemble"):
         extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if "pso" in algo else {}
         a = _agent(algo, **extra)
         rng = np.random.default_rng(0)
@@ -207,7 +208,8 @@ def _plain(tree):
 
 def test_agent_state_is_a_plain_tree_and_a_foreign_one_is_refused():
     states = {}
-    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch", "q-oselm-loo"):
+    for algo in ("td", "q-oselm", "pso-elm", "pso-elm-batch", "q-oselm-loo",
+                 "q-oselm-ensemble"):
         extra = {"n_particles": 4, "pso_iterations": 2, "n_hidden": 8} if "pso" in algo else {}
         a = _agent(algo, **extra)
         rng = np.random.default_rng(0)
@@ -402,3 +404,54 @@ def test_q_oselm_loo_chooses_its_ridge_term_by_press_each_refit():
         from qoselm_mj.config import resolve
 
         resolve("q-oselm-loo", None, ["agent.loo_alpha_min=1", "agent.loo_alpha_max=0.1"])
+
+
+# --------------------------------------------------------- q-oselm-ensemble (random layers)
+
+def test_ensemble_q_is_the_mean_of_members_each_a_q_oselm_of_its_own_layer():
+    from qoselm_mj.learn.agents.q_ensemble import member_seeds
+
+    ag = _agent("q-oselm-ensemble", n_members=3)
+    assert len(ag.members) == 3 and len({m.W.tobytes() for m in ag.members}) == 3
+    assert member_seeds(0, 3) == member_seeds(0, 3) != member_seeds(1, 3)
+    rng = np.random.default_rng(5)
+    obs = [_obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3)) for _ in range(31)]
+    # a member learns exactly as a lone Q-OSELM built from the member's seed
+    lone = make_agent("q-oselm", dict(defaults("q-oselm")["agent"]), ANGLES, 4.0,
+                      seed=member_seeds(0, 3)[1])
+    for o, o2 in zip(obs, obs[1:]):
+        a = ag.act(o)
+        ag.learn(o, a, 0.5 - a, o2, False)
+        lone.learn(o, a, 0.5 - a, o2, False)
+    ag.end_episode()
+    lone.end_episode()
+    assert np.array_equal(ag.members[1].B, lone.B)
+    qs = np.array([m.q_values(obs[3]) for m in ag.members])
+    assert np.allclose(ag.q_values(obs[3]), qs.mean(0))
+    assert not np.allclose(qs[0], qs[1])  # different layers: different Q
+    assert ag.leader == -1  # a new member is drawn next episode
+
+
+def test_ensemble_training_episode_follows_one_member_greedily():
+    ag = _agent("q-oselm-ensemble", n_members=4, epsilon_start=0.0)
+    rng = np.random.default_rng(6)
+    obs = [_obs(rng.uniform(0, 1, 16), bearing=rng.uniform(-3, 3)) for _ in range(60)]
+    for o, o2 in zip(obs, obs[1:]):
+        ag.learn(o, int(rng.integers(3)), rng.normal(), o2, False)
+    ag.end_episode()
+    acts = [ag.act(o) for o in obs]
+    k = ag.leader
+    assert 0 <= k < 4
+    assert acts == [int(np.argmax(ag.members[k].q_values(o))) for o in obs]
+    greedy = [ag.act(o, greedy=True) for o in obs]
+    assert greedy == [int(np.argmax(ag.q_values(o))) for o in obs]
+    assert greedy != acts  # the mean and one member disagree somewhere (the test can tell)
+    eps = _agent("q-oselm-ensemble", n_members=4, epsilon_start=0.0, ensemble_explore="epsilon")
+    eps.set_state({**ag.get_state(), "algo": "q-oselm-ensemble"})
+    assert [eps.act(o) for o in obs] == greedy
+    bad = ag.get_state()
+    bad["leader"] = 7
+    with pytest.raises(ValueError, match="leader"):
+        _agent("q-oselm-ensemble", n_members=4).set_state(bad)
+    with pytest.raises(ValueError, match="members"):
+        _agent("q-oselm-ensemble", n_members=3).set_state(ag.get_state())

@@ -98,6 +98,11 @@ def test_bench_learn_smoke():
     assert r["ratio_qoselm_loo_over_qoselm_episode"] == (q["qoselm_loo_episode_s"]
                                                          / q["qoselm_episode_s"])
     assert q["episodes"] == 2 and q["env_steps"] >= 2 and q["n_hidden"] == 256
+    e = r["qoselm_ensemble_vs_qoselm"]
+    _measured(e)
+    assert r["ratio_qoselm_ensemble_over_qoselm_episode"] == (e["qoselm_ensemble_episode_s"]
+                                                              / e["qoselm_episode_s"])
+    assert e["episodes"] == 2 and e["env_steps"] == q["env_steps"] and e["n_members"] == 5
 
 
 def _spy_run_many(monkeypatch) -> list:

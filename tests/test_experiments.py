@@ -187,3 +187,36 @@ def test_report_html_reads_report_md_markdown(tmp_path):
     assert "<li><strong>k</strong>: one continued</li>" in page
     assert "<pre>x = 1 &lt; 2</pre>" in page
     assert page.index("STILL") > page.index("<table")  # at the end of its section
+
+
+def test_reproduce_learners_is_opt_in_and_reports_the_new_learner(tmp_path):
+    """`reproduce learners` (not part of `all`): the new learner beside Q-OSELM on the same
+    seeds, in results.json and REPORT.md."""
+    from qoselm_mj.experiments.beyond_paper import LEARNERS_HAND_FACTOR, NEW_LEARNERS
+    from qoselm_mj.experiments.reproduce import EXPERIMENTS, EXTRA_EXPERIMENTS
+
+    assert "learners" in EXTRA_EXPERIMENTS and "learners" not in EXPERIMENTS
+    st_sets = dict(runs=1, jobs=2, quick=True, progress=False)
+    res = reproduce("learners", tmp_path, **st_sets)["learners"]
+    algos = ["q-oselm", *NEW_LEARNERS]
+    assert res["algos"] == algos and "q-oselm-ensemble" in NEW_LEARNERS
+    assert set(res["pso14"]["table"]) == {"paper", "influence 0.3"}
+    for part in ("table1", "pso14"):
+        for algos_t in res[part]["table"].values():
+            assert sorted(algos_t) == sorted(algos)
+            assert all(g["runs"] == 1 for g in algos_t.values())
+    hand = res["hand"]
+    assert hand["seeds"] == LEARNERS_HAND_FACTOR * 1 and set(hand["table"]) == {"paper", "geodesic"}
+    for t in hand["table"]["geodesic"].values():
+        assert set(t["per_arena"]) == set(hand["arenas"])
+        assert all(g["runs"] == hand["seeds"] for g in t["per_arena"].values())
+        assert 0 <= t["converged_share"] <= t["succeeded_share"] <= 1
+    runs = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    assert "learners_pso14_influence_0.3_q-oselm-ensemble_s0" in runs
+    assert RunDir(tmp_path / "runs" / "learners_pso14_influence_0.3_q-oselm-ensemble_s0"
+                  ).load_config()["env"]["influence"] == 0.3
+    md = (tmp_path / "REPORT.md").read_text()
+    assert "## Beyond the paper: the new learners beside Q-OSELM" in md
+    assert "| paper_pso14 (1 seeds, 8 episodes) | influence 0.3 | q-oselm-ensemble |" in md
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert doc["cost"]["learners"]["runs"] == len(runs)

@@ -11,7 +11,7 @@ import pytest
 gymnasium = pytest.importorskip("gymnasium")
 
 import qoselm_mj  # noqa: E402
-from qoselm_mj import PSOELM, QOSELM, QOSELMLOO, TabularTD  # noqa: E402
+from qoselm_mj import PSOELM, QOSELM, QOSELMLOO, QOSELMEnsemble, TabularTD  # noqa: E402
 from qoselm_mj.config import ConfigError, resolve  # noqa: E402
 from qoselm_mj.learn.agents.features import BoxDiscretizer, BoxScaler  # noqa: E402
 from qoselm_mj.learn.learners import LearnerError  # noqa: E402
@@ -288,6 +288,7 @@ def test_robot_dm_env_and_gym_face(tmp_path):
     ("td", TabularTD, {}),
     ("pso-elm", PSOELM, {"n_particles": 4, "pso_iterations": 2, "n_hidden": 16}),
     ("q-oselm-loo", QOSELMLOO, {"n_hidden": 64}),
+    ("q-oselm-ensemble", QOSELMEnsemble, {"n_members": 3}),
 ])
 def test_cli_train_equals_the_api_learning(tmp_path, algo, cls, sets):
     env_sets = {"time_limit": 15.0, "start_noise": 0.3}  # start noise: the env's RNG in play

@@ -36,6 +36,7 @@ def _cfg(algo="q-oselm", episodes=4, seed=0, sets=()):
     ("td", []),
     ("pso-elm", ["agent.n_particles=6", "agent.pso_iterations=2", "agent.n_hidden=16"]),
     ("q-oselm-loo", ["agent.n_hidden=64"]),
+    ("q-oselm-ensemble", ["agent.n_members=3"]),
 ])
 def test_same_seed_same_metrics(tmp_path, algo, sets):
     a = train(_cfg(algo, 3, sets=sets), tmp_path / "a", quiet=True)

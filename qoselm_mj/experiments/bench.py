@@ -421,6 +421,7 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
                                    repeats=repeats, seed=seed)
         # (d) the new learner beyond the paper against Q-OSELM on the same steps.
         loo = bench_loo_episode(episodes=pso_episodes, repeats=repeats, seed=seed)
+        ens = bench_ensemble_episode(episodes=pso_episodes, repeats=repeats, seed=seed)
     return {
         "benchmark": "learn",
         "oselm_kernels": kernels,
@@ -439,6 +440,7 @@ def bench_learn(steps: int = 3000, repeats: int = 3, seed: int = 0, kernel_repea
         },
         **pso,
         **loo,
+        **ens,
     }
 
 
@@ -488,6 +490,34 @@ def bench_loo_episode(scenario: str = "paper_pso14", episodes: int = 10, repeats
         },
         "ratio_qoselm_loo_over_qoselm_episode": l_s / q_s,
         "target_ratio_qoselm_loo_over_qoselm_episode": 3.0,
+    }
+
+
+def bench_ensemble_episode(scenario: str = "paper_pso14", episodes: int = 10,
+                           repeats: int = 3, seed: int = 0) -> dict:
+    """Q-OSELM-Ensemble training episodes (its default members, each a Q-OSELM) against
+    Q-OSELM's on the same steps (the replay of bench_loo_episode); medians."""
+    from ..config import resolve
+    from ..training.build import build_agent
+
+    env, qcfg, logged = _logged_qoselm_episodes(scenario, seed, episodes)
+    ecfg = resolve("q-oselm-ensemble", None, None, scenario=scenario, seed=seed)
+    tq, te = [], []
+    for _ in range(repeats):
+        tq.append(_replay(env, build_agent(qcfg), logged))
+        te.append(_replay(env, build_agent(ecfg), logged))
+    q_s, e_s = statistics.median(tq), statistics.median(te)
+    return {
+        "qoselm_ensemble_vs_qoselm": {
+            "scenario": scenario, "episodes": episodes,
+            "env_steps": sum(len(e) for e in logged),
+            "n_members": ecfg["agent"]["n_members"], "n_hidden": ecfg["agent"]["n_hidden"],
+            "qoselm_episode_s": q_s / episodes, "qoselm_ensemble_episode_s": e_s / episodes,
+            "note": "the same training episodes replayed for both agents (environment "
+                    "steps, acting, every member's learning and end-of-episode refit)",
+        },
+        "ratio_qoselm_ensemble_over_qoselm_episode": e_s / q_s,
+        "target_ratio_qoselm_ensemble_over_qoselm_episode": 3.0,
     }
 
 

@@ -187,3 +187,68 @@ def exp_ablate(out, st, jobs, progress):
                      "reward_prefers_learned": (sum(prefers) / len(prefers)) if prefers else None})
     return {"scenario": "paper_pso14", "seeds": list(seeds), "episodes": st["ablate_episodes"],
             "dqn_budget": st["ablate_dqn_budget"], "cells": rows}
+
+
+# `reproduce learners` (opt-in, not in `all`): the learners beyond the paper beside the
+# paper's Q-OSELM on the same protocols and seeds.
+NEW_LEARNERS = ("q-oselm-ensemble",)
+# pso14's reward readings: the paper's, and the obstacle term's reach cut to 0.3 m (the
+# precision goal's reading, README "What keeps greedy paths long").
+PSO14_REWARDS = {"paper": [], "influence 0.3": ["env.influence=0.3"]}
+LEARNERS_HAND_FACTOR = 4  # the hand arenas: 4 x hand's seeds (12 in the full budget)
+
+
+def exp_learners(out, st, jobs, progress):
+    """Beyond the paper: NEW_LEARNERS and Q-OSELM on Table 1's scenario (paper_fig7,
+    qoselm_episodes), on pso14 (pso14_runs seeds, pso_episodes, both PSO14_REWARDS) and on
+    the hand-made arenas from scratch (LEARNERS_HAND_FACTOR x hand_seeds seeds, both
+    TRAP_REWARDS); stop at convergence everywhere."""
+    algos = ("q-oselm",) + NEW_LEARNERS
+    stop = ["train.stop_on_convergence=true"]
+    cells = []  # (spec, part, reading, algo, arena)
+    for algo in algos:
+        for seed in range(st["table1_runs"]):
+            cells.append((make_spec(out, f"learners_fig7_{algo}_s{seed}", algo, "paper_fig7",
+                                    st["qoselm_episodes"], seed, stop),
+                          "table1", "paper", algo, "paper_fig7"))
+        for rname, rsets in PSO14_REWARDS.items():
+            for seed in range(st["pso14_runs"]):
+                cells.append((make_spec(out, f"learners_pso14_{slug(rname)}_{algo}_s{seed}", algo,
+                                        "paper_pso14", st["pso_episodes"], seed, rsets + stop),
+                              "pso14", rname, algo, "paper_pso14"))
+        for arena in st["hand_arenas"]:
+            for rname, rsets in TRAP_REWARDS.items():
+                for seed in range(LEARNERS_HAND_FACTOR * st["hand_seeds"]):
+                    sets = rsets + [f"env.time_limit={HAND_TIME_LIMIT}"] + stop
+                    cells.append((make_spec(out, f"learners_hand_{arena}_{rname}_{algo}_s{seed}",
+                                            algo, arena, st["hand_episodes"], seed, sets),
+                                  "hand", rname, algo, arena))
+    res = run_many([c[0] for c in cells], jobs, progress, "learners")
+    groups = {}
+    for spec, part, rname, algo, arena in cells:
+        groups.setdefault((part, rname, algo, arena), []).append(res[spec["name"]])
+    keep = ("runs", "converged", "failures", "optimal", "near_optimal", "sub_optimal",
+            "converged_at", "path_error", "first_greedy_success", "never_succeeded")
+    out_t = {"table1": {}, "pso14": {}, "hand": {}}
+    for (part, rname, algo, arena), rs in groups.items():
+        g = {k: v for k, v in group_stats(rs).items() if k in keep}
+        if part == "hand":
+            h = out_t["hand"].setdefault(rname, {}).setdefault(algo, {"per_arena": {}})
+            h["per_arena"][arena] = g
+        else:
+            out_t[part].setdefault(rname, {})[algo] = g
+    for algos_t in out_t["hand"].values():
+        for t in algos_t.values():
+            per = t["per_arena"].values()
+            n = sum(g["runs"] for g in per)
+            t["converged_share"] = sum(g["converged"] for g in per) / n
+            t["succeeded_share"] = sum(g["runs"] - g["never_succeeded"] for g in per) / n
+    return {"algos": list(algos), "new_learners": list(NEW_LEARNERS),
+            "table1": {"scenario": "paper_fig7", "runs": st["table1_runs"],
+                       "episodes": st["qoselm_episodes"], "table": out_t["table1"]},
+            "pso14": {"runs": st["pso14_runs"], "episodes": st["pso_episodes"],
+                      "rewards": dict(PSO14_REWARDS), "table": out_t["pso14"]},
+            "hand": {"arenas": list(st["hand_arenas"]),
+                     "seeds": LEARNERS_HAND_FACTOR * st["hand_seeds"],
+                     "episodes": st["hand_episodes"], "time_limit": HAND_TIME_LIMIT,
+                     "rewards": dict(TRAP_REWARDS), "table": out_t["hand"]}}

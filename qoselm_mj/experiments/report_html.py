@@ -28,6 +28,8 @@ SECTIONS = (
     ("Beyond the paper: hand-made", "hand", (), "hand_"),
     ("A standard deep-RL baseline", "dqn", ("dqn_s0",), "dqn_s"),
     ("Beyond the paper: what keeps", "ablate", (), "ablate_"),
+    ("Beyond the paper: the new learners", "learners",
+     ("learners_pso14_influence_0.3_q-oselm-ensemble_s0",), "learners_pso14_"),
 )
 
 STILL_SIZE = (640, 480)

@@ -296,10 +296,43 @@ def write_report_md(out: Path, doc: dict) -> None:
                      f"{_pct(pp['path_error'])} | {_num(pp['discounted_return'], 2)} | "
                      f"{_pct(c['reward_prefers_learned'], 0)} |")
         L += [""]
+    if "learners" in ex:
+        L += _learners_section(ex["learners"])
     L += ["## Settings", "", "```", *(f"{k} = {v}" for k, v in s.items()), "```", ""]
     L += _cost_section(doc)
     L += _stack_section(doc)
     write_text(out / "REPORT.md", "\n".join(L))
+
+
+def _learners_section(x: dict) -> list[str]:
+    """`reproduce learners`: the learners beyond the paper beside Q-OSELM."""
+    L = ["## Beyond the paper: the new learners beside Q-OSELM", "",
+         f"Learners {', '.join(x['algos'])}; stop at convergence; opt / near / sub / fail: "
+         "path error <= 5 %, <= 20 %, more, not converged.", "",
+         "| experiment | reward | learner | opt / near / sub / fail | mean conv. | "
+         "median path error [IQR] |", "| --- | --- | --- | --- | --- | --- |"]
+    for part, title in (("table1", f"paper_fig7 ({x['table1']['runs']} seeds, "
+                                   f"{x['table1']['episodes']} episodes)"),
+                        ("pso14", f"paper_pso14 ({x['pso14']['runs']} seeds, "
+                                  f"{x['pso14']['episodes']} episodes)")):
+        for rname, algos in x[part]["table"].items():
+            for algo, g in algos.items():
+                ca = g["converged_at"]
+                L.append(f"| {title} | {rname} | {algo} | {g['optimal']} / {g['near_optimal']}"
+                         f" / {g['sub_optimal']} / {g['failures']} | "
+                         f"{_num(ca['mean'] if ca else None)} | {_q(g['path_error'], pct=True)} |")
+    h = x["hand"]
+    L += ["", f"Hand-made arenas from scratch, {h['seeds']} seeds each, at most {h['episodes']} "
+          f"episodes, time limit {h['time_limit']:g} s: converged runs per arena.", "",
+          "| reward | learner | " + " | ".join(a.replace("hand_", "") for a in h["arenas"])
+          + " | converged | ever reached the goal |", "| --- " * (len(h["arenas"]) + 4) + "|"]
+    for rname, algos in h["table"].items():
+        for algo, t in algos.items():
+            cells = [f"{t['per_arena'][a]['converged']}/{t['per_arena'][a]['runs']}"
+                     for a in h["arenas"]]
+            L.append(f"| {rname} | {algo} | " + " | ".join(cells) + f" | "
+                     f"{_pct(t['converged_share'], 0)} | {_pct(t['succeeded_share'], 0)} |")
+    return L + [""]
 
 
 def _cost_section(doc: dict) -> list[str]:

@@ -27,7 +27,8 @@ import time
 from pathlib import Path
 
 from ..training.rundir import RunDir
-from .beyond_paper import ABLATION_SEEDS, HAND_ARENAS, exp_ablate, exp_hand, exp_heldout
+from .beyond_paper import (ABLATION_SEEDS, HAND_ARENAS, exp_ablate, exp_hand, exp_heldout,
+                           exp_learners)
 from .runs import json_default, make_spec, pso_sets, run_many
 from .stats import accuracy_curve, classify, group_stats, precision_curve
 
@@ -62,7 +63,8 @@ PAPER = {
 
 EXPERIMENTS = ("table1", "pso10", "pso14", "adapt", "fig13", "heldout", "hand", "dqn")
 # Run by name only (`reproduce ablate`), not by `all`: hundreds of runs, DQN's among them.
-EXTRA_EXPERIMENTS = ("ablate",)
+# `learners`: the learners beyond the paper beside Q-OSELM (opt-in: it adds ~500 runs).
+EXTRA_EXPERIMENTS = ("ablate", "learners")
 
 
 class ExperimentError(ValueError):
@@ -252,7 +254,7 @@ def exp_dqn(out, st, jobs, progress):
 
 RUNNERS = {"table1": exp_table1, "pso10": exp_pso10, "pso14": exp_pso14, "adapt": exp_adapt,
            "fig13": exp_fig13, "heldout": exp_heldout, "hand": exp_hand, "dqn": exp_dqn,
-           "ablate": exp_ablate}
+           "ablate": exp_ablate, "learners": exp_learners}
 
 
 def _check_out(out: Path, st: dict, force: bool) -> None:

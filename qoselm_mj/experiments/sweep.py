@@ -39,7 +39,8 @@ def _local_only(algos, engine):
         raise GridError("--algo dqn runs on local processes only (--engine local)")
 
 
-SWEEP_ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo", "dqn")
+SWEEP_ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo", "q-oselm-ensemble",
+               "dqn")
 
 
 MAX_SEEDS = 10_000  # seeds of one sweep (a range is checked before it is expanded)

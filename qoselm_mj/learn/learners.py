@@ -82,6 +82,7 @@ BOX_DEFAULTS = {
     "pso-elm": {**_BOX_ELM, "weight_bound": 6.0, "max_samples": 3000},
     "pso-elm-batch": {"gamma": 0.99, "weight_bound": 6.0},
     "q-oselm-loo": {**_BOX_ELM, "n_hidden": 256},
+    "q-oselm-ensemble": _BOX_ELM,
     "td": {"gamma": 0.99, "bearing_bins": 6},
 }
 # [agent] keys that describe the robot's sensing and actions: meaningless on a generic env.
@@ -729,13 +730,21 @@ class QOSELMLOO(Learner):
     algo = "q-oselm-loo"
 
 
+class QOSELMEnsemble(Learner):
+    """Beyond the paper: an ensemble of Q-OSELMs on different random hidden layers, each
+    training episode following one member (agents.q_ensemble)."""
+
+    algo = "q-oselm-ensemble"
+
+
 class TabularTD(Learner):
     """Tabular Q / TD learning, the paper's baseline (eq. 1; agents.td)."""
 
     algo = "td"
 
 
-LEARNERS = {c.algo: c for c in (QOSELM, PSOELM, PSOELMBatch, TabularTD, QOSELMLOO)}
+LEARNERS = {c.algo: c for c in (QOSELM, PSOELM, PSOELMBatch, TabularTD, QOSELMLOO,
+                                QOSELMEnsemble)}
 
 
 def from_config(cfg: dict, env=None, agent=None) -> Learner:
@@ -753,5 +762,5 @@ def from_config(cfg: dict, env=None, agent=None) -> Learner:
 
 
 __all__ = ["BOX_DEFAULTS", "Episode", "EpisodeInfo", "Learner", "LearnerError", "PSOELM",
-           "PSOELMBatch", "QOSELM", "QOSELMLOO", "TabularTD", "from_config",
+           "PSOELMBatch", "QOSELM", "QOSELMEnsemble", "QOSELMLOO", "TabularTD", "from_config",
            "play_episode"]

@@ -416,8 +416,9 @@ def register_cli(sub, parser_class):
 
     p = sub.add_parser("train", help="train an agent; writes a run directory")
     p.add_argument("--algo", choices=ALGOS,
-                   help="td, q-oselm, pso-elm, pso-elm-batch or q-oselm-loo (beyond the "
-                        "paper; default: the config file's, else q-oselm)")
+                   help="td, q-oselm, pso-elm, pso-elm-batch, or beyond the paper "
+                        "q-oselm-loo or q-oselm-ensemble (default: the config file's, else "
+                        "q-oselm)")
     p.add_argument("--scenario", help="shipped scenario name or MJCF file (default: the "
                                       "config file's, else paper_fig7)")
     p.add_argument("--episodes", type=pos_int,

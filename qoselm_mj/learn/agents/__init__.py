@@ -5,6 +5,7 @@
     pso-elm   Q-OSELM's learner with a swarm-chosen hidden layer (sec. 3, sec. 2.6)
     pso-elm-batch  a PSO-optimised batch ELM refitted after each episode (sec. 2.6)
     q-oselm-loo    beyond the paper: Q-OSELM on 256 nodes, ridge term chosen by PRESS
+    q-oselm-ensemble  beyond the paper: Q-OSELMs on different random layers, deep exploration
 """
 
 from ...world.actions import ACTION_SETS, ActionSet
@@ -31,6 +32,10 @@ def make_agent(algo: str, agent_cfg: dict, beam_angles, cutoff: float, seed: int
         from .q_loo import QOSELMLOOAgent
 
         return QOSELMLOOAgent(agent_cfg, beam_angles, cutoff, seed, inputs, actions)
+    if algo == "q-oselm-ensemble":
+        from .q_ensemble import QOSELMEnsembleAgent
+
+        return QOSELMEnsembleAgent(agent_cfg, beam_angles, cutoff, seed, inputs, actions)
     if algo == "pso-elm":
         from .pso_elm import PSOELMAgent
 
