@@ -192,7 +192,9 @@ def test_report_html_reads_report_md_markdown(tmp_path):
 def test_reproduce_learners_is_opt_in_and_reports_the_new_learner(tmp_path):
     """`reproduce learners` (not part of `all`): the new learner beside Q-OSELM on the same
     seeds, in results.json and REPORT.md."""
-    from qoselm_mj.experiments.beyond_paper import LEARNERS_HAND_FACTOR, NEW_LEARNERS
+    from qoselm_mj.experiments.beyond_paper import (LEARNERS_HAND_FACTOR, NEW_LEARNERS,
+                                                    learners_hand_seeds)
+    from qoselm_mj.experiments.reproduce import settings
     from qoselm_mj.experiments.reproduce import EXPERIMENTS, EXTRA_EXPERIMENTS
 
     assert "learners" in EXTRA_EXPERIMENTS and "learners" not in EXPERIMENTS
@@ -206,7 +208,8 @@ def test_reproduce_learners_is_opt_in_and_reports_the_new_learner(tmp_path):
             assert sorted(algos_t) == sorted(algos)
             assert all(g["runs"] == 1 for g in algos_t.values())
     hand = res["hand"]
-    assert hand["seeds"] == LEARNERS_HAND_FACTOR * 1 and set(hand["table"]) == {"paper", "geodesic"}
+    assert hand["seeds"] == 1 and set(hand["table"]) == {"paper", "geodesic"}
+    assert learners_hand_seeds(settings(False, None)) == 3 * LEARNERS_HAND_FACTOR == 12
     for t in hand["table"]["geodesic"].values():
         assert set(t["per_arena"]) == set(hand["arenas"])
         assert all(g["runs"] == hand["seeds"] for g in t["per_arena"].values())

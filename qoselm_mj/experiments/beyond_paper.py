@@ -195,14 +195,21 @@ NEW_LEARNERS = ("q-oselm-ensemble",)
 # pso14's reward readings: the paper's, and the obstacle term's reach cut to 0.3 m (the
 # precision goal's reading, README "What keeps greedy paths long").
 PSO14_REWARDS = {"paper": [], "influence 0.3": ["env.influence=0.3"]}
-LEARNERS_HAND_FACTOR = 4  # the hand arenas: 4 x hand's seeds (12 in the full budget)
+LEARNERS_HAND_FACTOR = 4  # the hand arenas: 4 x hand's seeds (12 in the full budget;
+# --quick: hand's own seeds)
+
+
+def learners_hand_seeds(st: dict) -> int:
+    """Seeds per hand-made arena of `reproduce learners`: LEARNERS_HAND_FACTOR x hand's
+    (hand's own under --quick, whose budget marks itself with pso_small)."""
+    return st["hand_seeds"] * (1 if st["pso_small"] else LEARNERS_HAND_FACTOR)
 
 
 def exp_learners(out, st, jobs, progress):
     """Beyond the paper: NEW_LEARNERS and Q-OSELM on Table 1's scenario (paper_fig7,
     qoselm_episodes), on pso14 (pso14_runs seeds, pso_episodes, both PSO14_REWARDS) and on
-    the hand-made arenas from scratch (LEARNERS_HAND_FACTOR x hand_seeds seeds, both
-    TRAP_REWARDS); stop at convergence everywhere."""
+    the hand-made arenas from scratch (learners_hand_seeds seeds, both TRAP_REWARDS); stop
+    at convergence everywhere."""
     algos = ("q-oselm",) + NEW_LEARNERS
     stop = ["train.stop_on_convergence=true"]
     cells = []  # (spec, part, reading, algo, arena)
@@ -218,7 +225,7 @@ def exp_learners(out, st, jobs, progress):
                               "pso14", rname, algo, "paper_pso14"))
         for arena in st["hand_arenas"]:
             for rname, rsets in TRAP_REWARDS.items():
-                for seed in range(LEARNERS_HAND_FACTOR * st["hand_seeds"]):
+                for seed in range(learners_hand_seeds(st)):
                     sets = rsets + [f"env.time_limit={HAND_TIME_LIMIT}"] + stop
                     cells.append((make_spec(out, f"learners_hand_{arena}_{rname}_{algo}_s{seed}",
                                             algo, arena, st["hand_episodes"], seed, sets),
@@ -249,6 +256,6 @@ def exp_learners(out, st, jobs, progress):
             "pso14": {"runs": st["pso14_runs"], "episodes": st["pso_episodes"],
                       "rewards": dict(PSO14_REWARDS), "table": out_t["pso14"]},
             "hand": {"arenas": list(st["hand_arenas"]),
-                     "seeds": LEARNERS_HAND_FACTOR * st["hand_seeds"],
+                     "seeds": learners_hand_seeds(st),
                      "episodes": st["hand_episodes"], "time_limit": HAND_TIME_LIMIT,
                      "rewards": dict(TRAP_REWARDS), "table": out_t["hand"]}}
