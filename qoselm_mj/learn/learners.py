@@ -90,7 +90,8 @@ ROBOT_ONLY = ("actions", "features", "n_sectors", "sector_span", "near", "range_
               "range_mid")
 # [agent] keys that fix the shape of the learned state (a saved learner keeps them).
 STRUCTURAL_AGENT = ("actions", "features", "n_sectors", "sector_span", "near", "n_hidden",
-                    "activation", "max_samples", "bearing_bins", "range_near", "range_mid")
+                    "activation", "max_samples", "bearing_bins", "range_near", "range_mid",
+                    "n_members")
 
 
 @contextlib.contextmanager
