@@ -799,17 +799,18 @@ def _killing(monkeypatch, at: int):
     real = rundir.write_bytes
     n = [0]
 
-    def write_bytes(path, data, suffix=None):
+    def write_bytes(path, data, suffix=None, sync=True):
         n[0] += 1
         if n[0] == at:
             p = Path(path)
             sfx = suffix if suffix is not None else "".join(p.suffixes[-1:])
             (p.parent / f".{p.name}.killed01.part{sfx}").write_bytes(data[:len(data) // 2])
             raise _Killed(str(p))
-        return real(path, data, suffix=suffix)
+        return real(path, data, suffix=suffix, sync=sync)
 
     monkeypatch.setattr(rundir, "write_bytes", write_bytes)
-    monkeypatch.setattr(rundir, "write_text", lambda p, t: write_bytes(p, t.encode("utf-8")))
+    monkeypatch.setattr(rundir, "write_text",
+                        lambda p, t, sync=True: write_bytes(p, t.encode("utf-8"), sync=sync))
     return n
 
 
