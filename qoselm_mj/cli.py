@@ -280,8 +280,20 @@ def cmd_bench(args):
     which = args.which
     if (args.engine != "local" or args.address) and which != "sweep":
         raise UsageError("bench: --engine and --address apply to bench sweep")
-    if args.seeds is not None and which != "cartpole":
-        raise UsageError("bench: --seeds applies to bench cartpole")
+    gym_tasks = ("acrobot", "mountaincar")  # qoselm_mj.experiments.bench_gym
+    if args.seeds is not None and which not in ("cartpole",) + gym_tasks:
+        raise UsageError("bench: --seeds applies to bench cartpole, acrobot, mountaincar")
+    if args.budget is not None and which not in gym_tasks:
+        raise UsageError("bench: --budget applies to bench acrobot, mountaincar")
+    if which in gym_tasks:  # the final QOSELM model beside SB3 DQN's on the same budget
+        from .experiments.bench_gym import bench_gym, format_gym
+
+        res = bench_gym(which, seeds=args.seeds or (0, 1, 2), budget=args.budget,
+                        progress=not args.json)
+        res["machine"] = _bench_machine(load_before)
+        print(json.dumps(res, indent=2) if args.json
+              else format_gym(res) + "\n" + _machine_line(res["machine"]))
+        return 0
     if which == "studio":  # the studio's page in headless Chromium (qoselm_mj.studio.bench)
         from .studio.bench import bench_studio, format_studio
 
@@ -419,15 +431,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks (ratios measured side by side)")
     s.add_argument("which", choices=["env", "learn", "render", "sweep", "cartpole", "studio",
-                                     "trust", "all"],
+                                     "trust", "all", "acrobot", "mountaincar"],
                    help="which benchmark: env, learn, render, sweep, cartpole (QOSELM vs SB3 "
                         "DQN on CartPole-v1), studio (the studio page's redraw times in "
                         "headless Chromium), trust (what the run-directory checks cost a "
-                        "training run) or all")
+                        "training run), all, or acrobot / mountaincar (QOSELM's final model vs "
+                        "SB3 DQN's on Acrobot-v1 / MountainCar-v0, rl-zoo's budget)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--steps", type=_positive_int, default=2000, help="control steps (env)")
     s.add_argument("--seeds", type=_nonneg_int, nargs="+", metavar="SEED",
-                   help="seeds of bench cartpole (default: 0 1 2)")
+                   help="seeds of bench cartpole / acrobot / mountaincar (default: 0 1 2)")
+    s.add_argument("--budget", type=_positive_int, default=None, metavar="STEPS",
+                   help="training steps of bench acrobot / mountaincar (default: rl-zoo's "
+                        "100,000 / 120,000)")
     from .experiments.executor import add_engine_args
 
     add_engine_args(s)  # bench sweep --engine ray: Ray beside local processes
