@@ -117,7 +117,7 @@ def test_load_refuses_mismatched_files_with_one_line(trained, tmp_path):
                   r"learned on Box observations of shape \(4,\) and 2 actions; this "
                   r"environment has Box observations of shape \(2,\) and 3 actions"))
     cases.append((lambda: QOSELM.load(path, n_hidden=32),
-                  "saved with n_hidden = 128; n_hidden = 32 does not fit"))
+                  "saved with n_hidden = 64; n_hidden = 32 does not fit"))
     tree = load(path)
     tree["hyper"]["n_hidden"] = 32  # settings and learned arrays that disagree
     save(tmp_path / "tampered.npz", tree)

@@ -76,12 +76,7 @@ LEARNER_VERSION = 1
 _BOX_ELM = {"n_hidden": 64, "weight_scale": 6.0, "gamma": 0.99, "trace_lambda": 0.8,
             "max_samples": 50_000}
 BOX_DEFAULTS = {
-    # Q-OSELM: 128 nodes and exploration that never ends (epsilon_end 0.05; issue 17's
-    # second round).  With epsilon 0 after 10 episodes the greedy policy stores one action
-    # per state, the other action's Q there is the 64-node fit's extrapolation, and a run
-    # can sit at a policy that fails within 30-150 steps for 40,000 steps (README, "Keeping
-    # what it learned").
-    "q-oselm": {**_BOX_ELM, "n_hidden": 128, "epsilon_end": 0.05},
+    "q-oselm": _BOX_ELM,
     # PSO-ELM keeps the 3000 samples: its swarm's fitness refits on all of them for every
     # particle and iteration (the stability fix was measured for Q-OSELM only).
     "pso-elm": {**_BOX_ELM, "weight_bound": 6.0, "max_samples": 3000},
