@@ -462,22 +462,31 @@ def _logged_qoselm_episodes(scenario: str, seed: int, episodes: int):
     return env, qcfg, logged
 
 
+def _replayed_beside_qoselm(algo: str, scenario: str, episodes: int, repeats: int,
+                            seed: int):
+    """A Q-OSELM run's logged training episodes replayed for a fresh Q-OSELM and a fresh
+    `algo` agent, repeats interleaved: (the episodes, algo's config, the two median
+    seconds of the whole replay)."""
+    from ..config import resolve
+    from ..training.build import build_agent
+
+    env, qcfg, logged = _logged_qoselm_episodes(scenario, seed, episodes)
+    cfg = resolve(algo, None, None, scenario=scenario, seed=seed)
+    tq, ta = [], []
+    for _ in range(repeats):
+        tq.append(_replay(env, build_agent(qcfg), logged))
+        ta.append(_replay(env, build_agent(cfg), logged))
+    return logged, cfg, statistics.median(tq), statistics.median(ta)
+
+
 def bench_loo_episode(scenario: str = "paper_pso14", episodes: int = 10, repeats: int = 3,
                       seed: int = 0) -> dict:
     """Q-OSELM-LOO training episodes (256 nodes, the PRESS choice of alpha before each
     refit) against Q-OSELM's on the same steps: the training episodes of a Q-OSELM run
     replayed for a fresh agent of each (as bench_psoelm_episode); repeats interleaved,
     medians."""
-    from ..config import resolve
-    from ..training.build import build_agent
-
-    env, qcfg, logged = _logged_qoselm_episodes(scenario, seed, episodes)
-    lcfg = resolve("q-oselm-loo", None, None, scenario=scenario, seed=seed)
-    tq, tl = [], []
-    for _ in range(repeats):
-        tq.append(_replay(env, build_agent(qcfg), logged))
-        tl.append(_replay(env, build_agent(lcfg), logged))
-    q_s, l_s = statistics.median(tq), statistics.median(tl)
+    logged, lcfg, q_s, l_s = _replayed_beside_qoselm("q-oselm-loo", scenario, episodes,
+                                                     repeats, seed)
     return {
         "qoselm_loo_vs_qoselm": {
             "scenario": scenario, "episodes": episodes,
@@ -497,16 +506,8 @@ def bench_ensemble_episode(scenario: str = "paper_pso14", episodes: int = 10,
                            repeats: int = 3, seed: int = 0) -> dict:
     """Q-OSELM-Ensemble training episodes (its default members, each a Q-OSELM) against
     Q-OSELM's on the same steps (the replay of bench_loo_episode); medians."""
-    from ..config import resolve
-    from ..training.build import build_agent
-
-    env, qcfg, logged = _logged_qoselm_episodes(scenario, seed, episodes)
-    ecfg = resolve("q-oselm-ensemble", None, None, scenario=scenario, seed=seed)
-    tq, te = [], []
-    for _ in range(repeats):
-        tq.append(_replay(env, build_agent(qcfg), logged))
-        te.append(_replay(env, build_agent(ecfg), logged))
-    q_s, e_s = statistics.median(tq), statistics.median(te)
+    logged, ecfg, q_s, e_s = _replayed_beside_qoselm("q-oselm-ensemble", scenario, episodes,
+                                                     repeats, seed)
     return {
         "qoselm_ensemble_vs_qoselm": {
             "scenario": scenario, "episodes": episodes,

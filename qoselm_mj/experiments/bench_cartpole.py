@@ -54,24 +54,10 @@ ZOO_DQN = {
 
 
 def evaluate(model, episodes: int = EVAL_EPISODES, seed: int = EVAL_SEED) -> float:
-    """Mean return of greedy episodes on fresh CartPole-v1 envs (batched predict)."""
-    import gymnasium
+    """Mean return of greedy episodes on fresh CartPole-v1 envs (bench_gym.evaluate)."""
+    from .bench_gym import evaluate as evaluate_on
 
-    envs = [gymnasium.make("CartPole-v1") for _ in range(episodes)]
-    obs = np.array([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
-    live = np.ones(episodes, bool)
-    ret = np.zeros(episodes)
-    while live.any():
-        idx = np.flatnonzero(live)
-        actions, _ = model.predict(obs[idx], deterministic=True)
-        for i, a in zip(idx, np.asarray(actions).reshape(-1)):
-            o, r, terminated, truncated, _ = envs[i].step(int(a))
-            obs[i] = o
-            ret[i] += r
-            live[i] = not (terminated or truncated)
-    for e in envs:
-        e.close()
-    return float(ret.mean())
+    return evaluate_on(model, "CartPole-v1", episodes, seed)
 
 
 class _Clock:
