@@ -72,7 +72,7 @@ CUTS = (
 )
 # Lines too long for CI with no flag to cut them: run only with QOSELM_MJ_README_FULL=1.
 FULL_ONLY = (
-    (r"^qoselm-mj bench (all|sweep|learn|render|acrobot|mountaincar)", "minutes of benchmarks (tests/test_bench.py runs "
+    (r"^qoselm-mj bench (all|sweep|learn|render|acrobot|mountaincar|cartpole)", "minutes of benchmarks (tests/test_bench.py runs "
                                            "them small)"),
 )
 # A viewer line runs until its window is closed: always close it.
