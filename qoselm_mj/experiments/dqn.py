@@ -178,6 +178,221 @@ def _feature_view(env, features: dict):
     return Features(env)
 
 
+def _check_arguments(step_budget: int, eval_every_episodes: int) -> None:
+    if step_budget < 1:
+        raise ValueError(f"step_budget must be at least 1, got {step_budget}")
+    if eval_every_episodes < 1:
+        raise ValueError(f"eval_every_episodes must be at least 1, got {eval_every_episodes}")
+
+
+def _dqn_settings(dqn_kwargs: dict | None, step_budget: int) -> tuple[dict, dict, int]:
+    """(the stable_baselines3.DQN arguments, its policy_kwargs, exploration_steps): DEFAULT_DQN
+    with the overrides, exploration_steps turned into SB3's exploration_fraction of the budget
+    (more than 1 is fine) and net_arch into policy_kwargs["net_arch"]."""
+    cfg = {**DEFAULT_DQN, **(dqn_kwargs or {})}
+    explore = cfg.pop("exploration_steps")
+    net_arch = cfg.pop("net_arch")
+    cfg.setdefault("exploration_fraction", explore / step_budget)  # > 1 is fine
+    policy_kwargs = dict(cfg.pop("policy_kwargs", None) or {})
+    policy_kwargs.setdefault("net_arch", list(net_arch))
+    return cfg, policy_kwargs, explore
+
+
+def _open_run_dir(run_dir, config: dict, held: contextlib.ExitStack):
+    """The RunDir at `run_dir` (None: none), created with `config` (an existing run there is
+    replaced) while its writer lock is held; the lock is entered on `held` and stays held
+    until `held` closes."""
+    if run_dir is None:
+        return None
+    from ..training.rundir import RunDir
+
+    run = RunDir(run_dir)
+    try:
+        run.path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RuntimeError(f"{run.path}: cannot create: {e.strerror or e}") from None
+    held.enter_context(run.lock("dqn"))
+    try:
+        run.create(config, force=True)
+    except BaseException:
+        held.close()
+        raise
+    return run
+
+
+def _make_envs(sc, actions: str, env_options: dict, features: dict | None, seed: int):
+    """(train_env, eval_env, train_recorder, eval_recorder): two instances of the task's
+    Gymnasium face, each recorded (_recorder), seen through the ELM learners' features when
+    `features` is given; the greedy one is reset once with seed + 1 (only its start noise
+    draws from that generator)."""
+    from ..world.gym import QoselmEnv
+
+    train_env = train_recorder = _recorder(QoselmEnv(sc, actions=actions, **env_options))
+    eval_env = eval_recorder = _recorder(QoselmEnv(sc, actions=actions, **env_options))
+    if features is not None:  # the ELM learners' inputs (a control, not the default)
+        train_env = _feature_view(train_recorder, features)
+        eval_env = _feature_view(eval_env, features)
+    eval_env.reset(seed=seed + 1)  # only start noise draws from it
+    return train_env, eval_env, train_recorder, eval_recorder
+
+
+def _path_error(path_length: float, shortest: float, success: bool) -> float | None:
+    """Path length / shortest - 1 of a successful episode (None otherwise)."""
+    return path_length / shortest - 1.0 if success else None
+
+
+def _training_row(episode: int, info: dict, ret: float, epsilon: float, shortest: float) -> dict:
+    """The metrics of a finished training episode from the env's last info.
+
+    Not rollout.episode_metrics(recorder.finished): the return here is the sum of the
+    rewards as SB3's vector env hands them on (float32), and the path length is the env's
+    running sum (info["path_length"]); episode_metrics would sum the float64 rewards and
+    recompute the length from the poses, which differ in the last bits."""
+    outcome = info["outcome"]
+    return {"episode": episode, "shortest_length": shortest, "epsilon": epsilon,
+            "steps": info["steps"], "return": ret, "success": outcome == "success",
+            "collision": outcome == "collision", "timeout": outcome == "timeout",
+            "path_length": info["path_length"],
+            "path_error": _path_error(info["path_length"], shortest, outcome == "success")}
+
+
+def _greedy_columns(g: dict, shortest: float) -> dict:
+    """The greedy_* metrics of a greedy episode (_greedy_episode's dict)."""
+    return {"greedy_steps": g["steps"], "greedy_return": g["return"],
+            "greedy_success": g["success"], "greedy_collision": g["collision"],
+            "greedy_path_length": g["path_length"],
+            "greedy_path_error": _path_error(g["path_length"], shortest, g["success"])}
+
+
+class GreedyEval:
+    """The per-step hook of model.learn (SB3 wraps a callable in its ConvertCallback).
+
+    It sums each training episode's reward; at the end of every training episode it writes
+    the episode's row, runs a greedy episode on `eval_env` after every
+    `eval_every_episodes`-th one, saves the episode to `run` (a RunDir, or None), and stops
+    training (returns False) once CONVERGENCE_RUN consecutive greedy evaluations succeed.
+    After learn: rows, eval_steps (env steps of the greedy episodes), converged_at (the
+    1-based training episode of the first of those successes, or None) and known_at (the
+    episode when convergence became known)."""
+
+    def __init__(self, model, eval_env, recorders: tuple, shortest: float,
+                 eval_every_episodes: int, run, pbar, progress: bool, t0: float):
+        self.model = model
+        self.eval_env = eval_env
+        self.train_recorder, self.eval_recorder = recorders
+        self.shortest = shortest
+        self.eval_every = eval_every_episodes
+        self.run = run
+        self.pbar = pbar
+        self.progress = progress
+        self.t0 = self.last_t = t0
+        self.rows: list[dict] = []
+        self.evals: list[int] = []  # the training episodes followed by a greedy one
+        self.eval_steps = 0
+        self.greedy_run = 0  # consecutive greedy successes so far
+        self.converged_at = self.known_at = None
+        self.ret = 0.0  # return of the training episode under way
+
+    def __call__(self, locals_: dict, globals_: dict) -> bool:
+        self.ret += float(locals_["rewards"][0])
+        self.pbar.update(1)
+        if not locals_["dones"][0]:
+            return True
+        row = self._finish_episode(locals_["infos"][0])
+        self._save(row)
+        self._report(row, locals_["infos"][0]["outcome"])
+        return not self._converged(row["episode"])
+
+    def _finish_episode(self, info: dict) -> dict:
+        """The row of the training episode that just ended, with its greedy evaluation."""
+        row = _training_row(len(self.rows) + 1, info, self.ret,
+                            float(self.model.exploration_rate), self.shortest)
+        self.ret = 0.0
+        if row["episode"] % self.eval_every == 0:
+            g = _greedy_episode(self.model, self.eval_env)
+            self.eval_steps += g["steps"]
+            row.update(_greedy_columns(g, self.shortest))
+            self.evals.append(row["episode"])
+            self.greedy_run = self.greedy_run + 1 if g["success"] else 0
+        now = time.perf_counter()
+        row["env_steps"] = int(self.model.num_timesteps)
+        row["elapsed_s"] = now - self.t0
+        row["wall_s"] = now - self.last_t
+        self.last_t = now
+        self.rows.append(row)
+        return row
+
+    def _save(self, row: dict) -> None:
+        """The episode's states, metrics.csv so far and status.json, in the run directory."""
+        if self.run is None:
+            return
+        greedy = self.eval_recorder.finished if "greedy_steps" in row else None
+        self.run.save_episode(row["episode"], {"train": self.train_recorder.finished,
+                                               "greedy": greedy})
+        self.run.write_metrics(self.rows)
+        self.run.write_status(len(self.rows), len(self.rows) + 1)
+
+    def _report(self, row: dict, outcome) -> None:
+        """The progress bar's postfix, and the --progress line on stderr."""
+        self.pbar.set_postfix(episodes=len(self.rows), greedy_run=self.greedy_run,
+                              refresh=False)
+        if self.progress:
+            print(f"ep {row['episode']:4d} steps {row['env_steps']:7d} "
+                  f"eps {row['epsilon']:.2f} train {outcome or 'timeout':9s} "
+                  f"greedy {row.get('greedy_steps', '-')!s:>4} "
+                  f"{'ok' if row.get('greedy_success') else '--'} run {self.greedy_run}",
+                  file=sys.stderr, flush=True)
+
+    def _converged(self, episode: int) -> bool:
+        if self.greedy_run < CONVERGENCE_RUN:
+            return False
+        self.converged_at = self.evals[-CONVERGENCE_RUN]
+        self.known_at = episode
+        return True
+
+
+def _result(sc, seed, step_budget, eval_every_episodes, actions, env_options, dqn_settings,
+            versions, cb: GreedyEval, total_steps: int, total_wall: float) -> dict:
+    """run_dqn's result dict (documented there).
+
+    The counts come from train.summarize (the same definitions as the ELM learners' runs);
+    the convergence is the callback's: it counts consecutive greedy *evaluations*, so with
+    eval_every_episodes > 1 it differs from summarize's converged_at (consecutive rows),
+    and it is what stopped training."""
+    from ..training.train import summarize
+
+    rows, conv, known = cb.rows, cb.converged_at, cb.known_at
+    s = summarize(rows)
+    by_ep = {r["episode"]: r for r in rows}
+    return {
+        "algo": "dqn",
+        "scenario": sc.name,
+        "seed": seed,
+        "step_budget": int(step_budget),
+        "converged": conv is not None,
+        "converged_at_episode": conv,
+        "env_steps_to_convergence": None if known is None else by_ep[known]["env_steps"],
+        "env_steps_at_convergence_episode": None if conv is None else by_ep[conv]["env_steps"],
+        "wall_s_to_convergence": None if known is None else by_ep[known]["elapsed_s"],
+        "wall_s_at_convergence_episode": None if conv is None else by_ep[conv]["elapsed_s"],
+        "path_error_at_convergence": None if conv is None else by_ep[conv]["greedy_path_error"],
+        "shortest_length": cb.shortest,
+        "episodes": s["episodes"],
+        "greedy_successes": s["greedy_successes"],
+        "train_successes": s["train_successes"],
+        "first_greedy_success": s["first_greedy_success"],
+        "total_env_steps": total_steps,
+        "eval_env_steps": cb.eval_steps,
+        "total_wall_s": total_wall,
+        "eval_every_episodes": eval_every_episodes,
+        "actions": actions,
+        "env_options": env_options,
+        "dqn": dqn_settings,
+        "versions": versions,
+        "rows": rows,
+    }
+
+
 def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
             eval_every_episodes: int = 1, env_options: dict | None = None,
             dqn_kwargs: dict | None = None, actions: str = "arc3",
@@ -207,169 +422,48 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
     key names of rollout.episode_metrics, so train.summarize(rows) applies when
     eval_every_episodes is 1), and the settings used.
     """
-    if step_budget < 1:
-        raise ValueError(f"step_budget must be at least 1, got {step_budget}")
-    if eval_every_episodes < 1:
-        raise ValueError(f"eval_every_episodes must be at least 1, got {eval_every_episodes}")
+    _check_arguments(step_budget, eval_every_episodes)
     torch, sb3 = _import_sb3()
     from stable_baselines3 import DQN
-    from stable_baselines3.common.callbacks import BaseCallback
     from threadpoolctl import threadpool_limits
+    from tqdm import tqdm
 
-    from ..world.gym import QoselmEnv
     from ..world.scenario import load_scenario
 
     sc = load_scenario(scenario) if not hasattr(scenario, "shortest") else scenario
     shortest = float(sc.shortest.length)
     env_options = dict(env_options or {})
-    cfg = {**DEFAULT_DQN, **(dqn_kwargs or {})}
-    explore = cfg.pop("exploration_steps")
-    net_arch = cfg.pop("net_arch")
-    cfg.setdefault("exploration_fraction", explore / step_budget)  # > 1 is fine
-    policy_kwargs = dict(cfg.pop("policy_kwargs", None) or {})
-    policy_kwargs.setdefault("net_arch", list(net_arch))
-
-    rows: list[dict] = []
-    state = {"evals": [], "eval_steps": 0, "run": 0, "conv": None, "known": None,
-             "ret": 0.0}
-    run = None
+    cfg, policy_kwargs, explore = _dqn_settings(dqn_kwargs, step_budget)
     held = contextlib.ExitStack()  # the run directory's writer lock, for the whole run
-    if run_dir is not None:
-        from ..training.rundir import RunDir
-
-        run = RunDir(run_dir)
-        try:
-            run.path.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise RuntimeError(f"{run.path}: cannot create: {e.strerror or e}") from None
-        held.enter_context(run.lock("dqn"))
-        try:
-            run.create(_run_config(sc, seed, step_budget, eval_every_episodes, env_options,
-                                   cfg, policy_kwargs, explore, actions), force=True)
-        except BaseException:
-            held.close()
-            raise
-    from tqdm import tqdm
-
+    run = _open_run_dir(run_dir, _run_config(sc, seed, step_budget, eval_every_episodes,
+                                             env_options, cfg, policy_kwargs, explore,
+                                             actions), held)
     pbar = tqdm(total=int(step_budget), desc=f"dqn {sc.name} seed {seed}", unit="step",
                 dynamic_ncols=True, disable=not bar, file=sys.stderr)
-
-    class GreedyEval(BaseCallback):
-        def __init__(self, eval_env, t0):
-            super().__init__()
-            self.eval_env = eval_env
-            self.t0 = t0
-            self.last_t = t0
-
-        def _on_step(self) -> bool:
-            state["ret"] += float(self.locals["rewards"][0])
-            pbar.update(1)
-            if not self.locals["dones"][0]:
-                return True
-            info = self.locals["infos"][0]
-            outcome = info["outcome"]
-            row = {"episode": len(rows) + 1, "shortest_length": shortest,
-                   "epsilon": float(self.model.exploration_rate), "steps": info["steps"],
-                   "return": state["ret"], "success": outcome == "success",
-                   "collision": outcome == "collision", "timeout": outcome == "timeout",
-                   "path_length": info["path_length"],
-                   "path_error": (info["path_length"] / shortest - 1.0
-                                  if outcome == "success" else None)}
-            state["ret"] = 0.0
-            if row["episode"] % eval_every_episodes == 0:
-                g = _greedy_episode(self.model, self.eval_env)
-                state["eval_steps"] += g["steps"]
-                row.update({"greedy_steps": g["steps"], "greedy_return": g["return"],
-                            "greedy_success": g["success"], "greedy_collision": g["collision"],
-                            "greedy_path_length": g["path_length"],
-                            "greedy_path_error": (g["path_length"] / shortest - 1.0
-                                                  if g["success"] else None)})
-                state["evals"].append(row["episode"])
-                state["run"] = state["run"] + 1 if g["success"] else 0
-            now = time.perf_counter()
-            row["env_steps"] = int(self.num_timesteps)
-            row["elapsed_s"] = now - self.t0
-            row["wall_s"] = now - self.last_t
-            self.last_t = now
-            rows.append(row)
-            if run is not None:
-                greedy = recorders["eval"].finished if "greedy_steps" in row else None
-                run.save_episode(row["episode"], {"train": train_recorder.finished,
-                                                  "greedy": greedy})
-                run.write_metrics(rows)
-                run.write_status(len(rows), len(rows) + 1)
-            pbar.set_postfix(episodes=len(rows), greedy_run=state["run"], refresh=False)
-            if progress:
-                print(f"ep {row['episode']:4d} steps {row['env_steps']:7d} "
-                      f"eps {row['epsilon']:.2f} train {outcome or 'timeout':9s} "
-                      f"greedy {rows[-1].get('greedy_steps', '-')!s:>4} "
-                      f"{'ok' if row.get('greedy_success') else '--'} run {state['run']}",
-                      file=sys.stderr, flush=True)
-            if state["run"] >= CONVERGENCE_RUN:
-                first = state["evals"][-CONVERGENCE_RUN]
-                state["conv"] = first
-                state["known"] = row["episode"]
-                return False
-            return True
-
-    recorders = {}
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         with threadpool_limits(1):
-            train_env = train_recorder = _recorder(QoselmEnv(sc, actions=actions,
-                                                             **env_options))
-            eval_env = recorders["eval"] = _recorder(QoselmEnv(sc, actions=actions,
-                                                               **env_options))
-            if features is not None:  # the ELM learners' inputs (a control, not the default)
-                train_env = _feature_view(train_recorder, features)
-                eval_env = _feature_view(eval_env, features)
-            eval_env.reset(seed=seed + 1)  # only start noise draws from it
+            train_env, eval_env, *recorders = _make_envs(sc, actions, env_options, features,
+                                                         seed)
             model = DQN("MlpPolicy", train_env, policy_kwargs=policy_kwargs, seed=seed,
                         device="cpu", verbose=0, **cfg)
             t0 = time.perf_counter()
-            cb = GreedyEval(eval_env, t0)
+            cb = GreedyEval(model, eval_env, tuple(recorders), shortest, eval_every_episodes,
+                            run, pbar, progress, t0)
             model.learn(total_timesteps=int(step_budget), callback=cb, progress_bar=False)
             total_wall = time.perf_counter() - t0
             total_steps = int(model.num_timesteps)
         if run is not None:
-            run.write_status(len(rows), len(rows))  # finished: converged or budget spent
+            run.write_status(len(cb.rows), len(cb.rows))  # finished: converged or budget spent
     finally:
         torch.set_num_threads(prev_threads)
         pbar.close()
         held.close()
-
-    conv, known = state["conv"], state["known"]
-    by_ep = {r["episode"]: r for r in rows}
-    out = {
-        "algo": "dqn",
-        "scenario": sc.name,
-        "seed": seed,
-        "step_budget": int(step_budget),
-        "converged": conv is not None,
-        "converged_at_episode": conv,
-        "env_steps_to_convergence": None if known is None else by_ep[known]["env_steps"],
-        "env_steps_at_convergence_episode": None if conv is None else by_ep[conv]["env_steps"],
-        "wall_s_to_convergence": None if known is None else by_ep[known]["elapsed_s"],
-        "wall_s_at_convergence_episode": None if conv is None else by_ep[conv]["elapsed_s"],
-        "path_error_at_convergence": None if conv is None else by_ep[conv]["greedy_path_error"],
-        "shortest_length": shortest,
-        "episodes": len(rows),
-        "greedy_successes": sum(bool(r.get("greedy_success")) for r in rows),
-        "train_successes": sum(r["success"] for r in rows),
-        "first_greedy_success": next((r["episode"] for r in rows if r.get("greedy_success")),
-                                     None),
-        "total_env_steps": total_steps,
-        "eval_env_steps": state["eval_steps"],
-        "total_wall_s": total_wall,
-        "eval_every_episodes": eval_every_episodes,
-        "actions": actions,
-        "env_options": env_options,
-        "dqn": {**cfg, "policy_kwargs": policy_kwargs, "exploration_steps": explore},
-        "versions": {"torch": torch.__version__, "stable_baselines3": sb3.__version__},
-        "rows": rows,
-    }
-    return out
+    return _result(sc, seed, step_budget, eval_every_episodes, actions, env_options,
+                   {**cfg, "policy_kwargs": policy_kwargs, "exploration_steps": explore},
+                   {"torch": torch.__version__, "stable_baselines3": sb3.__version__},
+                   cb, total_steps, total_wall)
 
 
 def main(argv=None) -> int:
