@@ -20,7 +20,7 @@ import os
 import re
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -158,13 +158,13 @@ class Document:
             return None, (f"{self.path}: goal is unreachable from start for the robot's disc "
                           f"(radius {sc.robot_radius:g} m + margin {sc.margin:g} m)")
         if path is not ...:
-            object.__setattr__(sc, "shortest", path)
+            sc = replace(sc, shortest=path)
         return sc, sc.summary()
 
 
 def _renamed(sc: Scenario, path: Path) -> Scenario:
-    object.__setattr__(sc, "path", Path(path))
-    return sc
+    """`sc` as read from the file at `path` (it was loaded from a scratch copy)."""
+    return replace(sc, path=Path(path))
 
 
 class scratch_file:
