@@ -444,13 +444,13 @@ def run_dqn(scenario="paper_fig7", seed: int = 0, step_budget: int = 100_000,
     torch.set_num_threads(1)
     try:
         with threadpool_limits(1):
-            train_env, eval_env, *recorders = _make_envs(sc, actions, env_options, features,
-                                                         seed)
+            train_env, eval_env, train_rec, eval_rec = _make_envs(sc, actions, env_options,
+                                                                  features, seed)
             model = DQN("MlpPolicy", train_env, policy_kwargs=policy_kwargs, seed=seed,
                         device="cpu", verbose=0, **cfg)
             t0 = time.perf_counter()
-            cb = GreedyEval(model, eval_env, tuple(recorders), shortest, eval_every_episodes,
-                            run, pbar, progress, t0)
+            cb = GreedyEval(model, eval_env, (train_rec, eval_rec), shortest,
+                            eval_every_episodes, run, pbar, progress, t0)
             model.learn(total_timesteps=int(step_budget), callback=cb, progress_bar=False)
             total_wall = time.perf_counter() - t0
             total_steps = int(model.num_timesteps)
