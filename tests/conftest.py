@@ -30,3 +30,27 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config):
             f"{c['traceback']} tracebacks, {c['silent wrong result']} silent wrong results, "
             f"{c['data loss']} data loss, {c['code execution']} code execution, "
             f"{c['segfault']} segfaults, {c['hang']} hangs")
+
+
+def counted_image_env():
+    """An 84x84x3 image-observation Gymnasium env that records each reset / step call:
+    (env, calls).  For the tests that a learner refuses such an input before using it."""
+    import gymnasium as gym
+    import numpy as np
+    from gymnasium import spaces
+
+    calls = []
+
+    class Img(gym.Env):
+        observation_space = spaces.Box(0, 255, (84, 84, 3), np.uint8)
+        action_space = spaces.Discrete(3)
+
+        def reset(self, seed=None, options=None):
+            calls.append("reset")
+            return np.zeros((84, 84, 3), np.uint8), {}
+
+        def step(self, a):
+            calls.append("step")
+            return np.zeros((84, 84, 3), np.uint8), 0.0, False, True, {}
+
+    return Img(), calls

@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 import pytest
-from conftest import make_run
+from conftest import counted_image_env, make_run
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl)
 from qoselm_mj.cli import main
@@ -2231,27 +2231,11 @@ def _report_replaced(ctx):
 
 def _counted_img(ctx):
     def go():
-        import gymnasium as gym
-        from gymnasium import spaces
-
         from qoselm_mj.learn.learners import PSOELM
 
-        calls = []
-
-        class Img(gym.Env):
-            observation_space = spaces.Box(0, 255, (84, 84, 3), np.uint8)
-            action_space = spaces.Discrete(3)
-
-            def reset(self, seed=None, options=None):
-                calls.append("reset")
-                return np.zeros((84, 84, 3), np.uint8), {}
-
-            def step(self, a):
-                calls.append("step")
-                return np.zeros((84, 84, 3), np.uint8), 0.0, False, True, {}
-
+        env, calls = counted_image_env()
         try:
-            PSOELM(Img(), seed=0)
+            PSOELM(env, seed=0)
         finally:
             if calls:
                 raise Wrong(f"refused only after {calls}")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import make_run
+from conftest import counted_image_env, make_run
 
 import qoselm_mj  # noqa: F401  (first: sets MUJOCO_GL=egl)
 from qoselm_mj.cli import main
@@ -760,27 +760,11 @@ def test_r3_item6_report_of_two_runs_over_report_html_needs_force(base, other, t
 def test_r3_item4_an_image_sized_pso_elm_is_refused_before_any_step():
     """84x84x3 = 21,168 inputs: PSOELM refuses at construction, before the env is reset or
     stepped once, and the refusal names the size, the limit and what it would cost."""
-    import gymnasium as gym
-    from gymnasium import spaces
-
     from qoselm_mj.learn.learners import PSOELM
 
-    calls = []
-
-    class Img(gym.Env):
-        observation_space = spaces.Box(0, 255, (84, 84, 3), np.uint8)
-        action_space = spaces.Discrete(3)
-
-        def reset(self, seed=None, options=None):
-            calls.append("reset")
-            return np.zeros((84, 84, 3), np.uint8), {}
-
-        def step(self, a):
-            calls.append("step")
-            return np.zeros((84, 84, 3), np.uint8), 0.0, False, True, {}
-
+    env, calls = counted_image_env()
     with pytest.raises(ValueError) as e:
-        PSOELM(Img(), seed=0)
+        PSOELM(env, seed=0)
     msg = str(e.value)
     assert calls == [] and "\n" not in msg
     assert "21168 inputs" in msg and "at most 128" in msg and " s " in msg, msg
