@@ -72,6 +72,9 @@ Q_OSELM = {
     "episode_refit": True,  # re-initialise from the stored transitions after each episode
     "refit_rounds": 5,
     "trace_lambda": 0.0,  # > 0 (beyond the paper): refit targets are lambda-returns
+    # Beyond the paper: refit targets no lower than the return the stored episode earned
+    # ("terminal": episodes that ended at a goal or collision; "any": cut ones too).
+    "return_floor": "none",
     "max_samples": 6000,
 }
 
@@ -326,6 +329,7 @@ _CHOICES = {
     "agent.features": ("sectors", "raw"),
     "agent.init": ("ridge", "paper"),
     "agent.ensemble_explore": ("member", "epsilon"),
+    "agent.return_floor": ("none", "terminal", "any"),
 }
 
 

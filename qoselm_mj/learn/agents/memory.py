@@ -68,14 +68,16 @@ class TransitionStore:
         self.n, self.head = n, head
 
     def targets(self, Q, Q2, kappa: float, gamma: float, sarsa: bool,
-                trace_lambda: float = 0.0) -> np.ndarray:
+                trace_lambda: float = 0.0, return_floor: str = "none") -> np.ndarray:
         """Eq. 1 for every stored transition: Q(s,a) + kappa [R + gamma Q(s', a') - Q(s,a)].
 
         Q, Q2: (n, n_actions) Q values of the current network at s and s' of the n stored
         transitions (in slot order).  a' is the greedy next action, or with sarsa the next
         action taken (greedy where none was taken).  trace_lambda > 0 (an option beyond the
         paper) replaces R + gamma Q(s', a') by the lambda-return over the stored episode
-        (lambda_returns).
+        (lambda_returns).  return_floor "terminal" or "any" (beyond the paper) raises each
+        target to the discounted return its episode earned from there on where that is
+        higher (return_floor).
         """
         n = self.n
         q_sa = Q[np.arange(n), self.A[:n]]
@@ -84,8 +86,42 @@ class TransitionStore:
             G = np.empty(n)
             o = self.chronological()
             G[o] = lambda_returns(self.R[o], self.T[o], self.E[o], q_next[o], gamma, trace_lambda)
-            return q_sa + kappa * (G - q_sa)
-        return eq1_target(q_sa, self.R[:n], q_next, kappa, gamma, self.T[:n])
+            y = q_sa + kappa * (G - q_sa)
+        else:
+            y = eq1_target(q_sa, self.R[:n], q_next, kappa, gamma, self.T[:n])
+        if return_floor != "none":
+            floor = np.empty(n)
+            o = self.chronological()
+            floor[o] = earned_returns(self.R[o], self.T[o], self.E[o], gamma,
+                                      cut_ok=return_floor == "any")
+            y = np.fmax(y, floor)  # fmax: NaN (no known return) keeps the eq. 1 target
+        return y
+
+
+def earned_returns(R, T, E, gamma: float, cut_ok: bool = False) -> np.ndarray:
+    """The discounted return each stored transition's episode earned from it on,
+    G_t = R_t + gamma G_{t+1} (transitions in chronological order; beyond the paper).
+
+    It is the self-imitation lower bound of Q (Oh et al. 2018, "Self-Imitation Learning"):
+    in a deterministic task, taking a_t at s_t and then what the episode did earns G_t, so
+    Q*(s_t, a_t) >= G_t.  Known only for an episode that ended in a terminal transition (T);
+    NaN for one that was cut (a time limit, learn()'s step budget: the return after the cut
+    is unknown) unless cut_ok (right when no reward is negative, e.g. CartPole's +1 a step),
+    and for transitions after the last episode end (a running episode).  An episode whose
+    first transitions left the ring buffer still has its later returns.
+    """
+    from scipy.signal import lfilter
+
+    R = np.asarray(R, float)
+    T = np.asarray(T, bool)
+    ends = np.flatnonzero(np.asarray(E, bool) | T)
+    G = np.full(len(R), np.nan)
+    start = 0
+    for e in ends:
+        if T[e] or cut_ok:
+            G[start:e + 1] = lfilter([1.0], [1.0, -gamma], R[start:e + 1][::-1])[::-1]
+        start = e + 1
+    return G
 
 
 def lambda_returns(R, T, E, v_next, gamma: float, lam: float) -> np.ndarray:

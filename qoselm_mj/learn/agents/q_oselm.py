@@ -190,7 +190,7 @@ class QOSELMAgent(Agent):
         from their hidden rows at s (H) and s' (H2)."""
         off = self.q_offset
         return self.memory.targets(H @ self.B + off, H2 @ self.B + off, self.kappa, self.gamma,
-                                   self.sarsa, self.trace_lambda) - off
+                                   self.sarsa, self.trace_lambda, self.return_floor) - off
 
     def _output_blocks(self, H):
         """Per action with samples: (its OS-ELM, its rows, their hidden rows, Gram factor)."""
@@ -262,6 +262,7 @@ class QOSELMAgent(Agent):
         self.refit = bool(cfg["episode_refit"])
         self.refit_rounds = int(cfg["refit_rounds"])
         self.trace_lambda = float(cfg["trace_lambda"])
+        self.return_floor = cfg["return_floor"]
 
     def apply_config(self, cfg: dict) -> None:
         super().apply_config(cfg)

@@ -1,0 +1,102 @@
+"""agent.return_floor (beyond the paper): refit targets no lower than the return the stored
+episode earned (self-imitation lower bound)."""
+
+import numpy as np
+import pytest
+
+from qoselm_mj.learn.agents.memory import TransitionStore, earned_returns
+
+
+def _loop_returns(R, T, E, gamma, cut_ok):
+    """The same by a plain backward loop, episode by episode."""
+    G = np.full(len(R), np.nan)
+    start = 0
+    for e in range(len(R)):
+        if T[e] or E[e]:
+            if T[e] or cut_ok:
+                g = 0.0
+                for t in range(e, start - 1, -1):
+                    g = R[t] + gamma * g
+                    G[t] = g
+            start = e + 1
+    return G
+
+
+@pytest.mark.parametrize("cut_ok", [False, True])
+def test_earned_returns_is_the_discounted_return_of_complete_episodes(cut_ok):
+    rng = np.random.default_rng(3)
+    R = rng.normal(size=40)
+    T = np.zeros(40, bool)
+    E = np.zeros(40, bool)
+    T[[6, 20]] = True  # episodes ending at a goal or a collision
+    E[[6, 20, 29]] = True  # 29: cut by a time limit; 30..39: still running
+    G = earned_returns(R, T, E, 0.9, cut_ok=cut_ok)
+    np.testing.assert_allclose(G, _loop_returns(R, T, E, 0.9, cut_ok), rtol=1e-12)
+    assert np.isnan(G[30:]).all()  # the running episode: its return is not known yet
+    assert np.isnan(G[21:30]).all() != cut_ok
+    assert G[6] == R[6] and G[5] == pytest.approx(R[5] + 0.9 * R[6])
+
+
+def test_targets_take_the_higher_of_eq1_and_the_earned_return():
+    store = TransitionStore(8, 1)
+    rewards = [0.0, 0.0, 10.0, -1.0, 0.0]
+    for i, r in enumerate(rewards):  # one goal episode (0-2), one cut episode (3-4)
+        store.add([i], 0, r, [i + 1], i == 2, None if i == 2 else 0)
+        if i in (2, 4):
+            store.end_episode()
+    Q = np.zeros((5, 2))
+    Q2 = np.zeros((5, 2))
+    plain = store.targets(Q, Q2, 0.7, 0.5, False)
+    np.testing.assert_allclose(plain, 0.7 * np.array(rewards))
+    floored = store.targets(Q, Q2, 0.7, 0.5, False, return_floor="terminal")
+    np.testing.assert_allclose(floored, [2.5, 5.0, 10.0, -0.7, 0.0])
+    anyf = store.targets(Q, Q2, 0.7, 0.5, False, return_floor="any")
+    np.testing.assert_allclose(anyf, [2.5, 5.0, 10.0, -0.7, 0.0])  # -1 < -0.7: eq. 1 stays
+    high = store.targets(Q + 20.0, Q2 + 20.0, 0.7, 0.5, False, return_floor="terminal")
+    np.testing.assert_array_equal(high, store.targets(Q + 20.0, Q2 + 20.0, 0.7, 0.5, False))
+
+
+def test_the_floor_follows_the_ring_buffer_order():
+    store = TransitionStore(4, 1)
+    for i, r in enumerate([1.0, 1.0, 1.0, 1.0, 1.0, 1.0]):  # one episode of 6, 2 overwritten
+        store.add([i], 0, r, [i + 1], i == 5, None)
+    store.end_episode()
+    y = store.targets(np.zeros((4, 1)), np.zeros((4, 1)), 0.5, 0.5, False,
+                      return_floor="terminal")
+    slots = store.chronological()  # oldest first: transitions 2, 3, 4, 5
+    np.testing.assert_allclose(y[slots], [1.875, 1.75, 1.5, 1.0])
+
+
+def test_a_q_oselm_with_the_floor_fits_higher_targets_on_a_goal_episode():
+    from qoselm_mj.config import AGENT_DEFAULTS
+    from qoselm_mj.learn.agents.q_oselm import QOSELMAgent
+
+    class Features:
+        n_features = 2
+
+        def __call__(self, obs):
+            return np.asarray(obs, float)
+
+    class Actions:
+        def __len__(self):
+            return 2
+
+    agents = {}
+    for floor in ("none", "terminal"):
+        cfg = dict(AGENT_DEFAULTS["q-oselm"], return_floor=floor, refit_rounds=1)
+        a = QOSELMAgent(cfg, None, 1.0, seed=0, features=Features(), actions=Actions())
+        for t in range(5):  # a 5-step episode ending at the goal (+10)
+            a.learn([t / 5, 0.0], 0, 10.0 if t == 4 else 0.0, [(t + 1) / 5, 0.0], t == 4, None)
+        a.end_episode()
+        agents[floor] = a
+    q0 = agents["none"].q_values([0.0, 0.0])[0]
+    qf = agents["terminal"].q_values([0.0, 0.0])[0]
+    assert qf > q0 + 1.0  # the start is worth ~gamma^4 * 10, eq. 1's one round gives ~0
+
+
+def test_config_refuses_an_unknown_return_floor():
+    from qoselm_mj.config import ConfigError, resolve
+
+    assert resolve("q-oselm")["agent"]["return_floor"] == "none"  # the paper's eq. 1
+    with pytest.raises(ConfigError, match="agent.return_floor"):
+        resolve("q-oselm", sets=['agent.return_floor="sometimes"'])
