@@ -778,9 +778,9 @@ class _Killed(BaseException):
 def _killing(monkeypatch, at: int):
     """Make the at-th write into a run (manifest.json included) stop the writer halfway:
     its temporary file is left with half the bytes, the destination untouched."""
-    from qoselm_mj.training import rundir
+    from qoselm_mj.training import run_records
 
-    real = rundir.write_bytes
+    real = run_records.write_bytes
     n = [0]
 
     def write_bytes(path, data, suffix=None, sync=True):
@@ -792,8 +792,8 @@ def _killing(monkeypatch, at: int):
             raise _Killed(str(p))
         return real(path, data, suffix=suffix, sync=sync)
 
-    monkeypatch.setattr(rundir, "write_bytes", write_bytes)
-    monkeypatch.setattr(rundir, "write_text",
+    monkeypatch.setattr(run_records, "write_bytes", write_bytes)
+    monkeypatch.setattr(run_records, "write_text",
                         lambda p, t, sync=True: write_bytes(p, t.encode("utf-8"), sync=sync))
     return n
 
@@ -805,7 +805,7 @@ def test_r3_a_kill_at_any_write_leaves_records_the_readers_and_resume_accept(
     2-episode run (all 19 writes), readers refuse nothing as "not this run's", --resume
     finishes it with the uninterrupted run's metrics, the killed writer's temporary files
     are gone and the records name every file (so --force may delete it)."""
-    from qoselm_mj.training import rundir
+    from qoselm_mj.training import run_records
 
     run = tmp_path / "run"
     run.mkdir()
@@ -831,4 +831,4 @@ def test_r3_a_kill_at_any_write_leaves_records_the_readers_and_resume_accept(
                      for row in base.read_metrics()]
     assert not [p for p in run.rglob("*") if ".part" in p.name]
     assert r.records()["writing"] == [] and r.foreign_files() == []
-    assert rundir.write_bytes.__module__ == "qoselm_mj.fileio"
+    assert run_records.write_bytes.__module__ == "qoselm_mj.fileio"

@@ -693,7 +693,7 @@ def bench_trust(episodes: int = 3, time_limit: float = 8.0, algo: str = "q-oselm
     from .. import statefile
     from ..config import resolve
     from ..learn.agents import base
-    from ..training import rundir
+    from ..training import run_layout, run_records
     from ..training.train import train
 
     spent: dict = {}
@@ -712,15 +712,15 @@ def bench_trust(episodes: int = 3, time_limit: float = 8.0, algo: str = "q-oselm
         setattr(owner, name, timed)
         return owner, name, fn
 
-    saved = [wrap(rundir.RunDir, "check_folders", "lstat of episodes/, arenas/"),
+    saved = [wrap(run_layout.RunLayout, "check_folders", "lstat of episodes/, arenas/"),
              wrap(statefile, "check_generator_state", "generator-state checks"),
              wrap(base, "_not_finite", "agent arrays finite"),
              # the run's records (manifest.json): digests of what is written and read,
              # the records' own reads and writes
-             wrap(rundir, "_sha", "sha256 of bytes written or read"),
-             wrap(rundir.RunDir, "_digest_on_disk", "sha256 of files on disk"),
-             wrap(rundir.RunDir, "records", "manifest.json reads"),
-             wrap(rundir.RunDir, "_write_records", "manifest.json writes")]
+             wrap(run_records, "_sha", "sha256 of bytes written or read"),
+             wrap(run_records.Records, "digest_on_disk", "sha256 of files on disk"),
+             wrap(run_records.Records, "read", "manifest.json reads"),
+             wrap(run_records.Records, "write", "manifest.json writes")]
     d = Path(tempfile.mkdtemp(prefix="qoselm_trust_"))
     try:
         # the zip-directory scan is the head of statefile._members: time _members whole

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 from pathlib import Path
 
 from .. import argtypes
@@ -18,6 +19,10 @@ from ..fileio import check_output
 from .frame import STILL_SAMPLES, VIDEO_SAMPLES, parse_size, write_png
 from .gl import RenderError
 from .replay import KINDS, RunRenderer, parse_episode
+
+# The names of the videos `render` writes into a run (default_output; report embeds the
+# MP4 ones).
+VIDEO_NAME = re.compile(r"video_(first|last|best|greedy|\d+)(_(greedy|train))?\.(mp4|gif)")
 
 
 def default_output(run_path, which, kind_given: str | None, still: bool, gif: bool):

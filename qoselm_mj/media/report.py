@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import QoselmError
 from ..fileio import OutputError, check_output, check_writable, write_text
-from ..training.rundir import VIDEO_NAME, RunDir, RunError
+from ..training.rundir import RunDir, RunError
 from .curves import config_groups, curves_png, flatten_config
 
 EMBED_LIMIT_MB = 20.0
@@ -96,6 +96,8 @@ def find_video(run: RunDir) -> Path | None:
 
     Only regular MP4 files are embedded: a link (which could point anywhere) or a file
     that is not an MP4 is refused (ReportError)."""
+    from .render import VIDEO_NAME
+
     best = run.path / "video_best.mp4"
     if best.exists() or best.is_symlink():
         vids = [best]
