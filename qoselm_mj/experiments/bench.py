@@ -6,6 +6,7 @@ env.step / raw physics <= 1.25 (`bench env`).
 
 from __future__ import annotations
 
+import contextlib
 import statistics
 import time
 
@@ -30,7 +31,7 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
     none can be negative.  (The difference of the two separate medians env - raw is not
     reported: on a noisy machine it can come out below zero.)  progress: a bar on stderr.
     """
-    import mujoco
+    from tqdm import tqdm
 
     from ..world.task import load
 
@@ -38,91 +39,26 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
         env = load(scenario) if control_timestep is None else load(
             scenario, control_timestep=control_timestep)
         physics = env.physics
-        task = env.task
-        m, d = physics.model.ptr, physics.data.ptr
-        nsub = int(round(env.control_timestep() / m.opt.timestep))
-        lim = task.action_spec(physics).maximum
-        rng = np.random.default_rng(seed)
-        actions = np.repeat(rng.uniform(-1, 1, (steps // 5 + 1, 2)) * lim, 5, axis=0)[:steps]
-        # Bias toward driving forward so the robot meets walls and obstacles.
-        actions = 0.5 * actions + 0.5 * lim
-
-        # Record where the environment ends episodes.
-        env.reset()
-        resets = []
-        for i, a in enumerate(actions):
-            ts = env.step(a)
-            if ts.last():
-                resets.append(i)
-        reset_set = set(resets)
-        start = task.scenario.start
+        nsub = int(round(env.control_timestep() / physics.model.ptr.opt.timestep))
+        actions = _random_commands(env.task.action_spec(physics).maximum, steps, seed)
+        resets = _episode_ends(env, actions)
+        start = env.task.scenario.start
 
         def run_raw():
-            mujoco.mj_resetData(m, d)
-            physics.set_robot_pose(*start)
-            mujoco.mj_forward(m, d)
-            t0 = time.perf_counter()
-            ctrl = d.ctrl
-            for i in range(steps):
-                ctrl[:] = actions[i]
-                mujoco.mj_step(m, d, nsub)
-                if i in reset_set:
-                    mujoco.mj_resetData(m, d)
-                    physics.set_robot_pose(*start)
-                    mujoco.mj_forward(m, d)
-            return time.perf_counter() - t0
-
-        sensor_off = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+            return _raw_replay(physics, start, actions, nsub, resets=set(resets))
 
         def run_raw_sensors_last():
-            """The same loop with the sensors computed only in the last of the nsub steps
-            (mjDSBL_SENSOR on the others): what the physics of a decision needs."""
-            mujoco.mj_resetData(m, d)
-            physics.set_robot_pose(*start)
-            mujoco.mj_forward(m, d)
-            flags = m.opt.disableflags
-            t0 = time.perf_counter()
-            ctrl = d.ctrl
-            for i in range(steps):
-                ctrl[:] = actions[i]
-                m.opt.disableflags = flags | sensor_off
-                mujoco.mj_step(m, d, nsub - 1)
-                m.opt.disableflags = flags
-                mujoco.mj_step(m, d, 1)
-                if i in reset_set:
-                    mujoco.mj_resetData(m, d)
-                    physics.set_robot_pose(*start)
-                    mujoco.mj_forward(m, d)
-            return time.perf_counter() - t0
+            """The sensors computed only in the last of the nsub steps (mjDSBL_SENSOR on
+            the others): what the physics of a decision needs."""
+            return _raw_replay(physics, start, actions, nsub, sensors_last=True,
+                               resets=set(resets))
 
         def run_env():
-            env.reset()
-            t0 = time.perf_counter()
-            step = env.step
-            for i in range(steps):
-                ts = step(actions[i])
-                if ts.last():
-                    env.reset()
-            return time.perf_counter() - t0
-
-        spent = {"task": 0.0, "physics": 0.0}
-        names = ("before_step", "after_step", "get_reward", "get_observation", "get_termination")
-        originals = {n: getattr(task, n) for n in names}
-
-        def timed(fn, part):
-            def wrapper(*args):
-                t0 = time.perf_counter()
-                out = fn(*args)
-                spent[part] += time.perf_counter() - t0
-                return out
-            return wrapper
-
-        from tqdm import tqdm
+            return _env_run(env, actions)
 
         bar = tqdm(total=3 + 5 * repeats, desc=f"bench env, {nsub} substeps", unit="run",
                    leave=False, dynamic_ncols=True, disable=not progress)
-        raw_t, raw1_t, env_t, inst_t, task_t, phys_t = [], [], [], [], [], []
-        td_t, td_raw_t = [], []
+        t = {k: [] for k in ("raw", "raw1", "env", "inst", "task", "phys", "td", "td_raw")}
         td_train, td_replay = _train_vs_raw("td", scenario, steps, seed, control_timestep,
                                             sensors_last=True)
         try:
@@ -130,76 +66,165 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
                 fn()
                 bar.update(1)
             for _ in range(repeats):
-                raw_t.append(run_raw())
+                t["raw"].append(run_raw())
                 bar.update(1)
-                raw1_t.append(run_raw_sensors_last())
+                t["raw1"].append(run_raw_sensors_last())
                 bar.update(1)
-                td_t.append(td_train())  # a TD agent's decisions, then the same commands raw
-                td_raw_t.append(td_replay())
+                t["td"].append(td_train())  # a TD agent's decisions, then the same commands raw
+                t["td_raw"].append(td_replay())
                 bar.update(1)
-                env_t.append(run_env())
+                t["env"].append(run_env())
                 bar.update(1)
-                for n in names:
-                    setattr(task, n, timed(originals[n], "task"))
-                physics.step = timed(physics.step, "physics")  # an instance attribute
-                spent.update(task=0.0, physics=0.0)
-                inst_t.append(run_env())
-                task_t.append(spent["task"])
-                phys_t.append(spent["physics"])
-                for n in names:
-                    setattr(task, n, originals[n])
-                del physics.step  # the class's method again
+                with _timers_on(env) as spent:
+                    t["inst"].append(run_env())
+                t["task"].append(spent["task"])
+                t["phys"].append(spent["physics"])
                 bar.update(1)
         finally:
             bar.close()
-        raw = statistics.median(raw_t) / steps
-        raw1 = statistics.median(raw1_t) / steps
-        envs = statistics.median(env_t) / steps
-        td_s, td_raw_s = statistics.median(td_t), statistics.median(td_raw_t)
-        inst = statistics.median(inst_t) / steps
-        tsk = statistics.median(task_t) / steps
-        phys = statistics.median(phys_t) / steps
-        rest = statistics.median(t - a - b for t, a, b in zip(inst_t, task_t, phys_t)) / steps
-        return {
-            "benchmark": "env",
-            "scenario": scenario,
-            "n_beams": int(physics._ix().n_beams),
-            "substeps_per_control_step": nsub,
-            "control_steps": steps,
-            "episodes_ended": len(resets),
-            "raw_physics_us_per_control_step": raw * 1e6,
-            "env_step_us_per_control_step": envs * 1e6,
-            "raw_steps_per_s": 1.0 / raw,
-            "env_steps_per_s": 1.0 / envs,
-            "ratio_env_over_raw": envs / raw,
-            "target_ratio_env_over_raw": 1.25,
-            "raw_sensors_last_us_per_control_step": raw1 * 1e6,
-            "ratio_raw_sensors_last_over_raw": raw1 / raw,
-            "ratio_env_over_raw_sensors_last": envs / raw1,
-            "td_decision": {  # a TD agent training: env step, acting, learning, logging
-                "decision_us": td_s * 1e6,
-                "raw_sensors_last_us": td_raw_s * 1e6,
-                "ratio_over_raw_sensors_last": td_s / td_raw_s,
-                "target_ratio": 1.1,
-                "note": "a fresh TD agent's training episodes (run_episode with its "
-                        "recorder, learning, end_episode; no greedy evaluations, no run "
-                        "directory) against raw mj_step replaying the same wheel commands "
-                        "on the same model with the sensors computed only at the last "
-                        "substep of each decision",
-            },
-            "task_code_us_per_step": tsk * 1e6,
-            "task_code_share_of_env_step": tsk / inst,
-            "task_code_over_raw_physics": tsk / raw,
-            "instrumented": {  # one run with timers around physics.step and the task hooks
-                "env_step_us_per_step": inst * 1e6,
-                "physics_step_us": phys * 1e6,
-                "task_code_us": tsk * 1e6,
-                "dm_control_and_timers_us": rest * 1e6,
-                "physics_share": phys / inst,
-                "task_code_share": tsk / inst,
-                "dm_control_and_timers_share": rest / inst,
-            },
-        }
+        return _env_result(scenario, physics, nsub, steps, len(resets), t)
+
+
+def _random_commands(lim, steps: int, seed: int) -> np.ndarray:
+    """`steps` wheel commands: a random one every 5 control steps, biased toward driving
+    forward so the robot meets walls and obstacles."""
+    rng = np.random.default_rng(seed)
+    actions = np.repeat(rng.uniform(-1, 1, (steps // 5 + 1, 2)) * lim, 5, axis=0)[:steps]
+    return 0.5 * actions + 0.5 * lim
+
+
+def _episode_ends(env, actions) -> list[int]:
+    """The steps at which the environment ends an episode on these commands."""
+    env.reset()
+    return [i for i, a in enumerate(actions) if env.step(a).last()]
+
+
+def _env_run(env, actions) -> float:
+    """Seconds for env.step over the commands (reset where an episode ends)."""
+    env.reset()
+    t0 = time.perf_counter()
+    step = env.step
+    for a in actions:
+        ts = step(a)
+        if ts.last():
+            env.reset()
+    return time.perf_counter() - t0
+
+
+def _raw_reset(physics, start) -> None:
+    """The state an episode starts from, set with raw MuJoCo calls."""
+    import mujoco
+
+    m, d = physics.model.ptr, physics.data.ptr
+    mujoco.mj_resetData(m, d)
+    physics.set_robot_pose(*start)
+    mujoco.mj_forward(m, d)
+
+
+def _raw_replay(physics, start, commands, nsub: int, sensors_last: bool = False,
+                resets=frozenset()) -> float:
+    """Seconds for raw mj_step over the wheel commands, nsub substeps each, from the
+    start pose (set before the clock starts); after each step in `resets` the start
+    again (timed).  sensors_last: the first nsub - 1 substeps without sensors."""
+    import mujoco
+
+    m, d = physics.model.ptr, physics.data.ptr
+    _raw_reset(physics, start)
+    flags = m.opt.disableflags
+    quiet = flags | int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    ctrl = d.ctrl
+    t0 = time.perf_counter()
+    for i, c in enumerate(commands):
+        ctrl[:] = c
+        if sensors_last:
+            m.opt.disableflags = quiet
+            mujoco.mj_step(m, d, nsub - 1)
+            m.opt.disableflags = flags
+            mujoco.mj_step(m, d, 1)
+        else:
+            mujoco.mj_step(m, d, nsub)
+        if i in resets:
+            _raw_reset(physics, start)
+    return time.perf_counter() - t0
+
+
+@contextlib.contextmanager
+def _timers_on(env):
+    """For the block, timers around the task's hooks and physics.step of this env (on
+    the instances only; the methods are restored at the end): yields {"task": seconds,
+    "physics": seconds} filled as the block runs."""
+    task, physics = env.task, env.physics
+    spent = {"task": 0.0, "physics": 0.0}
+    names = ("before_step", "after_step", "get_reward", "get_observation", "get_termination")
+
+    def timed(fn, part):
+        def wrapper(*args):
+            t0 = time.perf_counter()
+            out = fn(*args)
+            spent[part] += time.perf_counter() - t0
+            return out
+        return wrapper
+
+    originals = {n: getattr(task, n) for n in names}
+    try:
+        for n in names:
+            setattr(task, n, timed(originals[n], "task"))
+        physics.step = timed(physics.step, "physics")  # an instance attribute
+        yield spent
+    finally:
+        for n in names:
+            setattr(task, n, originals[n])
+        physics.__dict__.pop("step", None)  # the class's method again
+
+
+def _env_result(scenario: str, physics, nsub: int, steps: int, ended: int, t: dict) -> dict:
+    """bench_env's result from the per-repeat timings `t` (medians)."""
+    med = {k: statistics.median(v) for k, v in t.items()}
+    raw, raw1, envs = med["raw"] / steps, med["raw1"] / steps, med["env"] / steps
+    td_s, td_raw_s = med["td"], med["td_raw"]
+    inst, tsk, phys = med["inst"] / steps, med["task"] / steps, med["phys"] / steps
+    rest = statistics.median(a - b - c for a, b, c in zip(t["inst"], t["task"], t["phys"])) \
+        / steps
+    return {
+        "benchmark": "env",
+        "scenario": scenario,
+        "n_beams": int(physics._ix().n_beams),
+        "substeps_per_control_step": nsub,
+        "control_steps": steps,
+        "episodes_ended": ended,
+        "raw_physics_us_per_control_step": raw * 1e6,
+        "env_step_us_per_control_step": envs * 1e6,
+        "raw_steps_per_s": 1.0 / raw,
+        "env_steps_per_s": 1.0 / envs,
+        "ratio_env_over_raw": envs / raw,
+        "target_ratio_env_over_raw": 1.25,
+        "raw_sensors_last_us_per_control_step": raw1 * 1e6,
+        "ratio_raw_sensors_last_over_raw": raw1 / raw,
+        "ratio_env_over_raw_sensors_last": envs / raw1,
+        "td_decision": {  # a TD agent training: env step, acting, learning, logging
+            "decision_us": td_s * 1e6,
+            "raw_sensors_last_us": td_raw_s * 1e6,
+            "ratio_over_raw_sensors_last": td_s / td_raw_s,
+            "target_ratio": 1.1,
+            "note": "a fresh TD agent's training episodes (run_episode with its "
+                    "recorder, learning, end_episode; no greedy evaluations, no run "
+                    "directory) against raw mj_step replaying the same wheel commands "
+                    "on the same model with the sensors computed only at the last "
+                    "substep of each decision",
+        },
+        "task_code_us_per_step": tsk * 1e6,
+        "task_code_share_of_env_step": tsk / inst,
+        "task_code_over_raw_physics": tsk / raw,
+        "instrumented": {  # one run with timers around physics.step and the task hooks
+            "env_step_us_per_step": inst * 1e6,
+            "physics_step_us": phys * 1e6,
+            "task_code_us": tsk * 1e6,
+            "dm_control_and_timers_us": rest * 1e6,
+            "physics_share": phys / inst,
+            "task_code_share": tsk / inst,
+            "dm_control_and_timers_share": rest / inst,
+        },
+    }
 
 
 def format_result(res: dict) -> str:
@@ -290,20 +315,19 @@ def _steer_episode(sc, steps: int):
     import math
 
     import mujoco
+    from dm_control.mujoco.wrapper import core as mjcore
 
     from ..training.rollout import Rollout
-    from ..world.task import build_model
+    from ..world.task import Physics, build_model
 
-    m = build_model(sc)
-    d = mujoco.MjData(m)
+    physics = Physics.from_model(mjcore.MjModel(build_model(sc)))  # for its robot_pose
+    m, d = physics.model.ptr, physics.data.ptr
     mujoco.mj_forward(m, d)
-    adr = int(m.jnt_qposadr[m.joint("robot/root").id])
     nsub = int(round(0.1 / m.opt.timestep))
     gx, gy = sc.goal
 
     def pose():
-        x, y, _, w, qx, qy, qz = d.qpos[adr:adr + 7]
-        return x, y, math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+        return tuple(physics.robot_pose())
 
     poses, qpos, qvel = [pose()], [d.qpos.copy()], [d.qvel.copy()]
     for k in range(steps):
@@ -340,8 +364,6 @@ def _train_vs_raw(algo: str, scenario: str, steps: int, seed: int,
     `replay()` replays the wheel commands of the last train() with raw mj_step (the first
     nsub - 1 substeps of each decision without sensors if sensors_last) and returns seconds
     per decision."""
-    import mujoco
-
     from ..config import resolve
     from ..training.build import build_agent, make_env
     from ..training.rollout import run_episode
@@ -350,9 +372,7 @@ def _train_vs_raw(algo: str, scenario: str, steps: int, seed: int,
     cfg = resolve(algo, None, sets, scenario=scenario, seed=seed)
     env = make_env(cfg)
     physics = env.physics
-    m, d = physics.model.ptr, physics.data.ptr
-    nsub = int(round(env.control_timestep() / m.opt.timestep))
-    sensor_off = int(mujoco.mjtDisableBit.mjDSBL_SENSOR) if sensors_last else 0
+    nsub = int(round(env.control_timestep() / physics.model.ptr.opt.timestep))
     episodes = []  # wheel commands of each training episode, for the raw replay
 
     def train():
@@ -370,25 +390,8 @@ def _train_vs_raw(algo: str, scenario: str, steps: int, seed: int,
 
     def replay():
         start = env.task.scenario.start
-        flags = m.opt.disableflags
-        n, t = 0, 0.0
-        for cmds in episodes:
-            mujoco.mj_resetData(m, d)
-            physics.set_robot_pose(*start)
-            mujoco.mj_forward(m, d)
-            t0 = time.perf_counter()
-            for c in cmds:
-                d.ctrl[:] = c
-                if sensor_off:
-                    m.opt.disableflags = flags | sensor_off
-                    mujoco.mj_step(m, d, nsub - 1)
-                    m.opt.disableflags = flags
-                    mujoco.mj_step(m, d, 1)
-                else:
-                    mujoco.mj_step(m, d, nsub)
-            t += time.perf_counter() - t0
-            n += len(cmds)
-        return t / n
+        t = sum(_raw_replay(physics, start, cmds, nsub, sensors_last) for cmds in episodes)
+        return t / sum(len(cmds) for cmds in episodes)
 
     train.nsub = nsub
     return train, replay
