@@ -12,6 +12,7 @@ import contextlib
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from .. import argtypes
@@ -227,13 +228,15 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
         except ValueError as e:
             raise ConfigError(f"settings rejected: {' '.join(str(e).split())}") from None
         made = prepare_dir(run, resume, force)
-        created = []
+        plan = _Plan(cfg=cfg, resume=resume, force=force, quiet=quiet, stop_after=stop_after,
+                     arenas=arenas, source=source, scenario_file=scenario_file)
+        opened = None
         try:
             with run.lock("train --resume" if resume else "train"):
-                return _train_locked(run, cfg, resume, force, quiet, stop_after, arenas,
-                                     source, created, scenario_file)
+                opened = _open_run(run, plan)  # from here on the directory is a run
+                return _train_locked(run, plan, opened)
         except BaseException:
-            if made and not created:  # no half-written run directory
+            if made and opened is None:  # no half-written run directory
                 for p in sorted(run.path.rglob("*"), reverse=True):
                     with contextlib.suppress(OSError):
                         p.rmdir() if p.is_dir() and not p.is_symlink() else p.unlink()
@@ -242,41 +245,58 @@ def train(cfg: dict, out: str, *, resume: bool = False, force: bool = False,
             raise
 
 
-def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
-                  created: list, scenario_file) -> RunDir:
-    tcfg = cfg["train"]
-    state = None
-    if not resume:
-        run.create(cfg, force=force)
-        scenario = run.keep_scenario(cfg["scenario"], scenario_file)
-        created.append(True)  # from here on the directory is a (resumable) run
-    else:
-        state = run.load_checkpoint()
-        if state is not None:  # checked whole before anything is written
-            check_checkpoint(run, cfg, state)
-            restored = restore_agent(cfg, state, run.checkpoint_file)
-            check_progress(run, state)
-        if run.scenario_info() is None:  # a run from before runs kept their scenario
-            run.keep_scenario(cfg["scenario"], scenario_file)
-        scenario = run.load_scenario()
-        from .provenance import note_resume
+@dataclass(frozen=True)
+class _Plan:
+    """What train() settled before taking the run's lock."""
+    cfg: dict
+    resume: bool
+    force: bool
+    quiet: bool
+    stop_after: int | None  # return after this many episodes of this call
+    arenas: ArenaSequence | None  # random_obstacles > 0: a new arena every episode
+    source: dict | None  # init_from: the state of another run's trained agent
+    scenario_file: str  # where to read the scenario (a worker's copy, or cfg's)
 
-        warning = note_resume(run, len(state["rows"]) if state else 0)
-        if warning:  # resumed on another machine or stack: said, and recorded
-            print(warning, file=sys.stderr)
+
+@dataclass(frozen=True)
+class _Opened:
+    """A run directory ready to train into: its scenario and, resumed, its checkpoint."""
+    scenario: object  # world.scenario.Scenario: the run's own copy
+    state: dict | None = None  # the checkpoint resumed from (checked whole)
+    agent: object | None = None  # its agent, restored
+
+
+def _open_run(run: RunDir, plan: _Plan) -> _Opened:
+    """A new run: create the directory and its scenario copy.  A resumed one: its
+    checkpoint checked whole before anything is written, and the resume noted."""
+    cfg = plan.cfg
+    if not plan.resume:
+        run.create(cfg, force=plan.force)
+        return _Opened(run.keep_scenario(cfg["scenario"], plan.scenario_file))
+    state = run.load_checkpoint()
+    restored = None
+    if state is not None:  # checked whole before anything is written
+        check_checkpoint(run, cfg, state)
+        restored = restore_agent(cfg, state, run.checkpoint_file)
+        check_progress(run, state)
+    if run.scenario_info() is None:  # a run from before runs kept their scenario
+        run.keep_scenario(cfg["scenario"], plan.scenario_file)
+    scenario = run.load_scenario()
+    from .provenance import note_resume
+
+    warning = note_resume(run, len(state["rows"]) if state else 0)
+    if warning:  # resumed on another machine or stack: said, and recorded
+        print(warning, file=sys.stderr)
+    return _Opened(scenario, state, restored)
+
+
+def _train_locked(run: RunDir, plan: _Plan, opened: _Opened) -> RunDir:
+    """Train episode after episode into the opened run (the caller holds its lock)."""
+    cfg, tcfg, arenas = plan.cfg, plan.cfg["train"], plan.arenas
+    scenario = opened.scenario
     env = make_env(cfg, scenario) if arenas is None else None
-    agent = restored if state is not None else build_agent(cfg)
-    if state is None and source is not None:
-        agent.set_state(source)  # a trained agent from another run...
-        agent.apply_config(cfg["agent"])  # ...with this run's hyper-parameters
-    rows: list[dict] = []
-    start = 0
-    if state is not None:
-        rows = state["rows"]
-        _repair_episodes(run, cfg, rows, scenario, arenas, source)
-        if state.get("task_random") is not None and env is not None:
-            env.task.random.set_state(state["task_random"])
-        start = len(rows)
+    agent, rows = _agent_and_rows(run, plan, opened, env)
+    start = len(rows)
     learner = from_config(cfg, env, agent)
     total = cfg["episodes"]
     with run.recording():  # (one write of the run's records for both)
@@ -284,39 +304,26 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         run.write_status(len(rows), total)
     log = episode_logger(cfg, run.path, rows)  # TensorBoard; None unless configured
     name = f"random arenas ({arenas.n} boxes)" if arenas else scenario.name
-    bar = _progress(total, start, quiet, f"{cfg['algo']} {name}")
+    bar = _progress(total, start, plan.quiet, f"{cfg['algo']} {name}")
     digest = run.scenario_info()["sha256"]
     done_now = 0
     try:
-        for episode in range(start, total):
+        for episode in range(start + 1, total + 1):
             if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
                 break
             sc = scenario
-            if arenas is not None:
-                sc = arenas.scenario(episode + 1)
+            if arenas is not None:  # this episode's arena
+                sc = arenas.scenario(episode)
                 env = make_env(cfg, sc)
                 learner.set_env(env)
-            row, rollouts = _episode(learner, sc, episode + 1)
+            row, rollouts = _episode(learner, sc, episode)
             rows.append(row)
-            with deferred_interrupt(), run.recording():  # the episode's files land together
-                if tcfg["save_trajectories"]:
-                    run.save_episode(episode + 1, rollouts)
-                run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
-                                     "task_random": env.task.random.get_state(legacy=False),
-                                     "config": cfg, "scenario_sha256": digest})
-                # the checkpoint (synced) is the truth; --resume rebuilds these from it
-                run.write_metrics(rows, sync=False)
-                run.write_status(len(rows), total, sync=False)
+            _store_episode(run, plan, agent, env, rows, rollouts, digest)
             if log is not None:
                 log(row)
-            if bar is not None:
-                recent = rows[-10:]
-                ok = sum(bool(r.get("greedy_success")) for r in recent)
-                bar.set_postfix(greedy_ok=f"{ok}/{len(recent)}", ret=f"{row['return']:+.1f}",
-                                out=rollouts["train"].outcome[:4])
-                bar.update(1)
+            _show_progress(bar, rows, rollouts)
             done_now += 1
-            if stop_after is not None and done_now >= stop_after:
+            if plan.stop_after is not None and done_now >= plan.stop_after:
                 break
         if tcfg["stop_on_convergence"] and converged_at(rows) is not None:
             run.write_status(len(rows), len(rows))
@@ -326,6 +333,48 @@ def _train_locked(run, cfg, resume, force, quiet, stop_after, arenas, source,
         if log is not None:
             log.close()
     return run
+
+
+def _agent_and_rows(run: RunDir, plan: _Plan, opened: _Opened, env):
+    """The agent to train (restored, from init_from, or new) and the metrics rows so far
+    (a resumed run's, its damaged episode files repaired and its task's random state
+    restored)."""
+    cfg = plan.cfg
+    if opened.state is None:
+        agent = build_agent(cfg)
+        if plan.source is not None:
+            agent.set_state(plan.source)  # a trained agent from another run...
+            agent.apply_config(cfg["agent"])  # ...with this run's hyper-parameters
+        return agent, []
+    rows = opened.state["rows"]
+    _repair_episodes(run, cfg, rows, opened.scenario, plan.arenas, plan.source)
+    if opened.state.get("task_random") is not None and env is not None:
+        env.task.random.set_state(opened.state["task_random"])
+    return opened.agent, rows
+
+
+def _store_episode(run: RunDir, plan: _Plan, agent, env, rows, rollouts, digest) -> None:
+    """The episode's files, landing together: trajectories, checkpoint, metrics, status."""
+    with deferred_interrupt(), run.recording():
+        if plan.cfg["train"]["save_trajectories"]:
+            run.save_episode(len(rows), rollouts)
+        run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
+                             "task_random": env.task.random.get_state(legacy=False),
+                             "config": plan.cfg, "scenario_sha256": digest})
+        # the checkpoint (synced) is the truth; --resume rebuilds these from it
+        run.write_metrics(rows, sync=False)
+        run.write_status(len(rows), plan.cfg["episodes"], sync=False)
+
+
+def _show_progress(bar, rows, rollouts) -> None:
+    """The progress bar's line: greedy successes of the last 10, return, outcome."""
+    if bar is None:
+        return
+    recent = rows[-10:]
+    ok = sum(bool(r.get("greedy_success")) for r in recent)
+    bar.set_postfix(greedy_ok=f"{ok}/{len(recent)}", ret=f"{rows[-1]['return']:+.1f}",
+                    out=rollouts["train"].outcome[:4])
+    bar.update(1)
 
 
 def summarize(rows: list[dict]) -> dict:
