@@ -4,7 +4,7 @@ whether a saved learner fits another, and the adapters the episode loop steps.
 * `env_spec(env)`: the kind and spaces of an environment -- the robot task (its dm_env from
   `qoselm_mj.load`, its rangefinder fan read from the model, or its Gymnasium face
   `qoselm_mj.gym.QoselmEnv`) or a Gymnasium env with a ``Box`` observation and ``Discrete``
-  actions; anything else is a one-line `LearnerError`.  `same_spec` says whether a learner
+  actions (an `EnvSpec`); anything else is a one-line `LearnerError`.  `same_spec` says whether a learner
   of one spec fits an environment of another, `describe` names a spec in such a message,
   `saved_spec` reads one back from a saved learner.
 * `RobotDmEnv`, `GymEnv`: one environment as `learners.play_episode` steps it
@@ -15,6 +15,7 @@ whether a saved learner fits another, and the adapters the episode loop steps.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -70,7 +71,55 @@ def _robot_fan(physics) -> tuple[int, float, float]:
     raise LearnerError("the task's rangefinder fan is not one robot.beam_angles lays out")
 
 
-def env_spec(env) -> dict:
+@dataclass(frozen=True, eq=False)
+class EnvSpec:
+    """What a learner knows of its environment (and saves, as `to_tree()`): the robot task
+    (its face, rangefinder fan and, on the Gymnasium face, its action set) or a generic
+    env's Box observation and Discrete actions."""
+    kind: str  # "robot" or "box"
+    face: str | None = None  # robot: "dm_env" (qoselm_mj.load) or "gym" (its Gymnasium face)
+    n_beams: int | None = None
+    fov: float | None = None  # degrees
+    cutoff: float | None = None  # m
+    actions: str | None = None  # robot: the Gymnasium face's action set (None: any)
+    shape: list | None = None  # box: the observation's shape
+    low: np.ndarray | None = None
+    high: np.ndarray | None = None
+    n_actions: int | None = None  # box: the Discrete space
+    start: int | None = None
+
+    @classmethod
+    def robot(cls, face: str, n_beams, fov, cutoff, actions=None) -> "EnvSpec":
+        return cls("robot", face=face, n_beams=n_beams, fov=fov, cutoff=cutoff,
+                   actions=actions)
+
+    @classmethod
+    def box(cls, shape, low, high, n_actions: int, start: int) -> "EnvSpec":
+        return cls("box", shape=shape, low=low, high=high, n_actions=n_actions, start=start)
+
+    @property
+    def is_box(self) -> bool:
+        return self.kind == "box"
+
+    @property
+    def is_robot(self) -> bool:
+        return self.kind == "robot"
+
+    @property
+    def robot_dm_env(self) -> bool:
+        """The robot task's dm_env (dict observations, wheel-speed actions)."""
+        return self.kind == "robot" and self.face == "dm_env"
+
+    def to_tree(self) -> dict:
+        """The saved form (a saved learner's "env" table; saved_spec reads it back)."""
+        if self.is_box:
+            return {"kind": "box", "shape": self.shape, "low": self.low, "high": self.high,
+                    "n_actions": self.n_actions, "start": self.start}
+        return {"kind": self.kind, "face": self.face, "n_beams": self.n_beams, "fov": self.fov,
+                "cutoff": self.cutoff, "actions": self.actions}
+
+
+def env_spec(env) -> EnvSpec:
     """What a learner needs to know of an environment (and saves): its kind and spaces."""
     if env is None:
         raise LearnerError("no environment given")
@@ -85,8 +134,7 @@ def env_spec(env) -> dict:
                                "(qoselm_mj.load); wrap other tasks as a Gymnasium env with "
                                "a Box observation and Discrete actions")
         n, fov, cutoff = _robot_fan(env.physics)
-        return {"kind": "robot", "face": "dm_env", "n_beams": n, "fov": fov,
-                "cutoff": cutoff, "actions": None}
+        return EnvSpec.robot("dm_env", n, fov, cutoff)
     try:
         from gymnasium import spaces
     except ImportError:  # pragma: no cover - only without gymnasium
@@ -98,42 +146,38 @@ def env_spec(env) -> dict:
                            f"{act!r}")
     if type(inner).__name__ == "QoselmEnv" and type(inner).__module__ == "qoselm_mj.world.gym":
         o = inner.env_options
-        return {"kind": "robot", "face": "gym", "n_beams": int(o["n_beams"]),
-                "fov": float(o["fov"]), "cutoff": float(o["cutoff"]),
-                "actions": inner.actions.name}
+        return EnvSpec.robot("gym", int(o["n_beams"]), float(o["fov"]), float(o["cutoff"]),
+                             inner.actions.name)
     if not isinstance(obs, spaces.Box):
         raise LearnerError(f"the learners need a Box observation, the environment has "
                            f"{obs!r}")
-    return {"kind": "box", "shape": [int(s) for s in obs.shape],
-            "low": np.asarray(obs.low, np.float64).reshape(-1).copy(),
-            "high": np.asarray(obs.high, np.float64).reshape(-1).copy(),
-            "n_actions": int(act.n), "start": int(act.start)}
+    return EnvSpec.box([int(s) for s in obs.shape],
+                       np.asarray(obs.low, np.float64).reshape(-1).copy(),
+                       np.asarray(obs.high, np.float64).reshape(-1).copy(),
+                       int(act.n), int(act.start))
 
 
-def describe(spec: dict) -> str:
-    if spec["kind"] == "box":
-        return (f"Box observations of shape {tuple(spec['shape'])} and "
-                f"{spec['n_actions']} actions")
-    return (f"the robot task ({spec['face']}) with {spec['n_beams']} beams over "
-            f"{spec['fov']:g} degrees, cutoff {spec['cutoff']:g} m")
+def describe(spec: EnvSpec) -> str:
+    if spec.is_box:
+        return f"Box observations of shape {tuple(spec.shape)} and {spec.n_actions} actions"
+    return (f"the robot task ({spec.face}) with {spec.n_beams} beams over "
+            f"{spec.fov:g} degrees, cutoff {spec.cutoff:g} m")
 
 
-def same_spec(a: dict, b: dict, any_face: bool = False) -> bool:
+def same_spec(a: EnvSpec, b: EnvSpec, any_face: bool = False) -> bool:
     """Whether a learner for spec a fits an environment of spec b (any_face: the robot's
     dm_env and Gymnasium faces count as one: the same inputs, other action encodings)."""
-    if a["kind"] != b["kind"]:
+    if a.kind != b.kind:
         return False
-    if a["kind"] == "robot":
+    if a.is_robot:
         from ..world.robot import beam_angles
 
-        same_fan = a["n_beams"] == b["n_beams"] and np.allclose(
-            beam_angles(a["n_beams"], a["fov"]), beam_angles(b["n_beams"], b["fov"]), atol=1e-6)
-        return ((any_face or a["face"] == b["face"]) and same_fan and a["cutoff"] == b["cutoff"]
-                and (a["actions"] is None or b["actions"] is None
-                     or a["actions"] == b["actions"]))
-    return (a["shape"] == b["shape"] and a["n_actions"] == b["n_actions"]
-            and a["start"] == b["start"] and np.array_equal(a["low"], b["low"])
-            and np.array_equal(a["high"], b["high"]))
+        same_fan = a.n_beams == b.n_beams and np.allclose(
+            beam_angles(a.n_beams, a.fov), beam_angles(b.n_beams, b.fov), atol=1e-6)
+        return ((any_face or a.face == b.face) and same_fan and a.cutoff == b.cutoff
+                and (a.actions is None or b.actions is None or a.actions == b.actions))
+    return (a.shape == b.shape and a.n_actions == b.n_actions and a.start == b.start
+            and np.array_equal(a.low, b.low) and np.array_equal(a.high, b.high))
 
 
 class RobotDmEnv:
@@ -209,16 +253,17 @@ class GymEnv:
         return "terminated" if terminal else "truncated" if last else "cut"
 
 
-def saved_spec(s: dict) -> dict:
+def saved_spec(s: dict) -> EnvSpec:
+    """A saved learner's "env" table (EnvSpec.to_tree's form) as its EnvSpec."""
     if s["kind"] == "box":
-        return {"kind": "box", "shape": [int(v) for v in s["shape"]],
-                "low": np.asarray(s["low"], np.float64), "high": np.asarray(s["high"], np.float64),
-                "n_actions": int(s["n_actions"]), "start": int(s["start"])}
+        return EnvSpec.box([int(v) for v in s["shape"]], np.asarray(s["low"], np.float64),
+                           np.asarray(s["high"], np.float64), int(s["n_actions"]),
+                           int(s["start"]))
     if s["kind"] == "robot":
-        return {"kind": "robot", "face": str(s["face"]), "n_beams": int(s["n_beams"]),
-                "fov": float(s["fov"]), "cutoff": float(s["cutoff"]), "actions": s["actions"]}
+        return EnvSpec.robot(str(s["face"]), int(s["n_beams"]), float(s["fov"]),
+                             float(s["cutoff"]), s["actions"])
     raise ValueError(f"unknown environment kind {s['kind']!r}")
 
 
-__all__ = ["DiscreteActions", "GymEnv", "LearnerError", "RobotDmEnv", "describe", "env_spec",
-           "same_spec", "saved_spec"]
+__all__ = ["DiscreteActions", "EnvSpec", "GymEnv", "LearnerError", "RobotDmEnv", "describe",
+           "env_spec", "same_spec", "saved_spec"]

@@ -56,6 +56,7 @@ from ..config import ConfigError, defaults, merge, validate
 from .agents import ActionSet, make_agent
 from .envs import (
     DiscreteActions,
+    EnvSpec,
     GymEnv,
     LearnerError,
     RobotDmEnv,
@@ -192,8 +193,8 @@ class _Evaluator:
         if not same_spec(spec, learner.spec):
             raise LearnerError(f"learn: eval_env has {describe(spec)}; the learner learns on "
                                f"{describe(learner.spec)}")
-        dm = spec["kind"] == "robot" and spec["face"] == "dm_env"
-        self.adapter = RobotDmEnv(env) if dm else GymEnv(env, learner.seed + 10_000)
+        self.adapter = (RobotDmEnv(env) if spec.robot_dm_env
+                        else GymEnv(env, learner.seed + 10_000))
         self.learner = learner
         self.freq, self.n = int(eval_freq), int(n_episodes)
         self.next = learner.num_timesteps + self.freq
@@ -275,40 +276,40 @@ class Learner:
     # -- construction ----------------------------------------------------------------------
 
     @classmethod
-    def _resolve(cls, spec: dict, seed, hyper: dict, base: dict | None = None) -> dict:
+    def _resolve(cls, spec: EnvSpec, seed, hyper: dict, base: dict | None = None) -> dict:
         """A checked configuration: the algorithm's defaults (BOX_DEFAULTS on a generic
         env, or `base`), then `hyper`; ConfigError naming the learner on any problem."""
         name = cls.__name__
         if seed is None:
             seed = int(np.random.SeedSequence().entropy % 2**32)
         cfg = defaults(cls.algo)
-        if spec["kind"] == "box":
+        if spec.is_box:
             cfg["agent"].update(BOX_DEFAULTS.get(cls.algo, {}))
             robot_only = sorted(set(hyper) & set(ROBOT_ONLY))
             if robot_only:
                 raise ConfigError(f"{name}: {', '.join(robot_only)} apply to the robot task "
                                   f"only (a generic env's actions and inputs are its own)")
         else:
-            cfg["env"].update(n_beams=spec["n_beams"], fov=spec["fov"], cutoff=spec["cutoff"])
-            if spec["actions"] is not None:  # the Gymnasium face has its own action set
-                cfg["agent"]["actions"] = spec["actions"]
+            cfg["env"].update(n_beams=spec.n_beams, fov=spec.fov, cutoff=spec.cutoff)
+            if spec.actions is not None:  # the Gymnasium face has its own action set
+                cfg["agent"]["actions"] = spec.actions
         if base is not None:  # a saved learner's settings (checked like any others)
             cfg = merge(cfg, {"agent": base}, name)
         cfg = merge(cfg, {"seed": seed, "agent": dict(hyper)}, name)
-        if spec["kind"] == "robot" and spec["actions"] not in (None, cfg["agent"]["actions"]):
+        if spec.is_robot and spec.actions not in (None, cfg["agent"]["actions"]):
             raise ConfigError(f"{name}: actions = {cfg['agent']['actions']!r}, but the "
-                              f"environment's action set is {spec['actions']!r}")
+                              f"environment's action set is {spec.actions!r}")
         try:
             validate(cfg)
         except ConfigError as e:
             raise ConfigError(f"{name}: {e}") from None
         return cfg
 
-    def _setup(self, spec: dict, seed: int, agent_cfg: dict, greedy_eval, agent=None):
+    def _setup(self, spec: EnvSpec, seed: int, agent_cfg: dict, greedy_eval, agent=None):
         self.spec = spec
         self.seed = int(seed)
         self.hyper = dict(agent_cfg)
-        self.greedy_eval = spec["kind"] == "robot" if greedy_eval is None else bool(greedy_eval)
+        self.greedy_eval = spec.is_robot if greedy_eval is None else bool(greedy_eval)
         self.scaler = None
         if agent is None:
             agent = self._build_agent(spec, agent_cfg, self.seed)
@@ -318,7 +319,7 @@ class Learner:
         self.env = self._adapter = None
         self._explore_rng = np.random.default_rng([self.seed, 1])  # predict(deterministic=False)
 
-    def _build_agent(self, spec: dict, cfg: dict, seed: int):
+    def _build_agent(self, spec: EnvSpec, cfg: dict, seed: int):
         from ..world.robot import beam_angles
         from .agents.features import (
             BoxDiscretizer,
@@ -328,27 +329,27 @@ class Learner:
             feature_map,
         )
 
-        if spec["kind"] == "box":
-            n_in = int(np.prod(spec["shape"]))
+        if spec.is_box:
+            n_in = int(np.prod(spec.shape))
             top = MAX_BOX_INPUTS.get(self.algo, MAX_BOX_INPUTS_DEFAULT)
             if n_in > top:
                 raise ConfigError(f"{type(self).__name__}: an observation of shape "
-                                  f"{tuple(spec['shape'])} is {n_in} inputs; it takes at most "
+                                  f"{tuple(spec.shape)} is {n_in} inputs; it takes at most "
                                   f"{top} (its search grows with the inputs: 30 steps took "
                                   f"PSO-ELM 34 s at 1024 inputs); give it features or a "
                                   f"downsampling wrapper")
-            self.scaler = BoxScaler(spec["low"], spec["high"])
+            self.scaler = BoxScaler(spec.low, spec.high)
             try:
                 inputs = (BoxDiscretizer(self.scaler, cfg["bearing_bins"]) if self.algo == "td"
                           else self.scaler)
                 return make_agent(self.algo, cfg, np.zeros(0), 1.0, seed, inputs,
-                                  DiscreteActions(spec["n_actions"], spec["start"]))
+                                  DiscreteActions(spec.n_actions, spec.start))
             except ValueError as e:
                 raise ConfigError(f"{type(self).__name__}: {e}") from None
-        n, fov, cutoff = spec["n_beams"], spec["fov"], spec["cutoff"]
+        n, fov, cutoff = spec.n_beams, spec.fov, spec.cutoff
         angles = beam_angles(n, fov)
         inputs = actions = None
-        if spec["face"] == "gym":  # the flat observation: split into the dm_env's dict
+        if spec.face == "gym":  # the flat observation: split into the dm_env's dict
             inner = (discretizer(cfg, angles, cutoff) if self.algo == "td" else
                      feature_map(cfg, angles, cutoff))
             inputs = FlatRobotInputs(inner, n)
@@ -371,8 +372,7 @@ class Learner:
             raise LearnerError(f"{type(self).__name__}: learned on {describe(self.spec)}; "
                                f"this environment has {describe(spec)}")
         self.env = env
-        dm = spec["kind"] == "robot" and spec["face"] == "dm_env"
-        self._adapter = RobotDmEnv(env) if dm else GymEnv(env, seed)
+        self._adapter = RobotDmEnv(env) if spec.robot_dm_env else GymEnv(env, seed)
 
     def set_env(self, env) -> None:
         """Learn or evaluate on another environment of the same kind and spaces (its next
@@ -550,14 +550,14 @@ class Learner:
     def _rows(self, observation):
         """(batched?, list of single observations), checked against the spaces."""
         spec = self.spec
-        if spec["kind"] == "robot" and spec["face"] == "dm_env":
+        if spec.robot_dm_env:
             try:
                 r = np.asarray(observation["ranges"], np.float64)
                 g = np.asarray(observation["goal"], np.float64)
             except (TypeError, KeyError, IndexError, ValueError):
                 raise LearnerError("predict: expected the task's observation (a dict with "
                                    "'ranges' and 'goal')") from None
-            n = spec["n_beams"]
+            n = spec.n_beams
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(g))):
                 raise LearnerError("predict: the observation holds NaN or infinite values")
             if r.shape == (n,) and g.shape == (3,):
@@ -566,7 +566,7 @@ class Learner:
                 return True, [{"ranges": r[i], "goal": g[i]} for i in range(len(r))]
             raise LearnerError(f"predict: 'ranges' of shape {r.shape} and 'goal' of shape "
                                f"{g.shape} do not fit {n} beams")
-        shape = (spec["n_beams"] + 3,) if spec["kind"] == "robot" else tuple(spec["shape"])
+        shape = (spec.n_beams + 3,) if spec.is_robot else tuple(spec.shape)
         if np.iscomplexobj(observation):
             raise LearnerError("predict: the observation is complex; expected real numbers")
         try:
@@ -598,7 +598,7 @@ class Learner:
         batch, rows = self._rows(observation)
         idx = [self._act(o, deterministic) for o in rows]
         command = self.agent.actions.command
-        if self.spec["kind"] == "robot" and self.spec["face"] == "dm_env":
+        if self.spec.robot_dm_env:
             out = np.array([command(i) for i in idx], np.float64).reshape(len(idx), -1)
         else:
             out = np.array([command(i) for i in idx], np.int64)
@@ -616,7 +616,7 @@ class Learner:
         return {"format": LEARNER_FORMAT, "version": LEARNER_VERSION,
                 "learner": type(self).__name__, "algo": self.algo, "seed": self.seed,
                 "greedy_eval": self.greedy_eval, "hyper": dict(self.hyper),
-                "env": dict(self.spec), "agent": self.agent.get_state(),
+                "env": self.spec.to_tree(), "agent": self.agent.get_state(),
                 "inputs": None if self.scaler is None else self.scaler.get_state(),
                 "num_timesteps": int(self.num_timesteps)}
 
@@ -663,8 +663,7 @@ class Learner:
             c = tree["config"]  # a run's checkpoint.npz: the robot task's dm_env
             algo, who = c.get("algo"), "run checkpoint"
             e = c.get("env") if isinstance(c.get("env"), dict) else {}
-            spec = {"kind": "robot", "face": "dm_env", "n_beams": e.get("n_beams"),
-                    "fov": e.get("fov"), "cutoff": e.get("cutoff"), "actions": None}
+            spec = EnvSpec.robot("dm_env", e.get("n_beams"), e.get("fov"), e.get("cutoff"))
             seed, saved = c.get("seed"), c.get("agent")
             greedy_eval = True
         else:
@@ -752,8 +751,7 @@ def from_config(cfg: dict, env=None, agent=None) -> Learner:
     """The learner of a resolved run configuration (qoselm-mj train) on the robot's dm_env
     `env`; `agent`: an agent already built from it (e.g. restored from a checkpoint)."""
     e = cfg["env"]
-    spec = {"kind": "robot", "face": "dm_env", "n_beams": e["n_beams"], "fov": e["fov"],
-            "cutoff": e["cutoff"], "actions": None}
+    spec = EnvSpec.robot("dm_env", e["n_beams"], e["fov"], e["cutoff"])
     cls = LEARNERS[cfg["algo"]]
     learner = cls._make(spec, cfg["seed"], cfg["agent"], cfg["train"]["greedy_eval"],
                         agent=agent)
