@@ -570,3 +570,31 @@ def test_ensemble_training_episode_follows_one_member_greedily():
         _agent("q-oselm-ensemble", n_members=4).set_state(bad)
     with pytest.raises(ValueError, match="members"):
         _agent("q-oselm-ensemble", n_members=3).set_state(ag.get_state())
+
+
+def test_td_error_is_eq1s_bracket_with_no_future_after_a_terminal_transition():
+    """base.td_error (logged by TD, Q-OSELM and PSO-ELM-batch) is the bracket eq1_target
+    applies: R + gamma Q(s', a') - Q(s, a), Q(s', a') = 0 when terminal; a float stays one."""
+    from qoselm_mj.learn.agents.base import eq1_target, td_error
+
+    d = td_error(2.0, 1.0, 3.0, 0.9, False)
+    assert type(d) is float and d == 1.0 + 0.9 * 3.0 - 2.0
+    assert td_error(2.0, 1.0, 3.0, 0.9, True) == 1.0 - 2.0
+    got = td_error(np.array([2.0, 2.0]), np.array([1.0, 1.0]), np.array([3.0, np.inf]), 0.9,
+                   np.array([False, True]))
+    assert got.tolist() == [1.0 + 0.9 * 3.0 - 2.0, 1.0 - 2.0]
+    assert eq1_target(2.0, 1.0, 3.0, 0.5, 0.9, False) == 2.0 + 0.5 * (1.0 + 0.9 * 3.0 - 2.0)
+
+
+def test_r_squared_of_a_refit_against_its_definition():
+    """base.r_squared (Q-OSELM's and PSO-ELM-batch's fit_r2): 1 - SS_res / SS_tot, None for
+    constant targets (also with a spread below 1)."""
+    from qoselm_mj.learn.agents.base import r_squared
+
+    y, f = np.array([1.0, 2.0, 4.0]), np.array([1.5, 2.0, 3.5])
+    sst = float(np.sum((y - y.mean()) ** 2))
+    assert r_squared(y, f) == pytest.approx(1.0 - 0.5 / sst, rel=1e-15)
+    assert r_squared(y, y) == 1.0
+    small = np.array([0.0, 0.1])
+    assert r_squared(small, np.array([0.01, 0.1])) == pytest.approx(1.0 - 1e-4 / 0.005)
+    assert r_squared(np.ones(3), np.zeros(3)) is None

@@ -26,11 +26,24 @@ def eq1_target(q_sa, reward, q_next, kappa: float, gamma: float, terminal):
     A time-limit cut is not terminal and bootstraps from s'.  Works on scalars and on
     numpy arrays of transitions alike.
     """
+    return q_sa + kappa * td_error(q_sa, reward, q_next, gamma, terminal)
+
+
+def td_error(q_sa, reward, q_next, gamma: float, terminal):
+    """The bracket of eq. 1, the TD error: R(s,a) + gamma Q(s', a') - Q(s,a), with
+    Q(s', a') = 0 on a terminal transition (scalars or arrays, as eq1_target)."""
     if np.ndim(terminal) == 0:
         future = 0.0 if terminal else gamma * q_next
     else:
         future = np.where(terminal, 0.0, gamma * np.asarray(q_next))
-    return q_sa + kappa * (reward + future - q_sa)
+    return reward + future - q_sa
+
+
+def r_squared(y, fitted) -> float | None:
+    """R^2 = 1 - SS_res / SS_tot of the fitted values on the targets y (the training
+    precision of a refit); None where the targets are all equal."""
+    sst = float(np.sum((y - y.mean()) ** 2))
+    return 1.0 - float(np.sum((y - fitted) ** 2)) / sst if sst > 0 else None
 
 
 def next_q(Q2, next_action, sarsa: bool):

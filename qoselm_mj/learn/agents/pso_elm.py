@@ -41,7 +41,7 @@ from ..pso import ParticleSwarm, better
 # bests, adopting its best): far above the float64 fitness's rounding (about 1e-14), so
 # which particle wins does not depend on the BLAS kernel or SIMD path of the machine.
 FITNESS_RTOL = 1e-9
-from .base import Agent, check_rows, next_q
+from .base import Agent, check_rows, next_q, r_squared, td_error
 from .features import feature_map
 from .memory import TransitionStore
 from .q_oselm import QOSELMAgent
@@ -132,7 +132,7 @@ class PSOELMAgent(QOSELMAgent):
     def end_episode(self) -> dict:
         self.memory.end_episode()
         stats = self.search() if self._search_due() else {}
-        return {**super().end_episode(), **stats}  # the refit, with the chosen hidden layer
+        return {**self._refit_and_close(), **stats}  # the refit, with the chosen hidden layer
 
     VARIABLE = QOSELMAgent.VARIABLE + ("swarm_positions",)
 
@@ -209,8 +209,8 @@ class PSOELMBatchAgent(Agent):
         idx = (mem.head - 1 - np.arange(k)) % mem.capacity
         Q = self._h(mem.X[idx]) @ self.beta + self.q_offset
         Q2 = self._h(mem.X2[idx]) @ self.beta + self.q_offset
-        q_next = np.where(mem.T[idx], 0.0, next_q(Q2, mem.A2[idx], self.sarsa))
-        return mem.R[idx] + self.gamma * q_next - Q[np.arange(k), mem.A[idx]]
+        return td_error(Q[np.arange(k), mem.A[idx]], mem.R[idx],
+                        next_q(Q2, mem.A2[idx], self.sarsa), self.gamma, mem.T[idx])
 
     # -- refit (sec. 2.6) -------------------------------------------------------------------------
 
@@ -253,9 +253,7 @@ class PSOELMBatchAgent(Agent):
             self.beta = output_weights_per_output(H, A, y, self.n_actions, self.alpha)
         r2 = None
         if history or int(cfg["fit_rounds"]):
-            sst = float(np.sum((y - y.mean()) ** 2))
-            fitted = np.einsum("ij,ji->i", H, self.beta[:, A])
-            r2 = 1.0 - float(np.sum((y - fitted) ** 2)) / sst if sst > 0 else None
+            r2 = r_squared(y, np.einsum("ij,ji->i", H, self.beta[:, A]))
         self.last_fit = {"fitness": history, "samples": n, "fit_r2": r2}
         return self.last_fit
 

@@ -37,7 +37,7 @@ from ..elm import (
     one_sample_activation,
 )
 from ..oselm import OSELMCore, gram_factor, oselm_initial_weights
-from .base import Agent, eq1_target, next_q
+from .base import Agent, eq1_target, next_q, r_squared, td_error
 from .features import feature_map
 from .memory import TransitionStore
 
@@ -123,7 +123,7 @@ class QOSELMAgent(Agent):
         else:
             q_next = next_q(h_next @ self.beta_target + off, next_action, self.sarsa)
         reward = float(reward)
-        self.record_td_error(reward + (0.0 if terminal else self.gamma * q_next) - q_sa)
+        self.record_td_error(td_error(q_sa, reward, q_next, self.gamma, terminal))
         return eq1_target(q_sa, reward, q_next, self.kappa, self.gamma, terminal) - off
 
     def learn(self, obs, action, reward, next_obs, terminal, next_action=None) -> None:
@@ -159,6 +159,11 @@ class QOSELMAgent(Agent):
 
     def end_episode(self) -> dict:
         self.memory.end_episode()
+        return self._refit_and_close()
+
+    def _refit_and_close(self) -> dict:
+        """The end of an episode once its last transition is marked: the refit (sec. 2.6)
+        and the episode's statistics (PSO-ELM searches between the two)."""
         if self.refit and len(self.memory) and self._init_buffer is None:
             self.refit_from_storage()
         self._cache = {}
@@ -208,8 +213,7 @@ class QOSELMAgent(Agent):
         for o, m, Hk, cf in blocks:
             o.initialize(Hk, y[m], factor=cf)
         fitted = np.einsum("ij,ji->i", H, self.B[:, self.memory.A[:len(H)]])
-        sst = float(np.sum((y - y.mean()) ** 2))
-        self.fit_r2 = 1.0 - float(np.sum((y - fitted) ** 2)) / sst if sst > 0 else None
+        self.fit_r2 = r_squared(y, fitted)
 
     # -- state --------------------------------------------------------------------------------
 

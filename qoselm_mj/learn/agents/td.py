@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import Agent, eq1_target, next_q
+from .base import Agent, eq1_target, next_q, td_error
 from .features import discretizer as make_discretizer
 
 
@@ -45,7 +45,7 @@ class TDAgent(Agent):
         s, s2 = self._state(obs), self._state(next_obs)
         q_next = next_q(self.q[s2], next_action, self.sarsa)
         q_sa = self.q[s, action]
-        self.record_td_error(reward + (0.0 if terminal else self.gamma * q_next) - q_sa)
+        self.record_td_error(td_error(q_sa, reward, q_next, self.gamma, terminal))
         self.q[s, action] = eq1_target(q_sa, reward, q_next, self.kappa, self.gamma, terminal)
         self.steps += 1
 
