@@ -75,8 +75,8 @@ def bench_env(scenario: str = "paper_pso14", steps: int = 2000, repeats: int = 5
                 bar.update(1)
                 t["env"].append(run_env())
                 bar.update(1)
-                with _timers_on(env) as spent:
-                    t["inst"].append(run_env())
+                spent = {"task": 0.0, "physics": 0.0}
+                t["inst"].append(_env_run(env, actions, timers=spent))
                 t["task"].append(spent["task"])
                 t["phys"].append(spent["physics"])
                 bar.update(1)
@@ -99,16 +99,19 @@ def _episode_ends(env, actions) -> list[int]:
     return [i for i, a in enumerate(actions) if env.step(a).last()]
 
 
-def _env_run(env, actions) -> float:
-    """Seconds for env.step over the commands (reset where an episode ends)."""
+def _env_run(env, actions, timers: dict | None = None) -> float:
+    """Seconds for env.step over the commands (reset where an episode ends).  timers: a
+    {"task": s, "physics": s} to add the time inside the task's hooks and physics.step to,
+    counted only while the clock runs (not in the reset before it)."""
     env.reset()
-    t0 = time.perf_counter()
-    step = env.step
-    for a in actions:
-        ts = step(a)
-        if ts.last():
-            env.reset()
-    return time.perf_counter() - t0
+    with _timers_on(env, timers) if timers is not None else contextlib.nullcontext():
+        t0 = time.perf_counter()
+        step = env.step
+        for a in actions:
+            ts = step(a)
+            if ts.last():
+                env.reset()
+        return time.perf_counter() - t0
 
 
 def _raw_reset(physics, start) -> None:
@@ -149,12 +152,11 @@ def _raw_replay(physics, start, commands, nsub: int, sensors_last: bool = False,
 
 
 @contextlib.contextmanager
-def _timers_on(env):
+def _timers_on(env, spent: dict):
     """For the block, timers around the task's hooks and physics.step of this env (on
-    the instances only; the methods are restored at the end): yields {"task": seconds,
-    "physics": seconds} filled as the block runs."""
+    the instances only; the methods are restored at the end), adding their seconds to
+    spent["task"] and spent["physics"]."""
     task, physics = env.task, env.physics
-    spent = {"task": 0.0, "physics": 0.0}
     names = ("before_step", "after_step", "get_reward", "get_observation", "get_termination")
 
     def timed(fn, part):
@@ -170,7 +172,7 @@ def _timers_on(env):
         for n in names:
             setattr(task, n, timed(originals[n], "task"))
         physics.step = timed(physics.step, "physics")  # an instance attribute
-        yield spent
+        yield
     finally:
         for n in names:
             setattr(task, n, originals[n])
