@@ -74,8 +74,6 @@ DEFAULT_DQN = {
     "net_arch": [64, 64],  # becomes policy_kwargs["net_arch"]
 }
 
-CONVERGENCE_RUN = 5  # consecutive greedy successes (train.summarize)
-
 
 class DQNUnavailable(RuntimeError):
     """torch / stable-baselines3 / gymnasium are not installed (the optional 'bench' extra)."""
@@ -270,7 +268,8 @@ class GreedyEval:
     It sums each training episode's reward; at the end of every training episode it writes
     the episode's row, runs a greedy episode on `eval_env` after every
     `eval_every_episodes`-th one, saves the episode to `run` (a RunDir, or None), and stops
-    training (returns False) once CONVERGENCE_RUN consecutive greedy evaluations succeed.
+    training (returns False) once train.CONVERGENCE_RUN consecutive greedy evaluations
+    succeed.
     After learn: rows, eval_steps (env steps of the greedy episodes), converged_at (the
     1-based training episode of the first of those successes, or None) and known_at (the
     episode when convergence became known)."""
@@ -344,6 +343,8 @@ class GreedyEval:
                   file=sys.stderr, flush=True)
 
     def _converged(self, episode: int) -> bool:
+        from ..training.train import CONVERGENCE_RUN  # the ELM learners' definition
+
         if self.greedy_run < CONVERGENCE_RUN:
             return False
         self.converged_at = self.evals[-CONVERGENCE_RUN]
