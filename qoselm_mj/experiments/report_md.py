@@ -28,6 +28,8 @@ def _save(fig, path: Path) -> None:
 
 
 def _plots(out: Path, doc: dict) -> dict:
+    """Draw the plots of the experiments present in results.json under OUT/plots; returns
+    {experiment: path relative to OUT}."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,87 +39,94 @@ def _plots(out: Path, doc: dict) -> dict:
     pdir = out / "plots"
     pdir.mkdir(exist_ok=True)
     made = {}
-    if "fig13" in ex:
-        f = ex["fig13"]
-        k = list(range(1, f["episodes"] + 1))
-        fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.6))
-        ax.plot(k, [100 * v for v in f["q-oselm"]], "o-", label="Q-OSELM (ours)")
-        ax.plot(k, [100 * v for v in f["pso-elm"]], "s-", label="PSO-ELM (ours)")
-        p = f["paper"]
-        ax.plot([p["after"]], [100 * p["q-oselm"]], "kx", ms=10, label="paper, Q-OSELM")
-        ax.plot([p["after"]], [100 * p["pso-elm"]], "k+", ms=12, label="paper, PSO-ELM")
-        ax.set_xlabel("training episodes")
-        ax.set_ylabel("greedy success (% of runs)")
-        ax.set_ylim(-5, 105)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        prec = f.get("training_precision", {})
-        for algo, mark in (("q-oselm", "o-"), ("pso-elm", "s-")):
-            v = prec.get(algo) or []
-            bx.plot([kk for kk, x in zip(k, v) if x is not None],
-                    [x for x in v if x is not None], mark, label=algo)
-        bx.set_xlabel("training episodes")
-        bx.set_ylabel("training precision\n(R$^2$ on own samples, median)")
-        bx.grid(alpha=0.3)
-        bx.legend(fontsize=8)
-        fig.tight_layout()
-        _save(fig, pdir / "fig13_accuracy.png")
-        plt.close(fig)
-        made["fig13"] = "plots/fig13_accuracy.png"
-    if "adapt" in ex:
-        a = ex["adapt"]
-        k = [c["after_episodes"] for c in a["curve"]]
-        fig, ax = plt.subplots(figsize=(6, 3.6))
-        ax.plot([0] + k, [100 * a["before_success_rate"]] + [100 * c["greedy_success_rate"]
-                                                               for c in a["curve"]], "o-",
-                label="greedy success (% of runs)")
-        errs = [c["median_path_error"] for c in a["curve"]]
-        ax2 = ax.twinx()
-        ax2.plot([kk for kk, e in zip(k, errs) if e is not None],
-                 [100 * e for e in errs if e is not None], "s--", color="C1",
-                 label="median path error (%)")
-        ax.set_xlabel("training episodes in the changed arena (paper_pso14)")
-        from matplotlib.ticker import MaxNLocator
-
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_ylabel("greedy success (%)")
-        ax2.set_ylabel("path error (%)")
-        ax.set_ylim(-5, 105)
-        ax.grid(alpha=0.3)
-        h1, l1 = ax.get_legend_handles_labels()  # one legend inside the axes, clear of
-        h2, l2 = ax2.get_legend_handles_labels()  # the axis labels
-        ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="lower center", ncol=2,
-                  bbox_to_anchor=(0.5, 1.0))  # above the plot: over no data, no label
-        fig.tight_layout()
-        _save(fig, pdir / "adapt_curve.png")
-        plt.close(fig)
-        made["adapt"] = "plots/adapt_curve.png"
-    if "table1" in ex:
-        t = ex["table1"]
-        fig, axes = plt.subplots(1, 2, figsize=(8, 3.4))
-        for ax, key, label in ((axes[0], "converged_at", "convergence episode"),
-                               (axes[1], "path_error", "path error (%)")):
-            data, names, empty = [], [], []
-            for algo in ("td", "q-oselm"):
-                vals = [r[key] for r in t[algo]["per_run"] if r[key] is not None]
-                if key == "path_error":
-                    vals = [100 * v for v in vals]
-                data.append(vals or [float("nan")])
-                names.append(algo)
-                if not vals:
-                    empty.append(len(names))
-            ax.boxplot(data, tick_labels=names) if _has_tick_labels() else ax.boxplot(data, labels=names)
-            for pos in empty:  # an empty box says why
-                n = t[names[pos - 1]]["runs"]
-                ax.text(pos, 0.5, f"no run converged\n(0 of {n})", ha="center", va="center",
-                        fontsize=9, color="#a33", transform=ax.get_xaxis_transform())
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3)
-        fig.tight_layout()
-        _save(fig, pdir / "table1.png")
-        plt.close(fig)
-        made["table1"] = "plots/table1.png"
+    for name, draw, file in (("fig13", _plot_fig13, "fig13_accuracy.png"),
+                             ("adapt", _plot_adapt, "adapt_curve.png"),
+                             ("table1", _plot_table1, "table1.png")):
+        if name in ex:
+            fig = draw(plt, ex[name])
+            fig.tight_layout()
+            _save(fig, pdir / file)
+            plt.close(fig)
+            made[name] = f"plots/{file}"
     return made
+
+
+def _plot_fig13(plt, f: dict):
+    """Fig. 13: greedy success after k episodes beside the paper's points, and the
+    networks' training precision."""
+    k = list(range(1, f["episodes"] + 1))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 3.6))
+    ax.plot(k, [100 * v for v in f["q-oselm"]], "o-", label="Q-OSELM (ours)")
+    ax.plot(k, [100 * v for v in f["pso-elm"]], "s-", label="PSO-ELM (ours)")
+    p = f["paper"]
+    ax.plot([p["after"]], [100 * p["q-oselm"]], "kx", ms=10, label="paper, Q-OSELM")
+    ax.plot([p["after"]], [100 * p["pso-elm"]], "k+", ms=12, label="paper, PSO-ELM")
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("greedy success (% of runs)")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    prec = f.get("training_precision", {})
+    for algo, mark in (("q-oselm", "o-"), ("pso-elm", "s-")):
+        v = prec.get(algo) or []
+        bx.plot([kk for kk, x in zip(k, v) if x is not None],
+                [x for x in v if x is not None], mark, label=algo)
+    bx.set_xlabel("training episodes")
+    bx.set_ylabel("training precision\n(R$^2$ on own samples, median)")
+    bx.grid(alpha=0.3)
+    bx.legend(fontsize=8)
+    return fig
+
+
+def _plot_adapt(plt, a: dict):
+    """The arena change: greedy success and median path error after k episodes."""
+    from matplotlib.ticker import MaxNLocator
+
+    k = [c["after_episodes"] for c in a["curve"]]
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ax.plot([0] + k, [100 * a["before_success_rate"]] + [100 * c["greedy_success_rate"]
+                                                           for c in a["curve"]], "o-",
+            label="greedy success (% of runs)")
+    errs = [c["median_path_error"] for c in a["curve"]]
+    ax2 = ax.twinx()
+    ax2.plot([kk for kk, e in zip(k, errs) if e is not None],
+             [100 * e for e in errs if e is not None], "s--", color="C1",
+             label="median path error (%)")
+    ax.set_xlabel("training episodes in the changed arena (paper_pso14)")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_ylabel("greedy success (%)")
+    ax2.set_ylabel("path error (%)")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3)
+    h1, l1 = ax.get_legend_handles_labels()  # one legend inside the axes, clear of
+    h2, l2 = ax2.get_legend_handles_labels()  # the axis labels
+    ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="lower center", ncol=2,
+              bbox_to_anchor=(0.5, 1.0))  # above the plot: over no data, no label
+    return fig
+
+
+def _plot_table1(plt, t: dict):
+    """Table 1: convergence episodes and path errors of TD and Q-OSELM as box plots."""
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.4))
+    for ax, key, label in ((axes[0], "converged_at", "convergence episode"),
+                           (axes[1], "path_error", "path error (%)")):
+        data, names, empty = [], [], []
+        for algo in ("td", "q-oselm"):
+            vals = [r[key] for r in t[algo]["per_run"] if r[key] is not None]
+            if key == "path_error":
+                vals = [100 * v for v in vals]
+            data.append(vals or [float("nan")])
+            names.append(algo)
+            if not vals:
+                empty.append(len(names))
+        ax.boxplot(data, tick_labels=names) if _has_tick_labels() else ax.boxplot(data, labels=names)
+        for pos in empty:  # an empty box says why
+            n = t[names[pos - 1]]["runs"]
+            ax.text(pos, 0.5, f"no run converged\n(0 of {n})", ha="center", va="center",
+                    fontsize=9, color="#a33", transform=ax.get_xaxis_transform())
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    return fig
 
 
 def _has_tick_labels():
