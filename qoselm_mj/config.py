@@ -75,6 +75,9 @@ Q_OSELM = {
     # Beyond the paper: refit targets no lower than the return the stored episode earned
     # ("terminal": episodes that ended at a goal or collision; "any": cut ones too).
     "return_floor": "none",
+    # Beyond the paper: > 0 makes the greedy policy follow a Polyak average of the output
+    # weights after each refit, B_greedy <- tau B_greedy + (1 - tau) B (0: greedy follows B).
+    "greedy_average": 0.0,
     "max_samples": 6000,
 }
 
@@ -321,6 +324,7 @@ _RANGES = {
     "agent.loo_alpha_max": (0, 1e6, True, False),
     "agent.loo_alphas": (1, 200, False, False),
     "agent.n_members": (1, 64, False, False),
+    "agent.greedy_average": (0, 1, False, True),
     "train.random_obstacles": (0, 200, False, False),  # what fits a 10 x 10 m arena
     "train.arena_seed": (0, None, False, False),
 }

@@ -123,6 +123,7 @@ class PSOELMAgent(QOSELMAgent):
             H = self.hidden(mem.X[:n])
             self._fit_outputs(self._output_blocks(H), y, H)
             self.sync_target()
+            self.B_greedy = None  # greedy_average: weights of the old layer mean nothing now
         self.stalls = 0 if adopt else self.stalls + 1
         self.searches += 1
         self.last_search = {"fitness_before": before,

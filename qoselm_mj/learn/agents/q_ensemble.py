@@ -69,9 +69,14 @@ class QOSELMEnsembleAgent(Agent):
     def q_values(self, obs) -> np.ndarray:
         return ensemble_q([m.q_values(obs) for m in self.members])
 
+    def greedy_q_values(self, obs) -> np.ndarray:
+        """The greedy policy's Q(s, .): the mean of the members' (greedy_average: each
+        member's averaged weights)."""
+        return ensemble_q([m.greedy_q_values(obs) for m in self.members])
+
     def act(self, obs, greedy: bool = False) -> int:
         if greedy:
-            return greedy_index(self.q_values(obs))
+            return greedy_index(self.greedy_q_values(obs))
         if self.explore == "member":
             if self.leader < 0:
                 self.leader = int(self.rng.integers(len(self.members)))
@@ -118,7 +123,7 @@ class QOSELMEnsembleAgent(Agent):
                 or not -1 <= leader < len(self.members):
             raise ValueError(f"agent.leader: {leader!r} is not a member")
         for i, m in enumerate(self.members):
-            s = members[str(i)]
+            s = m.greedy_state(members[str(i)])
             template = {"episode": 0, "steps": 0, **m._learned_state()}
             for k in m.VARIABLE:
                 template[k] = None

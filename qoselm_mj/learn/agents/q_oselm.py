@@ -37,7 +37,7 @@ from ..elm import (
     one_sample_activation,
 )
 from ..oselm import OSELMCore, gram_factor, oselm_initial_weights
-from .base import Agent, eq1_target, next_q
+from .base import Agent, eq1_target, greedy_index, next_q
 from .features import feature_map
 from .memory import TransitionStore
 
@@ -71,6 +71,9 @@ class QOSELMAgent(Agent):
         self._init_buffer = [] if cfg["init"] == "paper" else None
         self.memory = TransitionStore(cfg["max_samples"], d)
         self.fit_r2 = None  # training precision of the last refit (R^2 on its samples)
+        # greedy_average > 0 (beyond the paper): the greedy policy's output weights, a Polyak
+        # average of B after each refit (None until the first refit: greedy follows B).
+        self.B_greedy = None
         self._cache = {}
 
     # -- Q values ------------------------------------------------------------------------------
@@ -107,9 +110,18 @@ class QOSELMAgent(Agent):
     def _q_batch(self, X) -> np.ndarray:
         return self.hidden(X) @ self.B + self.q_offset
 
+    def greedy_q_values(self, obs) -> np.ndarray:
+        """Q(s, .) of the greedy policy: the averaged weights B_greedy where greedy_average
+        keeps them, else q_values."""
+        if self.B_greedy is None:
+            return self.q_values(obs)
+        return self._hidden(obs)[1] @ self.B_greedy + self.q_offset
+
     def act(self, obs, greedy: bool = False) -> int:
         if self._init_buffer is not None and not greedy:
             return int(self.rng.integers(self.n_actions))  # Step 1: random initial stage
+        if greedy and self.B_greedy is not None:
+            return greedy_index(self.greedy_q_values(obs))
         return super().act(obs, greedy)
 
     # -- learning -----------------------------------------------------------------------------
@@ -161,6 +173,8 @@ class QOSELMAgent(Agent):
         self.memory.end_episode()
         if self.refit and len(self.memory) and self._init_buffer is None:
             self.refit_from_storage()
+            if self.greedy_average > 0.0:
+                self.average_greedy()
         self._cache = {}
         return {**super().end_episode(), "fit_r2": self.fit_r2}
 
@@ -184,6 +198,15 @@ class QOSELMAgent(Agent):
             else:
                 self._fit_outputs(blocks, y, H)
         self.sync_target()
+
+    def average_greedy(self) -> None:
+        """B_greedy <- tau B_greedy + (1 - tau) B, tau = greedy_average (beyond the paper:
+        Polyak averaging, as of a DQN's target network, here of the weights the greedy policy
+        follows); the first refit starts it at B."""
+        if self.B_greedy is None:
+            self.B_greedy = np.array(self.B)
+        else:
+            self.B_greedy = polyak(self.B_greedy, self.B, self.greedy_average)
 
     def stored_targets(self, H, H2) -> np.ndarray:
         """Eq. 1 targets (offset removed) of the stored transitions under the current network,
@@ -213,7 +236,7 @@ class QOSELMAgent(Agent):
 
     # -- state --------------------------------------------------------------------------------
 
-    VARIABLE = ("init_h", "init_a", "init_y")
+    VARIABLE = ("init_h", "init_a", "init_y")  # (+ "B_greedy" with greedy_average)
 
     def _learned_state(self) -> dict:
         buf = self._init_buffer
@@ -227,7 +250,24 @@ class QOSELMAgent(Agent):
             "init_h": None if buf is None else np.array([s[0] for s in buf]).reshape(-1, L),
             "init_a": None if buf is None else np.array([s[1] for s in buf], np.int64),
             "init_y": None if buf is None else np.array([s[2] for s in buf], np.float64),
+            # only with greedy_average: the paper's learners keep their state tree as it was
+            **({} if self.greedy_average == 0.0 else
+               {"B_greedy": None if self.B_greedy is None else self.B_greedy.copy()}),
         }
+
+    def greedy_state(self, state: dict) -> dict:
+        """`state` with a B_greedy entry exactly when this agent averages (greedy_average):
+        a state saved without one (another run's agent, [train] init_from) starts the
+        average afresh at the next refit; one saved with one loses it when this agent does
+        not average."""
+        if not isinstance(state, dict) or ("B_greedy" in state) == (self.greedy_average > 0):
+            return state
+        if self.greedy_average > 0:
+            return {**state, "B_greedy": None}
+        return {k: v for k, v in state.items() if k != "B_greedy"}
+
+    def set_state(self, state: dict) -> None:
+        super().set_state(self.greedy_state(state))
 
     def _set_learned_state(self, state: dict) -> None:
         from .base import check_rows
@@ -239,6 +279,12 @@ class QOSELMAgent(Agent):
             o.set_state(state["outputs"][str(k)])
         self.beta_target[...] = state["beta_target"]
         self.memory.set_state(state["memory"])
+        bg = state.get("B_greedy")
+        if bg is not None:
+            check_rows(bg, (self.n_actions,), "agent.B_greedy")
+            if bg.shape != self.B.shape:
+                raise ValueError(f"agent.B_greedy: expected shape {self.B.shape}, got {bg.shape}")
+        self.B_greedy = None if bg is None else np.array(bg, np.float64)
         r2 = float(state["fit_r2"])
         self.fit_r2 = None if np.isnan(r2) else r2
         h, a, y = state["init_h"], state["init_a"], state["init_y"]
@@ -263,6 +309,11 @@ class QOSELMAgent(Agent):
         self.refit_rounds = int(cfg["refit_rounds"])
         self.trace_lambda = float(cfg["trace_lambda"])
         self.return_floor = cfg["return_floor"]
+        tau = float(cfg["greedy_average"])
+        if not 0.0 <= tau < 1.0:
+            raise ValueError(f"agent.greedy_average: must be in [0, 1), got {tau!r}")
+        self.greedy_average = tau
+        self.VARIABLE = type(self).VARIABLE + (("B_greedy",) if tau > 0.0 else ())
 
     def apply_config(self, cfg: dict) -> None:
         super().apply_config(cfg)
@@ -271,4 +322,9 @@ class QOSELMAgent(Agent):
             o.forgetting = float(cfg["forgetting"])
 
 
-__all__ = ["QOSELMAgent"]
+def polyak(average: np.ndarray, new: np.ndarray, tau: float) -> np.ndarray:
+    """Polyak averaging, tau * average + (1 - tau) * new (beyond the paper; tau in [0, 1))."""
+    return tau * average + (1.0 - tau) * new
+
+
+__all__ = ["QOSELMAgent", "polyak"]
