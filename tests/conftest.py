@@ -13,6 +13,14 @@ def make_run(path, episodes=3, seed=0, time_limit=8.0):
     return train(cfg, path, quiet=True)
 
 
+def body_velocity(robot, wl, wr):
+    """Ideal differential-drive forward speed and yaw rate of wheel speeds (wl, wr) for a
+    world.robot.RobotInfo: the inverse of its wheel_speeds, for the tests."""
+    v = robot.wheel_radius * (wl + wr) / 2
+    omega = robot.wheel_radius * (wr - wl) / (2 * robot.half_track)
+    return v, omega
+
+
 def pytest_configure(config):
     """Ctrl-C raises KeyboardInterrupt in the tests, also when pytest was started where
     SIGINT is ignored (a background job, `nohup`): the Ctrl-C tests send real SIGINTs,

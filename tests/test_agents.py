@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import body_velocity
 
 from qoselm_mj.config import defaults
 from qoselm_mj.learn.agents import ActionSet, make_agent
@@ -47,7 +48,7 @@ def test_action_set_maps_to_wheel_speeds():
     robot = robot_info()
     assert acts.names == ("forward", "left", "right")
     for i in range(len(acts)):
-        v, w = robot.body_velocity(*acts.command(i))
+        v, w = body_velocity(robot, *acts.command(i))
         assert (v, w) == pytest.approx(tuple(acts.body[i]))
         assert np.all(np.abs(acts.command(i)) <= robot.max_wheel_speed)
     assert acts.body[1][1] > 0 > acts.body[2][1]  # left turns counter-clockwise

@@ -320,7 +320,7 @@ def test_oselm_update_chunk_is_eq16_eq20():
 def test_fast_path_matches_estimator_and_updates_in_place(data):
     X, Y = data
     est = OSELMRegressor(n_hidden=12, alpha=1e-2, random_state=0).fit(X[:50], Y[:50])
-    P_obj, beta_obj = est._P, est.beta_
+    P_obj, beta_obj = est._core.P, est.beta_
     P_before = est.P_
     np.testing.assert_allclose(
         est.hidden(X[60]), hidden_layer(X[60:61], est.W_, est.b_, "sigmoid")[0], rtol=1e-14
@@ -329,7 +329,7 @@ def test_fast_path_matches_estimator_and_updates_in_place(data):
     h = est.hidden(X[60])
     np.testing.assert_allclose(est.predict_hidden(h), est.predict_one(X[60]), rtol=1e-14)
     est.partial_fit_one(X[60], Y[60])
-    assert est._P is P_obj and est.beta_ is beta_obj  # in place, no new arrays
+    assert est._core.P is P_obj and est.beta_ is beta_obj  # in place, no new arrays
     assert not np.allclose(est.P_, P_before)
     seen = np.r_[0:50, 60]
     batch = ELMRegressor(n_hidden=12, alpha=1e-2).fit_with_weights(X[seen], Y[seen], est.W_, est.b_)
@@ -453,7 +453,7 @@ def test_repair_and_reset_guards():
         est.partial_fit_one(rng.standard_normal(3), 1.0)
     assert est.n_repairs_ == 1
     assert np.linalg.eigvalsh(est.P_)[0] > 0
-    est._P[0, 1] = np.nan  # non-finite P is reset to the prior at the periodic check
+    est._core.P[0, 1] = np.nan  # non-finite P is reset to the prior at the periodic check
     with pytest.warns(RuntimeWarning, match="reset to the prior"):
         for _ in range(4):
             est.partial_fit_one(rng.standard_normal(3), 1.0)

@@ -5,6 +5,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from conftest import body_velocity
 
 from qoselm_mj.world.robot import beam_angles, robot_info, robot_spec
 
@@ -45,7 +46,7 @@ def test_kinematics_match_ideal_differential_drive(wl, wr):
     heading = np.stack([np.cos(yaws[1:]), np.sin(yaws[1:])], 1)
     v = float((vel * heading).sum(1).mean())
     w = float((yaws[-1] - yaws[0]) / ((len(yaws) - 1) * dt))
-    v_ideal, w_ideal = ROBOT.body_velocity(wl, wr)
+    v_ideal, w_ideal = body_velocity(ROBOT, wl, wr)
     scale_v = max(abs(v_ideal), 1e-9)
     scale_w = max(abs(w_ideal), 1e-9)
     if abs(v_ideal) > 1e-9:

@@ -155,14 +155,18 @@ class NavigationConformanceTest(test_utils.EnvironmentTestMixin, unittest.TestCa
         assert kinds[kinds.index(dm_env.StepType.LAST) + 1] == dm_env.StepType.FIRST
 
 
-def test_physics_step_is_dm_controls_step_bit_for_bit():
+@pytest.mark.parametrize("legacy", [True, False])
+def test_physics_step_is_dm_controls_step_bit_for_bit(legacy):
     # Physics.step computes the sensors at the last substep only and checks the warning
     # counters without dm_control's context manager: qpos, qvel and the rangefinders after
-    # each decision must be those of dm_control's own step (the base class's).
+    # each decision must be those of dm_control's own step (the base class's), in either of
+    # the step orders of dm_control's Environment(legacy_step=) (load() keeps its default).
     from dm_control import mujoco as dm_mujoco
 
     env = qoselm_mj.load("paper_pso14")
     ph = env.physics
+    assert ph.legacy_step
+    ph.legacy_step = legacy
     rng = np.random.default_rng(3)
     env.reset()
     state = ph.get_state().copy()

@@ -408,8 +408,7 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
         self.b_ = b
         self._core = OSELMCore(self.n_hidden, n_outputs, self.alpha, self.forgetting,
                                self.max_trace, self.check_every)
-        self._P = self._core.P  # the same arrays, updated in place
-        self.beta_ = self._core.beta
+        self.beta_ = self._core.beta  # the core's array, updated in place
         self.n_features_in_ = W.shape[0]
         self.n_outputs_ = int(n_outputs)
         self._y_ndim = y_ndim
@@ -420,7 +419,7 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
         self._hbuf = np.empty(self.n_hidden)
         self._act_one = one_sample_activation(self.activation)
 
-    _BUFFERS = ("_hbuf", "_act_one", "_P", "beta_")
+    _BUFFERS = ("_hbuf", "_act_one", "beta_")
 
     @property
     def n_updates_(self):
@@ -445,7 +444,6 @@ class OSELMRegressor(_HiddenLayerMixin, _TagsMixin, _RegressorMixin, _BaseEstima
         else:  # pragma: no cover
             self.__dict__.update(state)
         if "_core" in self.__dict__:
-            self._P = self._core.P
             self.beta_ = self._core.beta
             self._make_buffers()
 

@@ -56,12 +56,6 @@ class RobotInfo:
         wr = (v + omega * self.half_track) / self.wheel_radius
         return wl, wr
 
-    def body_velocity(self, wl: float, wr: float) -> tuple[float, float]:
-        """Ideal differential-drive forward speed and yaw rate for wheel speeds (wl, wr)."""
-        v = self.wheel_radius * (wl + wr) / 2
-        omega = self.wheel_radius * (wr - wl) / (2 * self.half_track)
-        return v, omega
-
 
 @functools.lru_cache(maxsize=None)
 def _robot_info_cached(path: str) -> RobotInfo:

@@ -379,7 +379,7 @@ class Navigation(base.Task):
 
 
 def load(scenario="paper_fig7", *, seed=None, options: EnvOptions | Mapping | None = None,
-         legacy_step: bool = True, **settings) -> control.Environment:
+         **settings) -> control.Environment:
     """The navigation task as a dm_control `rl.control.Environment` (a `dm_env.Environment`).
 
     scenario: a shipped scenario name (see `qoselm-mj list`) or a path to an MJCF file, or
@@ -403,7 +403,7 @@ def load(scenario="paper_fig7", *, seed=None, options: EnvOptions | Mapping | No
     physics = Physics.from_model(mjcore.MjModel(model))
     task = Navigation(sc, opts, random=seed)
     return control.Environment(physics, task, time_limit=opts.time_limit,
-                               control_timestep=opts.control_timestep, legacy_step=legacy_step)
+                               control_timestep=opts.control_timestep)
 
 
 def _check_scenario_argument(scenario) -> None:
