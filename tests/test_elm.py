@@ -755,3 +755,26 @@ def test_oselm_core_has_one_output_by_default():
     from qoselm_mj.learn.oselm import OSELMCore
 
     assert OSELMCore(4).beta.shape == (4, 1)
+
+
+def test_chunk_update_on_an_indefinite_P_repairs_it_then_applies_eq16_eq20():
+    # P with a negative eigenvalue along h: K = I + H P H' is not positive definite, the
+    # Cholesky of the chunk update fails, P is repaired (eigenvalues floored) and the chunk
+    # is then absorbed from the repaired P (eq. 16 and 20 written out below).
+    rng = np.random.default_rng(9)
+    V, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    w = np.array([-1.0, 0.5, 1.0, 2.0])
+    core = _core(alpha=1.0).reset()
+    core.P[...] = (V * w) @ V.T
+    beta0 = rng.normal(size=(4, 1))
+    core.beta[...] = beta0
+    H = np.stack([2.0 * V[:, 0], rng.normal(size=4)])  # h'Ph = -4 for the first row
+    T = rng.normal(size=(2, 1))
+    with pytest.warns(RuntimeWarning, match="eigenvalues were floored"):
+        core.update_chunk(H, T)
+    assert core.n_repairs == 1
+    Pr = (V * np.clip(w, 2.0 * 4 * 1e-14, None)) @ V.T  # repair's floor: top * L * 1e-14
+    P1 = Pr - Pr @ H.T @ np.linalg.solve(np.eye(2) + H @ Pr @ H.T, H @ Pr)  # eq. 16
+    beta1 = beta0 + P1 @ H.T @ (T - H @ beta0)  # eq. 20
+    np.testing.assert_allclose(core.full_P(), P1, atol=1e-10)
+    np.testing.assert_allclose(core.beta, beta1, atol=1e-10)

@@ -231,3 +231,49 @@ def test_a_finer_arc_step_gives_a_path_closer_to_the_exact_one():
     fine = plan(BIG, [((0, 0), (1, 1), 0.0)], (-3, 0), (3, 0), 1e-9, 0.5, arc_step=0.02).length
     assert exact - 1e-9 <= fine < coarse
     assert fine - exact < 0.2 * (coarse - exact)
+
+
+def test_a_gap_exactly_as_wide_as_the_disc_is_passable():
+    # The box spans the floor from y = 0.4 to its top edge: the only way past is the
+    # 0.4 m gap below it, exactly the disc's width.  The grown box's bottom vertices lie
+    # on the line y = r the disc's centre may touch (touching is allowed), so the path
+    # runs along it; 1 micrometre narrower and there is no path.
+    bounds, r = (0.0, 0.0, 4.0, 2.0), 0.2
+    res = plan(bounds, [((2.0, 1.2), (0.3, 0.8), 0.0)], (0.5, 1.0), (3.5, 1.0), 0.1, r)
+    assert res is not None
+    assert res.waypoints[:, 1].min() == pytest.approx(r, abs=1e-9)
+    assert plan(bounds, [((2.0, 1.2 - 1e-6), (0.3, 0.8), 0.0)], (0.5, 1.0), (3.5, 1.0),
+                0.1, r) is None
+
+
+def test_tangent_pairs_are_the_pairs_leaving_both_ends_outside_their_polygons():
+    # _TangentTest's contract, written out: a pair (i < j) passes iff at each end on a
+    # polygon, cross(d, prev - a) and cross(d, next - a) have one sign or one is zero
+    # (d = b - a; at b the same with -d); a source passes at its end in every direction.
+    from qoselm_mj.world.geometry import inflated_box_polygon
+    from qoselm_mj.world.planner import _TangentTest
+
+    rng = np.random.default_rng(11)
+    polys = [inflated_box_polygon(rng.uniform(-3, 3, 2), rng.uniform(0.2, 0.8, 2),
+                                  rng.uniform(-np.pi, np.pi), 0.25) for _ in range(3)]
+    sources = rng.uniform(-4, 4, (3, 2))
+    nodes = np.concatenate([sources] + polys)
+    prev = np.concatenate([sources] + [np.roll(p, 1, axis=0) for p in polys])
+    nxt = np.concatenate([sources] + [np.roll(p, -1, axis=0) for p in polys])
+    on_polygon = np.arange(len(nodes)) >= len(sources)
+
+    def cross(d, u):
+        return d[..., 0] * u[..., 1] - d[..., 1] * u[..., 0]
+
+    i, j = np.triu_indices(len(nodes), 1)
+    d = nodes[j] - nodes[i]
+    at_i = cross(d, prev[i] - nodes[i]) * cross(d, nxt[i] - nodes[i])
+    at_j = cross(-d, prev[j] - nodes[j]) * cross(-d, nxt[j] - nodes[j])
+    want = ((at_i >= 0) | ~on_polygon[i]) & ((at_j >= 0) | ~on_polygon[j])
+    scale = np.einsum("ij,ij->i", d, d) * 0.25 ** 2
+    assert np.all((np.abs(at_i) > 1e-9 * scale) | (at_i == 0))  # no near-tie to round
+    test = _TangentTest(nodes, prev, nxt, on_polygon)
+    for blocks in ([(0, len(nodes))], [(0, 5), (5, 40), (40, len(nodes))]):
+        got = np.concatenate([np.stack(test.pairs(a, b), axis=1) for a, b in blocks])
+        assert {tuple(p) for p in got} == set(zip(i[want], j[want]))
+    assert 0 < want.sum() < len(want) // 2  # the test prunes, and keeps the sides

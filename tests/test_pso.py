@@ -342,3 +342,23 @@ def test_warm_start_is_clipped_into_the_box_and_ask_tell_reports_an_early_stop()
         swarm.tell(np.zeros(3))
     swarm.tell(sphere(swarm.ask()))
     assert swarm.result().message == "stopped early"
+
+
+def test_apply_bounds_names_an_unknown_wall_mode():
+    X, V = np.zeros((1, 2)), np.zeros((1, 2))
+    with pytest.raises(ValueError, match=r"^boundary must be 'reflect' or 'clip', got 'wrap'$"):
+        apply_bounds(X, V, -1.0, 1.0, "wrap")
+
+
+def test_the_moves_run_the_inertia_from_w_start_to_w_end():
+    # With c1 = c2 = 0 eq. 2 is V <- w V: after the U_max - 1 moves (iterations
+    # u = 0 .. U_max - 2) each |velocity| is |V0| times the product of the linear schedule
+    # w_u = w_start + (w_end - w_start) u / (U_max - 2), which ends exactly at w_end.
+    U, ws, we = 5, 0.9, 0.4
+    swarm = ParticleSwarm(n_particles=4, c1=0.0, c2=0.0, inertia=(ws, we), max_iter=U,
+                          bounds=(-10.0, 10.0), random_state=4).reset(3)
+    V0 = swarm.get_state()["V"]
+    while not swarm.done:
+        swarm.step(sphere)
+    factor = np.prod([ws + (we - ws) * u / (U - 2) for u in range(U - 1)])
+    np.testing.assert_allclose(np.abs(swarm.get_state()["V"]), np.abs(V0) * factor, rtol=1e-12)
