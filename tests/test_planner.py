@@ -277,3 +277,142 @@ def test_tangent_pairs_are_the_pairs_leaving_both_ends_outside_their_polygons():
         got = np.concatenate([np.stack(test.pairs(a, b), axis=1) for a, b in blocks])
         assert {tuple(p) for p in got} == set(zip(i[want], j[want]))
     assert 0 < want.sum() < len(want) // 2  # the test prunes, and keeps the sides
+
+
+def test_the_visibility_graph_is_every_free_tangent_segment_among_free_vertices():
+    # _VisibilityGraph's contract written out on a scene with overlapping boxes and one
+    # against the floor's edge: the nodes are the sources and the grown boxes' vertices
+    # that lie on the floor (within the disc's radius of its edge) and outside every other
+    # grown box; the edges are the node pairs that are tangent at both ends (each vertex
+    # judged with its neighbours on its own polygon) and free, weighted by their length;
+    # the sink edges run from every node that sees it to the nearest point of the goal disc.
+    from scipy.sparse import triu
+
+    from qoselm_mj.world.geometry import inflated_box_polygon, polygon_halfplanes
+    from qoselm_mj.world.planner import _segments_free, _VisibilityGraph
+
+    bounds, r, goal, g_r = (0.0, 0.0, 6.0, 4.0), 0.2, np.array([5.5, 3.4]), 0.3
+    boxes = [((2.0, 2.0), (0.6, 0.3), 0.4), ((2.5, 2.3), (0.3, 0.7), -0.2),
+             ((4.2, 0.25), (0.5, 0.3), 0.1), ((4.0, 3.0), (0.2, 0.2), 0.9)]
+    polys = [inflated_box_polygon(c, h, y, r) for c, h, y in boxes]
+    planes = [polygon_halfplanes(p) for p in polys]
+    start = np.array([[0.5, 0.5]])
+    g = _VisibilityGraph(bounds, polys, goal, g_r, r, start)
+
+    verts, prev, nxt = [], [], []
+    for k, p in enumerate(polys):
+        for m, v in enumerate(p):
+            on_floor = (bounds[0] + r <= v[0] <= bounds[2] - r) and \
+                (bounds[1] + r <= v[1] <= bounds[3] - r)
+            inside = any(np.all(nrm @ v - off < -1e-9) for q, (nrm, off) in enumerate(planes)
+                         if q != k)
+            if on_floor and not inside:
+                verts.append(v)
+                prev.append(p[m - 1])
+                nxt.append(p[(m + 1) % len(p)])
+    verts = np.array(verts)
+    assert 0 < len(verts) < sum(map(len, polys))  # some vertices are dropped, some kept
+    np.testing.assert_array_equal(g.nodes, np.concatenate([start, verts]))
+
+    def cross(d, u):
+        return d[..., 0] * u[..., 1] - d[..., 1] * u[..., 0]
+
+    nodes, n = g.nodes, len(g.nodes)
+    i, j = np.triu_indices(n, 1)
+    d = nodes[j] - nodes[i]
+    prev, nxt = np.concatenate([start, prev]), np.concatenate([start, nxt])
+    ok_i = (cross(d, prev[i] - nodes[i]) * cross(d, nxt[i] - nodes[i]) >= 0) | (i == 0)
+    ok_j = cross(-d, prev[j] - nodes[j]) * cross(-d, nxt[j] - nodes[j]) >= 0
+    aabbs = np.array([[*p.min(0), *p.max(0)] for p in polys])
+    keep = ok_i & ok_j
+    keep[keep] = _segments_free(nodes[i[keep]], nodes[j[keep]], planes, aabbs)
+    want = {(a, b): np.hypot(*(nodes[b] - nodes[a])) for a, b in zip(i[keep], j[keep])}
+    far = np.hypot(*(nodes - goal).T)
+    entry = goal + (nodes - goal) * (g_r / far)[:, None]
+    sees = _segments_free(nodes, entry, planes, aabbs)
+    want.update({(a, n): far[a] - g_r for a in np.flatnonzero(sees)})
+    got = triu(g.graph).tocoo()
+    assert dict(zip(zip(got.row, got.col), got.data)) == pytest.approx(want, rel=1e-12)
+    assert (far[sees] - g_r).min() < 1.0  # a sink edge shorter than a metre among them
+
+
+def test_plan_at_its_boundaries_returns_the_start_and_the_radius_it_planned_for():
+    floor, r = (0.0, 0.0, 10.0, 10.0), 0.3
+    on_edge = plan(floor, [], (5.0, 5.0), (5.0, 5.5), 0.5, r)  # the start on the disc's edge
+    assert on_edge.length == 0.0 and on_edge.radius == r
+    np.testing.assert_array_equal(on_edge.waypoints, [[5.0, 5.0]])
+    touching = plan(floor, [((5.0, 5.0), (0.5, 0.5), 0.0)], (r, 5.0), (9.0, 5.0), 0.2, r)
+    assert touching is not None and touching.radius == r  # the start's disc touches the wall
+
+
+def test_shortest_path_and_the_distance_field_use_the_arc_step_they_are_given():
+    from qoselm_mj.world.planner import DistanceField
+
+    bounds, boxes, goal, g_r, r = (-5.0, -3.0, 5.0, 4.0), [((0.0, 0.0), (1.0, 0.5), 0.3)], \
+        (3.5, 0.5), 0.3, 0.25
+    scene = _scene(bounds, boxes, goal, g_r)
+    scene.start, scene.plan_radius = np.array([-3.5, 0.2, 0.0]), r
+    for step in (0.05, 0.7):
+        want = plan(bounds, boxes, (-3.5, 0.2), goal, g_r, r, arc_step=step).length
+        assert shortest_path(scene, arc_step=step).length == want
+        field = DistanceField(scene, radius=r, arc_step=step)
+        assert field.exact([(-3.5, 0.2)])[0] == pytest.approx(want, rel=1e-12)
+    assert plan(bounds, boxes, (-3.5, 0.2), goal, g_r, r, arc_step=0.05).length < want
+
+
+def test_disc_entries_are_the_nearest_points_of_the_disc():
+    from qoselm_mj.world.planner import _disc_entries
+
+    goal, g_r = np.array([1.0, 2.0]), 0.3
+    pts = np.array([[1.1, 2.1], [1.0, 2.3], [1.5, 2.0], [1.0, 6.0]])  # in, on, 0.5 m, 4 m
+    entry, dist = _disc_entries(pts, goal, g_r)
+    np.testing.assert_allclose(entry, [[1.1, 2.1], [1.0, 2.3], [1.3, 2.0], [1.0, 2.3]],
+                               atol=1e-15)
+    np.testing.assert_allclose(dist, [0.0, 0.0, 0.2, 3.7], atol=1e-15)
+
+
+def test_the_distance_field_is_infinite_where_the_disc_cannot_be_or_the_goal_not_reached():
+    from qoselm_mj.world.geometry import inflated_box_polygon
+    from qoselm_mj.world.planner import DistanceField
+
+    bounds, r = (0.0, 0.0, 10.0, 10.0), 0.3
+    boxes = [((5.0, 5.0), (1.0, 1.0), 0.2)]
+    field = DistanceField(_scene(bounds, boxes, (8.0, 8.0), 0.2), radius=r, resolution=0.5)
+    d = field.exact([(5.0, 3.9), (0.1, 5.0), (r, 5.0), (2.0, 2.0)])  # in the grown box, ...
+    assert np.isinf(d[:2]).all() and np.isfinite(d[2:]).all()  # ... off the floor, touching
+    assert field(10.0, 10.0) == np.inf and field(0.0, 5.0) == np.inf  # reads on the edge
+    poly = inflated_box_polygon(*boxes[0], r)
+    assert all(np.isclose(poly, v).all(axis=1).any() for v in field.verts)  # only its vertices
+    ring = [((8.0, 6.5), (1.6, 0.1), 0), ((8.0, 9.5), (1.6, 0.1), 0), ((6.5, 8.0), (0.1, 1.6), 0),
+            ((9.5, 8.0), (0.1, 1.6), 0)]
+    walled = DistanceField(_scene(bounds, ring, (8.0, 8.0), 0.2), radius=r)
+    assert walled.exact([(2.0, 2.0)])[0] == np.inf  # the goal is enclosed
+
+
+def test_a_read_next_to_a_blocked_row_of_the_grid_is_still_bilinear():
+    from qoselm_mj.world.planner import DistanceField
+
+    bounds, step = (0.0, 0.0, 6.0, 6.0), 0.5
+    field = DistanceField(_scene(bounds, [((3.0, 4.0), (1.0, 0.4), 0.0)], (1.0, 1.0), 0.2),
+                          radius=0.2, resolution=step)
+    for y in np.arange(0.25, 6.0, step):  # fill the whole grid
+        for x in np.arange(0.25, 6.0, step):
+            field(x, y)
+    g = field.grid
+    i, j = next((i, j) for i in range(g.shape[0] - 2) for j in range(g.shape[1] - 1)
+                if np.isfinite(g[i:i + 2, j:j + 2]).all() and np.isinf(g[i + 2, j:j + 2]).any())
+    x, y = (j + 0.3) * step, (i + 0.6) * step
+    v = g[i:i + 2, j:j + 2]
+    want = 0.4 * (0.7 * v[0, 0] + 0.3 * v[0, 1]) + 0.6 * (0.7 * v[1, 0] + 0.3 * v[1, 1])
+    assert field(x, y) == pytest.approx(want, rel=1e-12)
+    assert field.exact([(x, y)])[0] != pytest.approx(want, rel=1e-6)  # not the exact value
+
+
+def test_planning_past_sides_parallel_to_its_segments_warns_nothing():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a 0/0 of the clipping would be a RuntimeWarning
+        res = plan((0.0, 0.0, 4.0, 2.0), [((2.0, 1.2), (0.3, 0.8), 0.0)], (0.5, 1.0),
+                   (3.5, 1.0), 0.1, 0.2)
+    assert res is not None
