@@ -362,3 +362,53 @@ def test_the_moves_run_the_inertia_from_w_start_to_w_end():
         swarm.step(sphere)
     factor = np.prod([ws + (we - ws) * u / (U - 2) for u in range(U - 1)])
     np.testing.assert_allclose(np.abs(swarm.get_state()["V"]), np.abs(V0) * factor, rtol=1e-12)
+
+
+def test_the_inertia_schedule_at_its_ends():
+    assert pso_inertia(1, 2) == 0.4  # two iterations: w_start then w_end
+    assert pso_inertia(0, 1) == 0.9  # one iteration: w_start
+    assert pso_inertia(150, 100) == pytest.approx(0.4)  # past U_max - 1: stays at w_end
+    assert pso_inertia(-3, 100) == pytest.approx(0.9)
+
+
+def test_a_swarm_says_why_it_stopped_and_is_a_no_op_once_done():
+    kw = dict(n_particles=5, bounds=(-2.0, 2.0), random_state=3)
+    full = ParticleSwarm(max_iter=4, **kw).minimize(sphere, 2)
+    assert full.message == "maximum number of iterations U_max=4 reached" and full.n_iter == 4
+    hit = ParticleSwarm(max_iter=50, target_cost=10.0, **kw).minimize(sphere, 2)
+    assert hit.message == "target cost 10.0 reached" and hit.reached_target
+    early = ParticleSwarm(max_iter=50, **kw).minimize(sphere, 2, callback=lambda s: True)
+    assert early.message == "stopped early" and early.n_iter == 1
+
+    swarm = ParticleSwarm(max_iter=2, **kw)
+    best = swarm.minimize(sphere, 2).best_cost
+    calls = []
+    assert swarm.step(lambda X: calls.append(X) or sphere(X)) == best
+    assert calls == [] and swarm.iteration == 2  # done: no evaluation, no move
+
+
+def test_a_swarm_before_reset_and_the_particle_count_are_checked():
+    with pytest.raises(RuntimeError, match=r"^call reset\(dims\) \(or minimize\) first$"):
+        ParticleSwarm().ask()
+    for bad in (0, 2.0):
+        with pytest.raises(ValueError, match=rf"^n_particles must be a positive integer, "
+                                             rf"got {bad!r}$"):
+            ParticleSwarm(n_particles=bad, max_iter=2).minimize(sphere, 2)
+    one = ParticleSwarm(n_particles=1, max_iter=3, random_state=0).minimize(sphere, 2)
+    assert one.n_evaluations == 3  # a swarm of one particle is allowed
+    assert ParticleSwarm().max_iter == 100  # U_max's default, beside n_particles' 30
+
+
+def test_per_particle_unwraps_and_get_state_copies_the_parameters_deeply():
+    import inspect
+
+    def f(x):
+        return float(np.sum(x**2))
+
+    assert inspect.unwrap(per_particle(f)) is f
+    lo, hi = np.zeros(2), np.ones(2)
+    swarm = ParticleSwarm(n_particles=3, max_iter=2, bounds=(lo, hi), random_state=0)
+    swarm.minimize(sphere, 2)
+    state = swarm.get_state()
+    hi[:] = 5.0  # the caller's array changes later
+    np.testing.assert_array_equal(state["params"]["bounds"][1], [1.0, 1.0])
