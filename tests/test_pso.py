@@ -412,3 +412,21 @@ def test_per_particle_unwraps_and_get_state_copies_the_parameters_deeply():
     state = swarm.get_state()
     hi[:] = 5.0  # the caller's array changes later
     np.testing.assert_array_equal(state["params"]["bounds"][1], [1.0, 1.0])
+
+
+def test_each_parameter_check_has_its_boundary_and_its_message():
+    def refused(match, dims=2, **kw):
+        with pytest.raises(ValueError, match=match):
+            ParticleSwarm(**{"max_iter": 2, **kw}).minimize(sphere, dims)
+
+    refused(r"^dims must be a positive integer, got 0$", dims=0)
+    refused(r"^dims must be a positive integer, got 2\.0$", dims=2.0)
+    refused(r"^max_iter must be a positive integer, got 0$", max_iter=0)
+    refused(r"^max_iter must be a positive integer, got 2\.0$", max_iter=2.0)
+    refused(r"^rtol must be in \[0, 1\), got 1\.0$", rtol=1.0)
+    refused(r"^v_max_fraction must be in \(0, 1\], got 1\.5$", v_max_fraction=1.5)
+    refused(r"^boundary must be 'reflect' or 'clip', got 'wrap'$", boundary="wrap")
+    refused(r"^inertia must be a float or \(w_start, w_end\), got \(0\.9, 0\.6, 0\.4\)$",
+            inertia=(0.9, 0.6, 0.4))
+    ok = ParticleSwarm(n_particles=3, max_iter=1, v_max_fraction=1.0, random_state=0)
+    assert ok.minimize(sphere, 1).n_iter == 1  # one dimension, one iteration, the full box
