@@ -129,3 +129,28 @@ def test_a_step_exactly_at_the_cone_angle_does_not_hang_on_rounding():
         assert rw.goal_reward(5.0, 5.0 + change, step_length=step, cone=45.0) == 0.0
     # A micrometre past the cone edge is a real movement toward.
     assert rw.obstacle_reward(0.5, 0.5 + exact - 1e-6, False, step_length=step) == -0.4
+
+
+def test_the_tie_band_is_closed_and_the_progress_reading_clipped_on_both_sides():
+    t = rw.movement_threshold(0.0, 45.0, 0.01) + rw.TIE_TOLERANCE
+    assert rw.movement(-t, 0.0, 45.0, 0.01) == 0 and rw.movement(t, 0.0, 45.0, 0.01) == 0
+    assert rw.movement(-1.001 * t, 0.0, 45.0, 0.01) == -1
+    assert rw.movement(1.001 * t, 0.0, 45.0, 0.01) == 1
+    assert rw.progress_goal_reward(5.0, 6.0) == pytest.approx(-0.5)  # 8 steps away: clipped
+
+
+def test_paper_reward_reads_every_option_it_names():
+    far = 5.0  # R_obs = 0 beyond the influence radius
+    # no step length: the threshold is the dead band alone (a 0.01 m change counts)
+    before = Measure((0.0, 0.0, 0.0), far, 5.0, False, 5.0)
+    after = Measure((0.0, 0.0, 0.0), far, 4.99, False, 4.99)
+    assert rw.paper_reward(before, after) == pytest.approx(0.5)
+    assert _reward(2.0, 1.9, False, 5.0, 5.0, 0.0, EnvOptions(influence=3.0)) == \
+        pytest.approx(-0.4)
+    band = EnvOptions(dead_band=0.05)  # both terms read it
+    assert _reward(0.5, 0.47, False, 5.0, 5.0, 0.0, band) == 0.0
+    assert _reward(far, far, False, 5.0, 4.97, 0.0, band) == 0.0
+    assert _reward(0.5, 0.47, False, 5.0, 5.0) == pytest.approx(-0.4)  # the default band
+    for reading in ("progress", "geodesic"):  # geodesic: progress along the task's distance
+        opts = EnvOptions(goal_reward=reading, progress_step=0.25)
+        assert _reward(far, far, False, 5.0, 4.9, 0.1, opts) == pytest.approx(0.2)
