@@ -520,6 +520,18 @@ def test_check_rows_names_the_shape_it_expects():
     with pytest.raises(ValueError, match=r"^agent\.x: expected an array of shape \(k, 4\), "
                                          r"got float64 \(2, 3\)$"):
         check_rows(np.zeros((2, 3)), (4,), "agent.x")
+    with pytest.raises(ValueError, match=r"^agent\.x: expected an array of shape \(k, 4\), "
+                                         r"got int64 \(2, 4\)$"):
+        check_rows(np.zeros((2, 4), np.int64), (4,), "agent.x")  # the right shape, not floats
+    with pytest.raises(ValueError, match=r"^agent\.y: expected an array of shape \(k, 2, 3\), "):
+        check_rows(np.zeros((2, 3, 2)), (2, 3), "agent.y")
+
+
+def test_epsilon_over_one_episode_and_a_state_that_is_not_a_table():
+    assert linear_epsilon(0, 0.3, 0.05, 1) == 0.3
+    assert linear_epsilon(1, 0.3, 0.05, 1) == pytest.approx(0.05)
+    with pytest.raises(ValueError, match=r"^agent: expected a table, got list$"):
+        _agent("td").set_state([])
 
 
 # --------------------------------------------------------- q-oselm-ensemble (random layers)
