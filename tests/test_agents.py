@@ -583,3 +583,54 @@ def test_ensemble_training_episode_follows_one_member_greedily():
         _agent("q-oselm-ensemble", n_members=4).set_state(bad)
     with pytest.raises(ValueError, match="members"):
         _agent("q-oselm-ensemble", n_members=3).set_state(ag.get_state())
+
+
+def test_check_state_names_each_bad_entry_and_what_it_expected():
+    from qoselm_mj.learn.agents.base import _not_finite, check_state
+
+    t = {"algo": "td", "w": np.zeros((2, 3)), "flag": True, "n": 3, "s": "x", "buf": None}
+    check_state(t, dict(t))
+    drop_w = {k: v for k, v in t.items() if k != "w"}
+    for state, match in [
+            ([], r"^agent: expected a table, got list$"),
+            ({"algo": "td"}, r"^agent: missing w, flag, n, s, buf$"),
+            (dict(t, z=1, y=2), r"^agent: unexpected z, y$"),
+            (dict(drop_w, z=1), r"^agent: missing w; unexpected z$"),
+            (dict(t, w=[1.0]), r"^agent\.w: expected an array, got list$"),
+            (dict(t, w=np.zeros((2, 3), np.int64)),  # the right shape of the wrong kind
+             r"^agent\.w: expected a float64 array of shape \(2, 3\), got int64 \(2, 3\)$"),
+            (dict(t, buf=[1.0]), r"^agent\.buf: expected nothing or an array, got list$"),
+            (dict(t, flag=1), r"^agent\.flag: expected true or false, got 1$"),
+            (dict(t, n=True), r"^agent\.n: expected a number, got True$"),
+            (dict(t, s=3), r"^agent\.s: expected a string, got 3$"),
+            (dict(t, algo="sarsa"), r"^agent\.algo: the state is of a 'sarsa' agent, this is 'td'$")]:
+        with pytest.raises(ValueError, match=match):
+            check_state(t, state)
+    tree = {"a": [np.zeros(2), np.array([1.0, np.nan])], "b": np.zeros(1)}
+    assert _not_finite(tree, "agent") == "agent.a[1]"
+    assert _not_finite({"a": [np.zeros(2)], "b": np.array([np.inf])}, "agent") == "agent.b"
+
+
+def test_batch_sarsa_targets_take_the_greedy_action_where_none_was_taken():
+    Q2 = np.array([[1.0, 5.0, 2.0], [7.0, 0.0, 3.0], [0.0, 1.0, 9.0]])
+    got = next_q(Q2, np.array([-1, 2, -1]), sarsa=True)
+    np.testing.assert_array_equal(got, [next_q(Q2[0], None, True), next_q(Q2[1], 2, True),
+                                        next_q(Q2[2], None, True)])
+    np.testing.assert_array_equal(got, [5.0, 3.0, 9.0])
+
+
+def test_each_episode_reports_the_mean_td_error_of_its_own_steps():
+    ag = _agent("td")
+    ag.record_td_error(np.array([1.0, -3.0]))
+    assert ag.end_episode()["td_error"] == 2.0
+    ag.record_td_error(-0.5)
+    ag.record_td_error(np.array([1.5]))
+    assert ag.end_episode()["td_error"] == 1.0
+    assert ag.end_episode()["td_error"] is None  # no step
+
+
+def test_an_agent_takes_the_action_set_it_is_given():
+    arc5 = ActionSet("arc5")
+    ag = make_agent("td", dict(defaults("td")["agent"], actions="arc3"), ANGLES, 4.0, seed=0,
+                    actions=arc5)
+    assert ag.actions is arc5 and ag.n_actions == 5
