@@ -778,3 +778,101 @@ def test_chunk_update_on_an_indefinite_P_repairs_it_then_applies_eq16_eq20():
     beta1 = beta0 + P1 @ H.T @ (T - H @ beta0)  # eq. 20
     np.testing.assert_allclose(core.full_P(), P1, atol=1e-10)
     np.testing.assert_allclose(core.beta, beta1, atol=1e-10)
+    # with forgetting the repaired chunk is weighted like any other (oselm_update_chunk)
+    core = _core(alpha=1.0, forgetting=0.9, max_trace=1e300).reset()
+    core.P[...] = (V * w) @ V.T
+    core.beta[...] = beta0
+    with pytest.warns(RuntimeWarning, match="eigenvalues were floored"):
+        core.update_chunk(H, T)
+    P9, beta9 = oselm_update_chunk(Pr, beta0, H, T, 0.9)
+    np.testing.assert_allclose(core.full_P(), P9, atol=1e-10)
+    np.testing.assert_allclose(core.beta, beta9, atol=1e-10)
+
+
+def test_set_alpha_moves_only_a_ridge_prior_and_never_to_alpha_0():
+    rng = np.random.default_rng(12)
+    core = _core(alpha=1e-2).reset()
+    core.set_alpha(0.1)  # the ridge start I/alpha follows
+    assert core.p_prior == pytest.approx(10.0) and core.trace_cap == pytest.approx(40.0)
+    core.set_alpha(0.0)  # no I/0: the prior stays
+    assert core.alpha == 0.0 and core.p_prior == pytest.approx(10.0)
+    H0, T0 = rng.normal(size=(9, 4)), rng.normal(size=(9, 1))
+    paper = _core(alpha=0.0).initialize(H0, T0)  # the prior is the start's P0
+    p0 = paper.p_prior
+    paper.set_alpha(1e-2)
+    assert paper.p_prior == p0 and paper.alpha == 1e-2
+
+
+def test_chunk_updates_reset_a_poisoned_beta_and_leave_the_periodic_check_alone():
+    rng = np.random.default_rng(13)
+    core = _core(alpha=1.0, check_every=50).reset()
+    H = rng.normal(size=(3, 4))
+    core.update_chunk(H, rng.normal(size=(3, 1)))
+    assert core.next_check == 50 and core.n_repairs == 0  # a finite chunk: no check run
+    with pytest.warns(RuntimeWarning, match=r"^OS-ELM: non-finite beta was reset to 0$"):
+        core.update_chunk(H, np.array([[1.0], [np.nan], [0.0]]))  # P stays finite
+    np.testing.assert_array_equal(core.beta, 0.0)
+    assert core.n_repairs == 1 and np.isfinite(core.full_P()).all()
+
+
+def test_each_guard_counts_one_repair_and_says_what_it_did():
+    core = _core(alpha=0.5).reset()  # prior 2 I
+    core.P[...] = -np.eye(4)  # negative definite: every eigenvalue floored
+    with pytest.warns(RuntimeWarning,
+                      match=r"^OS-ELM: P lost positive definiteness; eigenvalues were floored$"):
+        core.repair()
+    floor = 2.0 * 1e-12 * 4 * 1e-14  # top = p_prior * 1e-12 when no eigenvalue is positive
+    np.testing.assert_allclose(np.linalg.eigvalsh(core.full_P()), floor, rtol=1e-6)
+    core.P[...] = -np.eye(4)
+    with pytest.warns(RuntimeWarning, match="eigenvalues were floored"):
+        core.repair()  # a second repair counts again
+    core.P[0, 1] = np.nan
+    with pytest.warns(RuntimeWarning,
+                      match=r"^OS-ELM: non-finite P was reset to the prior I/alpha$"):
+        core.check()
+    assert core.n_repairs == 3
+    np.testing.assert_array_equal(core.full_P(), 2.0 * np.eye(4))
+    core.P[...] = -np.eye(4)
+    with pytest.raises(ValueError,
+                       match=r"^non-finite hidden vector \(input contains NaN or infinity\)$"):
+        core.update_one(np.array([np.nan, 0.0, 0.0, 0.0]), np.array([1.0]))
+
+
+def test_set_state_takes_a_one_output_beta_flattened():
+    core = _core(alpha=1.0).reset()
+    state = core.get_state()
+    state["beta"] = np.arange(4.0)  # (L,) for (L, 1)
+    core.set_state(state)
+    np.testing.assert_array_equal(core.beta, np.arange(4.0)[:, None])
+
+
+def test_core_defaults_the_periodic_check_and_its_triangle():
+    from qoselm_mj.learn.elm import NumericalBreakdown
+    from qoselm_mj.learn.oselm import OSELMCore, oselm_update_one
+
+    plain = OSELMCore(4)
+    assert plain.alpha == 1e-3 and plain.check_every == 2000  # the documented defaults
+    rng = np.random.default_rng(15)
+    core = _core(alpha=1.0, check_every=3).reset()
+    for n in range(1, 5):
+        core.update_one(rng.normal(size=4), np.array([0.5]))
+        assert core.next_check == (3 if n < 3 else 6)  # run at the 3rd update, not between
+    # the check reads the upper triangle, the one stored: an indefinite upper triangle
+    # with a positive diagonal and a zero lower one must be repaired
+    core.P[...] = np.diag([1.0, 1.0, 1.0, 1.0])
+    core.P[0, 1] = 5.0  # upper [[1, 5], [5, 1]] block: eigenvalue -4
+    with pytest.warns(RuntimeWarning, match="eigenvalues were floored") as rec:
+        core.check()
+    assert rec[0].filename == __file__  # reported at the caller of the core
+    assert np.linalg.eigvalsh(core.full_P())[0] > 0
+    with pytest.warns(RuntimeWarning, match="beta was reset"):
+        for _ in range(2):  # two resets count two
+            core.beta[0, 0] = np.nan
+            core.check()
+    assert core.n_repairs == 3
+    P = -np.asfortranarray(np.eye(4))
+    with pytest.raises(NumericalBreakdown, match=r"^1 \+ h'Ph = -3\.0$"):
+        oselm_update_one(P, np.zeros(4), np.array([1.0, 1.0, 1.0, 1.0]) / np.sqrt(4 / 4),
+                         0.0, np.empty(4))
+    ridge = _core(alpha=0.5).initialize(rng.normal(size=(9, 4)), rng.normal(size=(9, 1)))
+    assert ridge.p_prior == 2.0  # a ridge start keeps the prior I/alpha
