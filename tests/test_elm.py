@@ -852,6 +852,8 @@ def test_core_defaults_the_periodic_check_and_its_triangle():
 
     plain = OSELMCore(4)
     assert plain.alpha == 1e-3 and plain.check_every == 2000  # the documented defaults
+    with pytest.raises(ValueError, match="Fortran-contiguous float64 array of shape"):
+        OSELMCore(4, beta=np.zeros((4, 1), np.float32, order="F"))  # the right shape, float32
     rng = np.random.default_rng(15)
     core = _core(alpha=1.0, check_every=3).reset()
     for n in range(1, 5):
