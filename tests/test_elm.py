@@ -878,3 +878,13 @@ def test_core_defaults_the_periodic_check_and_its_triangle():
                          0.0, np.empty(4))
     ridge = _core(alpha=0.5).initialize(rng.normal(size=(9, 4)), rng.normal(size=(9, 1)))
     assert ridge.p_prior == 2.0  # a ridge start keeps the prior I/alpha
+
+
+def test_check_every_0_turns_the_periodic_check_off():
+    core = _core(alpha=1.0, check_every=0).reset()
+    core.beta[0, 0] = np.nan  # a periodic check would reset it (and warn)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for _ in range(3):
+            core.update_one(np.ones(4), np.array([0.5]))
+    assert core.n_repairs == 0 and np.isnan(core.beta[0, 0])
