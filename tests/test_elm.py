@@ -888,3 +888,14 @@ def test_check_every_0_turns_the_periodic_check_off():
         for _ in range(3):
             core.update_one(np.ones(4), np.array([0.5]))
     assert core.n_repairs == 0 and np.isnan(core.beta[0, 0])
+
+
+@pytest.mark.parametrize("alpha", [1e-3, 1.0])
+def test_output_weights_ridge_is_eq6_with_the_ridge_term(alpha):
+    rng = np.random.default_rng(16)
+    H, T = rng.normal(size=(30, 6)), rng.normal(size=(30, 2))
+    np.testing.assert_allclose(output_weights_ridge(H, T, alpha), ridge_closed_form(H, T, alpha),
+                               rtol=1e-10)
+    Q = 3.0 * np.linalg.qr(H)[0]  # orthogonal columns: H'H = 9 I, the Cholesky path is taken
+    np.testing.assert_allclose(output_weights_ridge(Q, T, alpha), Q.T @ T / (9.0 + alpha),
+                               rtol=1e-10)
