@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import body_velocity
 
 from qoselm_mj.config import defaults
 from qoselm_mj.learn.agents import ActionSet, make_agent
@@ -47,7 +48,7 @@ def test_action_set_maps_to_wheel_speeds():
     robot = robot_info()
     assert acts.names == ("forward", "left", "right")
     for i in range(len(acts)):
-        v, w = robot.body_velocity(*acts.command(i))
+        v, w = body_velocity(robot, *acts.command(i))
         assert (v, w) == pytest.approx(tuple(acts.body[i]))
         assert np.all(np.abs(acts.command(i)) <= robot.max_wheel_speed)
     assert acts.body[1][1] > 0 > acts.body[2][1]  # left turns counter-clockwise
@@ -519,6 +520,18 @@ def test_check_rows_names_the_shape_it_expects():
     with pytest.raises(ValueError, match=r"^agent\.x: expected an array of shape \(k, 4\), "
                                          r"got float64 \(2, 3\)$"):
         check_rows(np.zeros((2, 3)), (4,), "agent.x")
+    with pytest.raises(ValueError, match=r"^agent\.x: expected an array of shape \(k, 4\), "
+                                         r"got int64 \(2, 4\)$"):
+        check_rows(np.zeros((2, 4), np.int64), (4,), "agent.x")  # the right shape, not floats
+    with pytest.raises(ValueError, match=r"^agent\.y: expected an array of shape \(k, 2, 3\), "):
+        check_rows(np.zeros((2, 3, 2)), (2, 3), "agent.y")
+
+
+def test_epsilon_over_one_episode_and_a_state_that_is_not_a_table():
+    assert linear_epsilon(0, 0.3, 0.05, 1) == 0.3
+    assert linear_epsilon(1, 0.3, 0.05, 1) == pytest.approx(0.05)
+    with pytest.raises(ValueError, match=r"^agent: expected a table, got list$"):
+        _agent("td").set_state([])
 
 
 # --------------------------------------------------------- q-oselm-ensemble (random layers)
@@ -598,3 +611,54 @@ def test_r_squared_of_a_refit_against_its_definition():
     small = np.array([0.0, 0.1])
     assert r_squared(small, np.array([0.01, 0.1])) == pytest.approx(1.0 - 1e-4 / 0.005)
     assert r_squared(np.ones(3), np.zeros(3)) is None
+
+
+def test_check_state_names_each_bad_entry_and_what_it_expected():
+    from qoselm_mj.learn.agents.base import _not_finite, check_state
+
+    t = {"algo": "td", "w": np.zeros((2, 3)), "flag": True, "n": 3, "s": "x", "buf": None}
+    check_state(t, dict(t))
+    drop_w = {k: v for k, v in t.items() if k != "w"}
+    for state, match in [
+            ([], r"^agent: expected a table, got list$"),
+            ({"algo": "td"}, r"^agent: missing w, flag, n, s, buf$"),
+            (dict(t, z=1, y=2), r"^agent: unexpected z, y$"),
+            (dict(drop_w, z=1), r"^agent: missing w; unexpected z$"),
+            (dict(t, w=[1.0]), r"^agent\.w: expected an array, got list$"),
+            (dict(t, w=np.zeros((2, 3), np.int64)),  # the right shape of the wrong kind
+             r"^agent\.w: expected a float64 array of shape \(2, 3\), got int64 \(2, 3\)$"),
+            (dict(t, buf=[1.0]), r"^agent\.buf: expected nothing or an array, got list$"),
+            (dict(t, flag=1), r"^agent\.flag: expected true or false, got 1$"),
+            (dict(t, n=True), r"^agent\.n: expected a number, got True$"),
+            (dict(t, s=3), r"^agent\.s: expected a string, got 3$"),
+            (dict(t, algo="sarsa"), r"^agent\.algo: the state is of a 'sarsa' agent, this is 'td'$")]:
+        with pytest.raises(ValueError, match=match):
+            check_state(t, state)
+    tree = {"a": [np.zeros(2), np.array([1.0, np.nan])], "b": np.zeros(1)}
+    assert _not_finite(tree, "agent") == "agent.a[1]"
+    assert _not_finite({"a": [np.zeros(2)], "b": np.array([np.inf])}, "agent") == "agent.b"
+
+
+def test_batch_sarsa_targets_take_the_greedy_action_where_none_was_taken():
+    Q2 = np.array([[1.0, 5.0, 2.0], [7.0, 0.0, 3.0], [0.0, 1.0, 9.0]])
+    got = next_q(Q2, np.array([-1, 2, -1]), sarsa=True)
+    np.testing.assert_array_equal(got, [next_q(Q2[0], None, True), next_q(Q2[1], 2, True),
+                                        next_q(Q2[2], None, True)])
+    np.testing.assert_array_equal(got, [5.0, 3.0, 9.0])
+
+
+def test_each_episode_reports_the_mean_td_error_of_its_own_steps():
+    ag = _agent("td")
+    ag.record_td_error(np.array([1.0, -3.0]))
+    assert ag.end_episode()["td_error"] == 2.0
+    ag.record_td_error(-0.5)
+    ag.record_td_error(np.array([1.5]))
+    assert ag.end_episode()["td_error"] == 1.0
+    assert ag.end_episode()["td_error"] is None  # no step
+
+
+def test_an_agent_takes_the_action_set_it_is_given():
+    arc5 = ActionSet("arc5")
+    ag = make_agent("td", dict(defaults("td")["agent"], actions="arc3"), ANGLES, 4.0, seed=0,
+                    actions=arc5)
+    assert ag.actions is arc5 and ag.n_actions == 5

@@ -342,3 +342,91 @@ def test_warm_start_is_clipped_into_the_box_and_ask_tell_reports_an_early_stop()
         swarm.tell(np.zeros(3))
     swarm.tell(sphere(swarm.ask()))
     assert swarm.result().message == "stopped early"
+
+
+def test_apply_bounds_names_an_unknown_wall_mode():
+    X, V = np.zeros((1, 2)), np.zeros((1, 2))
+    with pytest.raises(ValueError, match=r"^boundary must be 'reflect' or 'clip', got 'wrap'$"):
+        apply_bounds(X, V, -1.0, 1.0, "wrap")
+
+
+def test_the_moves_run_the_inertia_from_w_start_to_w_end():
+    # With c1 = c2 = 0 eq. 2 is V <- w V: after the U_max - 1 moves (iterations
+    # u = 0 .. U_max - 2) each |velocity| is |V0| times the product of the linear schedule
+    # w_u = w_start + (w_end - w_start) u / (U_max - 2), which ends exactly at w_end.
+    U, ws, we = 5, 0.9, 0.4
+    swarm = ParticleSwarm(n_particles=4, c1=0.0, c2=0.0, inertia=(ws, we), max_iter=U,
+                          bounds=(-10.0, 10.0), random_state=4).reset(3)
+    V0 = swarm.get_state()["V"]
+    while not swarm.done:
+        swarm.step(sphere)
+    factor = np.prod([ws + (we - ws) * u / (U - 2) for u in range(U - 1)])
+    np.testing.assert_allclose(np.abs(swarm.get_state()["V"]), np.abs(V0) * factor, rtol=1e-12)
+
+
+def test_the_inertia_schedule_at_its_ends():
+    assert pso_inertia(1, 2) == 0.4  # two iterations: w_start then w_end
+    assert pso_inertia(0, 1) == 0.9  # one iteration: w_start
+    assert pso_inertia(150, 100) == pytest.approx(0.4)  # past U_max - 1: stays at w_end
+    assert pso_inertia(-3, 100) == pytest.approx(0.9)
+
+
+def test_a_swarm_says_why_it_stopped_and_is_a_no_op_once_done():
+    kw = dict(n_particles=5, bounds=(-2.0, 2.0), random_state=3)
+    full = ParticleSwarm(max_iter=4, **kw).minimize(sphere, 2)
+    assert full.message == "maximum number of iterations U_max=4 reached" and full.n_iter == 4
+    hit = ParticleSwarm(max_iter=50, target_cost=10.0, **kw).minimize(sphere, 2)
+    assert hit.message == "target cost 10.0 reached" and hit.reached_target
+    early = ParticleSwarm(max_iter=50, **kw).minimize(sphere, 2, callback=lambda s: True)
+    assert early.message == "stopped early" and early.n_iter == 1
+
+    swarm = ParticleSwarm(max_iter=2, **kw)
+    best = swarm.minimize(sphere, 2).best_cost
+    calls = []
+    assert swarm.step(lambda X: calls.append(X) or sphere(X)) == best
+    assert calls == [] and swarm.iteration == 2  # done: no evaluation, no move
+
+
+def test_a_swarm_before_reset_and_the_particle_count_are_checked():
+    with pytest.raises(RuntimeError, match=r"^call reset\(dims\) \(or minimize\) first$"):
+        ParticleSwarm().ask()
+    for bad in (0, 2.0):
+        with pytest.raises(ValueError, match=rf"^n_particles must be a positive integer, "
+                                             rf"got {bad!r}$"):
+            ParticleSwarm(n_particles=bad, max_iter=2).minimize(sphere, 2)
+    one = ParticleSwarm(n_particles=1, max_iter=3, random_state=0).minimize(sphere, 2)
+    assert one.n_evaluations == 3  # a swarm of one particle is allowed
+    assert ParticleSwarm().max_iter == 100  # U_max's default, beside n_particles' 30
+
+
+def test_per_particle_unwraps_and_get_state_copies_the_parameters_deeply():
+    import inspect
+
+    def f(x):
+        return float(np.sum(x**2))
+
+    assert inspect.unwrap(per_particle(f)) is f
+    lo, hi = np.zeros(2), np.ones(2)
+    swarm = ParticleSwarm(n_particles=3, max_iter=2, bounds=(lo, hi), random_state=0)
+    swarm.minimize(sphere, 2)
+    state = swarm.get_state()
+    hi[:] = 5.0  # the caller's array changes later
+    np.testing.assert_array_equal(state["params"]["bounds"][1], [1.0, 1.0])
+
+
+def test_each_parameter_check_has_its_boundary_and_its_message():
+    def refused(match, dims=2, **kw):
+        with pytest.raises(ValueError, match=match):
+            ParticleSwarm(**{"max_iter": 2, **kw}).minimize(sphere, dims)
+
+    refused(r"^dims must be a positive integer, got 0$", dims=0)
+    refused(r"^dims must be a positive integer, got 2\.0$", dims=2.0)
+    refused(r"^max_iter must be a positive integer, got 0$", max_iter=0)
+    refused(r"^max_iter must be a positive integer, got 2\.0$", max_iter=2.0)
+    refused(r"^rtol must be in \[0, 1\), got 1\.0$", rtol=1.0)
+    refused(r"^v_max_fraction must be in \(0, 1\], got 1\.5$", v_max_fraction=1.5)
+    refused(r"^boundary must be 'reflect' or 'clip', got 'wrap'$", boundary="wrap")
+    refused(r"^inertia must be a float or \(w_start, w_end\), got \(0\.9, 0\.6, 0\.4\)$",
+            inertia=(0.9, 0.6, 0.4))
+    ok = ParticleSwarm(n_particles=3, max_iter=1, v_max_fraction=1.0, random_state=0)
+    assert ok.minimize(sphere, 1).n_iter == 1  # one dimension, one iteration, the full box
