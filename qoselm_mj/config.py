@@ -73,7 +73,8 @@ Q_OSELM = {
     "refit_rounds": 5,
     "trace_lambda": 0.0,  # > 0 (beyond the paper): refit targets are lambda-returns
     # Beyond the paper: refit targets no lower than the return the stored episode earned
-    # ("terminal": episodes that ended at a goal or collision; "any": cut ones too).
+    # ("terminal": episodes that ended at a goal or collision; "any": cut ones too; "auto":
+    # "any" while no stored reward is negative, else "terminal").
     "return_floor": "none",
     "max_samples": 6000,
 }
@@ -329,7 +330,7 @@ _CHOICES = {
     "agent.features": ("sectors", "raw"),
     "agent.init": ("ridge", "paper"),
     "agent.ensemble_explore": ("member", "epsilon"),
-    "agent.return_floor": ("none", "terminal", "any"),
+    "agent.return_floor": ("none", "terminal", "any", "auto"),
 }
 
 

@@ -100,3 +100,29 @@ def test_config_refuses_an_unknown_return_floor():
     assert resolve("q-oselm")["agent"]["return_floor"] == "none"  # the paper's eq. 1
     with pytest.raises(ConfigError, match="agent.return_floor"):
         resolve("q-oselm", sets=['agent.return_floor="sometimes"'])
+
+
+def test_auto_floors_cut_episodes_only_while_no_reward_is_negative():
+    """"auto" (the generic default): a cut episode's return so far is a lower bound of Q
+    only when no reward can be negative (CartPole's +1 a step), so it is "any" there and
+    "terminal" once a negative reward was stored (Acrobot's, MountainCar's -1 a step)."""
+    def store_of(rewards, goal_at):
+        store = TransitionStore(8, 1)
+        for i, r in enumerate(rewards):  # a goal episode (0..goal_at), then a cut one
+            store.add([i], 0, r, [i + 1], i == goal_at, None if i == goal_at else 0)
+            if i in (goal_at, len(rewards) - 1):
+                store.end_episode()
+        return store
+
+    zeros = np.zeros((5, 2))
+    for rewards in ([1.0, 1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 10.0, 2.0, -1.0]):
+        store = store_of(rewards, 2)
+        auto = store.targets(zeros, zeros, 0.7, 0.5, False, return_floor="auto")
+        same = "any" if min(rewards) >= 0 else "terminal"
+        np.testing.assert_array_equal(
+            auto, store.targets(zeros, zeros, 0.7, 0.5, False, return_floor=same))
+    positive = store_of([1.0] * 5, 2)
+    assert positive.targets(zeros, zeros, 0.7, 0.5, False, return_floor="auto")[3] == 1.5
+    negative = store_of([0.0, 0.0, 10.0, 2.0, -1.0], 2)  # the cut episode earned 2 - 0.5
+    assert negative.targets(zeros, zeros, 0.7, 0.5, False, return_floor="any")[3] == 1.5
+    assert negative.targets(zeros, zeros, 0.7, 0.5, False, return_floor="auto")[3] == 0.7 * 2

@@ -77,7 +77,8 @@ class TransitionStore:
         paper) replaces R + gamma Q(s', a') by the lambda-return over the stored episode
         (lambda_returns).  return_floor "terminal" or "any" (beyond the paper) raises each
         target to the discounted return its episode earned from there on where that is
-        higher (return_floor).
+        higher (return_floor); "auto" is "any" while no stored reward is negative (a cut
+        episode's return so far is then a lower bound), else "terminal".
         """
         n = self.n
         q_sa = Q[np.arange(n), self.A[:n]]
@@ -93,7 +94,8 @@ class TransitionStore:
             floor = np.empty(n)
             o = self.chronological()
             floor[o] = earned_returns(self.R[o], self.T[o], self.E[o], gamma,
-                                      cut_ok=return_floor == "any")
+                                      cut_ok=return_floor == "any" or (
+                                          return_floor == "auto" and not (self.R[:n] < 0).any()))
             y = np.fmax(y, floor)  # fmax: NaN (no known return) keeps the eq. 1 target
         return y
 
