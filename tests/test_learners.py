@@ -12,9 +12,9 @@ gymnasium = pytest.importorskip("gymnasium", reason="needs gymnasium (the 'dev' 
 
 import qoselm_mj  # noqa: E402
 from qoselm_mj import PSOELM, QOSELM, QOSELMLOO, QOSELMEnsemble, TabularTD  # noqa: E402
-from qoselm_mj.config import ConfigError, resolve  # noqa: E402
+from qoselm_mj.config import ConfigError, defaults, resolve  # noqa: E402
 from qoselm_mj.learn.agents.features import BoxDiscretizer, BoxScaler  # noqa: E402
-from qoselm_mj.learn.learners import LearnerError  # noqa: E402
+from qoselm_mj.learn.learners import BOX_SETTINGS, LearnerError  # noqa: E402
 from qoselm_mj.statefile import equal, load, save  # noqa: E402
 from qoselm_mj.training.train import train  # noqa: E402
 from qoselm_mj.world.actions import ActionSet  # noqa: E402
@@ -151,6 +151,13 @@ def test_hyper_parameters_are_the_config_keys():
     m = QOSELM(env, n_hidden=16, kappa=0.5)
     assert m.hyper["n_hidden"] == 16 and m.hyper["kappa"] == 0.5
     assert m.hyper["weight_scale"] == 6.0 and m.hyper["gamma"] == 0.99  # generic-env defaults
+    d = QOSELM(env).hyper
+    assert (d["n_hidden"], d["epsilon_end"], d["return_floor"]) == (64, 0.0, "none")
+    r3 = QOSELM(env, **BOX_SETTINGS["issue17-round3"]).hyper  # a named setting beside them
+    assert (r3["n_hidden"], r3["epsilon_end"], r3["return_floor"]) == (128, 0.05, "auto")
+    assert r3["weight_scale"] == 6.0 and r3["trace_lambda"] == 0.8  # the rest: the defaults
+    r3g = QOSELM(env, **BOX_SETTINGS["issue17-round3-gamma"]).hyper
+    assert r3g == {**r3, "gamma": 0.995}
     with pytest.raises(LearnerError, match="Discrete actions"):
         QOSELM(gymnasium.make("Pendulum-v1"))
     with pytest.raises(LearnerError, match="Box observation"):
@@ -256,6 +263,8 @@ def test_robot_dm_env_and_gym_face(tmp_path):
     env = qoselm_mj.load("paper_fig7", **FAST)
     model = QOSELM(env, seed=0).learn(episodes=2)
     assert model.greedy_eval and model.agent.features.kind == "sectors"
+    robot = defaults("q-oselm")["agent"]  # the generic defaults (BOX_DEFAULTS) do not apply
+    assert model.hyper == {**robot, "actions": model.hyper["actions"]}
     ts = env.reset()
     wheels, _ = model.predict(ts.observation)
     arc3 = ActionSet("arc3").wheels

@@ -85,6 +85,17 @@ BOX_DEFAULTS = {
     "q-oselm-ensemble": _BOX_ELM,
     "td": {"gamma": 0.99, "bearing_bins": 6},
 }
+# Named generic settings of QOSELM measured beside the defaults on CartPole-v1 (README
+# "Keeping what it learned", third round): QOSELM(env, **BOX_SETTINGS[name]).
+# "issue17-round3": the refit's targets no lower than the return each stored episode
+# earned (return_floor "auto": cut episodes too while no reward is negative), exploration
+# that does not end and 128 nodes.  "issue17-round3-gamma": the same with gamma 0.995
+# (the cart's drift off the track is felt from further away).
+_ROUND3 = {"n_hidden": 128, "epsilon_end": 0.05, "return_floor": "auto"}
+BOX_SETTINGS = {
+    "issue17-round3": _ROUND3,
+    "issue17-round3-gamma": {**_ROUND3, "gamma": 0.995},
+}
 # [agent] keys that describe the robot's sensing and actions: meaningless on a generic env.
 ROBOT_ONLY = ("actions", "features", "n_sectors", "sector_span", "near", "range_near",
               "range_mid")
@@ -762,6 +773,6 @@ def from_config(cfg: dict, env=None, agent=None) -> Learner:
     return learner
 
 
-__all__ = ["BOX_DEFAULTS", "Episode", "EpisodeInfo", "Learner", "LearnerError", "PSOELM",
-           "PSOELMBatch", "QOSELM", "QOSELMEnsemble", "QOSELMLOO", "TabularTD", "from_config",
-           "play_episode"]
+__all__ = ["BOX_DEFAULTS", "BOX_SETTINGS", "Episode", "EpisodeInfo", "Learner", "LearnerError",
+           "PSOELM", "PSOELMBatch", "QOSELM", "QOSELMEnsemble", "QOSELMLOO", "TabularTD",
+           "from_config", "play_episode"]
