@@ -73,7 +73,8 @@ Q_OSELM = {
     "refit_rounds": 5,
     "trace_lambda": 0.0,  # > 0 (beyond the paper): refit targets are lambda-returns
     # Beyond the paper: refit targets no lower than the return the stored episode earned
-    # ("terminal": episodes that ended at a goal or collision; "any": cut ones too).
+    # ("terminal": episodes that ended at a goal or collision; "any": cut ones too; "auto":
+    # "any" while no stored reward is negative, else "terminal").
     "return_floor": "none",
     # Beyond the paper: > 0 makes the greedy policy follow a Polyak average of the output
     # weights after each refit, B_greedy <- tau B_greedy + (1 - tau) B (0: greedy follows B).
@@ -333,7 +334,7 @@ _CHOICES = {
     "agent.features": ("sectors", "raw"),
     "agent.init": ("ridge", "paper"),
     "agent.ensemble_explore": ("member", "epsilon"),
-    "agent.return_floor": ("none", "terminal", "any"),
+    "agent.return_floor": ("none", "terminal", "any", "auto"),
 }
 
 
