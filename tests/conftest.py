@@ -21,6 +21,35 @@ def body_velocity(robot, wl, wr):
     return v, omega
 
 
+class TwoNumbers:
+    """A feature map for tests: the observation is 2 numbers, taken as they are."""
+
+    n_features = 2
+
+    def __call__(self, obs):
+        import numpy as np
+
+        return np.asarray(obs, float)
+
+
+class NActions:
+    """An action set for tests: n actions, no commands."""
+
+    def __init__(self, n: int):
+        self.n = n
+
+    def __len__(self):
+        return self.n
+
+
+def bare_q_oselm(cfg: dict, n_actions: int):
+    """A QOSELMAgent on TwoNumbers and NActions(n_actions), for tests of its learning rules
+    without an environment."""
+    from qoselm_mj.learn.agents.q_oselm import QOSELMAgent
+
+    return QOSELMAgent(cfg, None, 1.0, seed=0, features=TwoNumbers(), actions=NActions(n_actions))
+
+
 def pytest_configure(config):
     """Ctrl-C raises KeyboardInterrupt in the tests, also when pytest was started where
     SIGINT is ignored (a background job, `nohup`): the Ctrl-C tests send real SIGINTs,

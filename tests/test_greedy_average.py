@@ -4,25 +4,15 @@ output weights after each refit, B_greedy <- tau B_greedy + (1 - tau) B."""
 import numpy as np
 import pytest
 
+from conftest import NActions, TwoNumbers, bare_q_oselm
+
 from qoselm_mj.config import AGENT_DEFAULTS
-from qoselm_mj.learn.agents.q_oselm import QOSELMAgent, polyak
-
-
-class Features:
-    n_features = 2
-
-    def __call__(self, obs):
-        return np.asarray(obs, float)
-
-
-class Actions:
-    def __len__(self):
-        return 3
+from qoselm_mj.learn.agents.q_oselm import polyak
 
 
 def _agent(tau, algo="q-oselm", **more):
     cfg = dict(AGENT_DEFAULTS[algo], greedy_average=tau, **more)
-    return QOSELMAgent(cfg, None, 1.0, seed=0, features=Features(), actions=Actions())
+    return bare_q_oselm(cfg, 3)
 
 
 def _episode(agent, rng, n=12):
@@ -103,7 +93,7 @@ def test_pso_elm_restarts_the_average_when_the_swarm_changes_the_layer():
     from qoselm_mj.learn.agents.pso_elm import PSOELMAgent
 
     cfg = dict(AGENT_DEFAULTS["pso-elm"], greedy_average=0.9, n_particles=6, pso_iterations=3)
-    agent = PSOELMAgent(cfg, None, 1.0, seed=0, features=Features(), actions=Actions())
+    agent = PSOELMAgent(cfg, None, 1.0, seed=0, features=TwoNumbers(), actions=NActions(3))
     rng = np.random.default_rng(2)
     for _ in range(3):
         W = agent.W.copy()
@@ -120,7 +110,7 @@ def test_the_ensemble_greedy_follows_the_members_averages():
     from qoselm_mj.learn.agents.q_ensemble import QOSELMEnsembleAgent
 
     cfg = dict(AGENT_DEFAULTS["q-oselm-ensemble"], greedy_average=0.7, n_members=3)
-    ens = QOSELMEnsembleAgent(cfg, None, 1.0, seed=0, features=Features(), actions=Actions())
+    ens = QOSELMEnsembleAgent(cfg, None, 1.0, seed=0, features=TwoNumbers(), actions=NActions(3))
     rng = np.random.default_rng(4)
     for _ in range(3):
         _episode(ens, rng)

@@ -3,6 +3,7 @@ episode earned (self-imitation lower bound)."""
 
 import numpy as np
 import pytest
+from conftest import bare_q_oselm
 
 from qoselm_mj.learn.agents.memory import TransitionStore, earned_returns
 
@@ -69,22 +70,11 @@ def test_the_floor_follows_the_ring_buffer_order():
 
 def test_a_q_oselm_with_the_floor_fits_higher_targets_on_a_goal_episode():
     from qoselm_mj.config import AGENT_DEFAULTS
-    from qoselm_mj.learn.agents.q_oselm import QOSELMAgent
-
-    class Features:
-        n_features = 2
-
-        def __call__(self, obs):
-            return np.asarray(obs, float)
-
-    class Actions:
-        def __len__(self):
-            return 2
 
     agents = {}
     for floor in ("none", "terminal"):
         cfg = dict(AGENT_DEFAULTS["q-oselm"], return_floor=floor, refit_rounds=1)
-        a = QOSELMAgent(cfg, None, 1.0, seed=0, features=Features(), actions=Actions())
+        a = bare_q_oselm(cfg, 2)
         for t in range(5):  # a 5-step episode ending at the goal (+10)
             a.learn([t / 5, 0.0], 0, 10.0 if t == 4 else 0.0, [(t + 1) / 5, 0.0], t == 4, None)
         a.end_episode()
