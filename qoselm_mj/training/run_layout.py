@@ -164,6 +164,22 @@ class RunLayout:
             raise RunError(f"{p}: {st.st_size / 1e6:.0f} MB, more than a {what} can be")
         return st.st_size
 
+    @staticmethod
+    def present(p: Path) -> bool:
+        """Something is at p (a file, a folder, a link even if broken)."""
+        return p.exists() or p.is_symlink()
+
+    def read_json(self, p: Path, what: str, max_bytes: int) -> tuple:
+        """(the JSON document at p, its text), refused in one line if it is not a regular
+        file, too big, not UTF-8 or not JSON."""
+        import json
+
+        text = self.read_text(p, what, max_bytes)
+        try:
+            return json.loads(text), text
+        except (ValueError, RecursionError) as e:
+            raise RunError(f"{p}: damaged: not valid JSON ({one_line(e)[:80]})") from None
+
     def read_text(self, p: Path, what: str, max_bytes: int = MAX_TEXT_BYTES) -> str:
         self.regular(p, what, max_bytes)
         try:

@@ -61,13 +61,9 @@ class RunMetrics:
 
     def status(self) -> dict:
         p = self.layout.status_path
-        if not p.exists() and not p.is_symlink():
+        if not self.layout.present(p):
             return {"episodes_done": 0, "episodes_planned": None, "complete": False}
-        text = self.layout.read_text(p, "status file", 2**20)
-        try:
-            st = json.loads(text)
-        except (ValueError, RecursionError) as e:
-            raise RunError(f"{p}: damaged: not valid JSON ({one_line(e)[:80]})") from None
+        st, text = self.layout.read_json(p, "status file", 2**20)
 
         def count(v, none_ok=False):
             return (v is None and none_ok) or (isinstance(v, int) and not isinstance(v, bool)

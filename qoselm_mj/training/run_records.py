@@ -67,14 +67,10 @@ class Records:
         if self._doc is not None and not fresh:
             return self._doc
         p = self.layout.manifest_path
-        if not p.exists() and not p.is_symlink():
+        if not self.layout.present(p):
             self._doc = None
             return None
-        text = self.layout.read_text(p, "record of the run's files", 64 * 2**20)
-        try:
-            doc = json.loads(text)
-        except (ValueError, RecursionError) as e:
-            raise RunError(f"{p}: damaged: not valid JSON ({one_line(e)[:80]})") from None
+        doc, _ = self.layout.read_json(p, "record of the run's files", 64 * 2**20)
         files = doc.get("files") if isinstance(doc, dict) else None
         writing = doc.get("writing") if isinstance(doc, dict) else None
         ok = (isinstance(files, dict) and isinstance(writing, list)

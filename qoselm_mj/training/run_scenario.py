@@ -54,13 +54,9 @@ class RunScenario:
     def info(self) -> dict | None:
         """scenario.json (None for a run made before runs kept their scenario)."""
         p = self.layout.scenario_info_path
-        if not p.exists() and not p.is_symlink():
+        if not self.layout.present(p):
             return None
-        text = self.layout.read_text(p, "scenario record", 16 * 2**20)
-        try:
-            info = json.loads(text)
-        except (ValueError, RecursionError) as e:
-            raise RunError(f"{p}: damaged: not valid JSON ({one_line(e)[:80]})") from None
+        info, text = self.layout.read_json(p, "scenario record", 16 * 2**20)
         ok = (isinstance(info, dict) and isinstance(info.get("name"), str)
               and isinstance(info.get("sha256"), str) and isinstance(info.get("arenas", {}), dict)
               and all(isinstance(k, str) and isinstance(v, str)
