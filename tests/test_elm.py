@@ -899,3 +899,156 @@ def test_output_weights_ridge_is_eq6_with_the_ridge_term(alpha):
     Q = 3.0 * np.linalg.qr(H)[0]  # orthogonal columns: H'H = 9 I, the Cholesky path is taken
     np.testing.assert_allclose(output_weights_ridge(Q, T, alpha), Q.T @ T / (9.0 + alpha),
                                rtol=1e-10)
+
+
+# --- issue 20, third round: the survivors of learn/elm.py's first full mutation run ---------
+
+
+def _direct_fitness(positions, X, T, L, alpha, activation, outputs=None, n_outputs=None,
+                    X_val=None, T_val=None, outputs_val=None):
+    # Sec. 2.6 Step 3 written out particle by particle: H of eq. 4-5, beta of eq. 6 (ridge,
+    # per output column with `outputs`; the pseudo-inverse at alpha 0), then the RMSE.
+    d = X.shape[1]
+    costs = []
+    for theta in np.atleast_2d(positions):
+        W, b = unpack_weights(theta, d, L)
+        H = hidden_layer(X, W, b, activation)
+        if outputs is None:
+            beta = (elm.output_weights_pinv(H, T) if alpha == 0
+                    else output_weights_ridge(H, T, alpha))
+        else:
+            beta = elm.output_weights_per_output(H, outputs, T, n_outputs, alpha)
+        if X_val is None:
+            Xe, Te, oe = X, T, outputs
+        else:
+            Xe, Te, oe = X_val, T_val, outputs_val
+        Y = hidden_layer(Xe, W, b, activation) @ beta
+        if oe is not None:
+            Y = Y[np.arange(len(Xe)), oe]
+        costs.append(np.sqrt(np.mean((np.asarray(Te) - Y) ** 2)))
+    return np.array(costs)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "sin", "sigmoid", "relu"])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_fitness_is_step3_written_out_for_each_activation_and_dtype(activation, dtype):
+    # Every S of eq. 4 and both dtypes of the hidden matrices (float32: the Gram products
+    # formed as new arrays) against the RMSE computed directly, on training and validation
+    # samples, one target column and per-output columns.
+    rng = np.random.default_rng(5)
+    d, L, nA = 3, 5, 3
+    X, Xv = rng.uniform(-1, 1, (30, d)), rng.uniform(-1, 1, (20, d))
+    T, Tv = rng.normal(size=30), rng.normal(size=20)
+    A, Av = rng.integers(0, nA, 30), rng.integers(0, nA, 20)
+    swarm = rng.uniform(-1, 1, (4, d * L + L))
+    tol = 1e-9 if dtype == np.float64 else 1e-4
+    for kw in ({}, {"outputs": A, "n_outputs": nA}):
+        got = pso_elm_fitness(swarm, X, T, L, 1e-3, activation, dtype=dtype, **kw)
+        np.testing.assert_allclose(got, _direct_fitness(swarm, X, T, L, 1e-3, activation, **kw),
+                                   rtol=tol)
+        val = {"X_val": Xv, "T_val": Tv}
+        if kw:
+            val["outputs_val"] = Av
+        got = pso_elm_fitness(swarm, X, T, L, 1e-3, activation, dtype=dtype, **kw, **val)
+        np.testing.assert_allclose(
+            got, _direct_fitness(swarm, X, T, L, 1e-3, activation, **kw, **val), rtol=tol)
+
+
+@pytest.mark.parametrize("activation", ["tanh", "sigmoid"])
+def test_fitness_at_alpha_0_on_a_singular_gram_is_the_pseudo_inverse_fit(activation):
+    # alpha = 0 with two identical hidden nodes: H'H is exactly singular, the batched solve
+    # fails and each particle's hidden rows are formed again for beta = H^+ T (eq. 6).
+    rng = np.random.default_rng(8)
+    d, L = 2, 3
+    X, T = rng.uniform(-1, 1, (12, d)), rng.normal(size=12)
+    W, b = rng.uniform(-1, 1, (d, L)), rng.uniform(-1, 1, L)
+    W[:, 1], b[1] = W[:, 0], b[0]
+    swarm = np.stack([pack_weights(W, b), pack_weights(2 * W, -b)])
+    got = pso_elm_fitness(swarm, X, T, L, 0.0, activation)
+    np.testing.assert_allclose(got, _direct_fitness(swarm, X, T, L, 0.0, activation), rtol=1e-9)
+    assert np.all(got > 0)
+
+
+def test_fitness_saturating_sigmoid_nodes_warn_nothing_and_a_nan_target_costs_inf():
+    # exp overflows for huge weights: sigma = 0 exactly, under errstate (no warning), on the
+    # batched path and the alpha-0 fallback; a non-finite cost is inf (the docstring).
+    rng = np.random.default_rng(9)
+    d, L = 2, 3
+    X, T = rng.uniform(0.5, 1, (10, d)), rng.normal(size=10)
+    W, b = np.full((d, L), -1e4), np.zeros(L)
+    W[:, 2] = 1e4
+    swarm = pack_weights(W, b)[None]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for alpha in (1e-3, 0.0):
+            got = pso_elm_fitness(swarm, X, T, L, alpha)
+            np.testing.assert_allclose(got, _direct_fitness(swarm, X, T, L, alpha, "sigmoid"),
+                                       rtol=1e-9)
+        H = np.full((2, 2), 1000.0)
+        assert np.array_equal(elm._sigmoid_exp(-H, np.empty((2, 2))), np.zeros((2, 2)))
+    Tn = T.copy()
+    Tn[3] = np.nan
+    assert np.array_equal(pso_elm_fitness(np.tile(swarm, (2, 1)), X, Tn, L, 1e-3),
+                          [np.inf, np.inf])
+
+
+def test_fitness_of_no_targets_is_zero_per_particle_and_float32_targets_are_exact():
+    rng = np.random.default_rng(10)
+    d, L = 2, 3
+    X, T = rng.uniform(-1, 1, (40, d)), rng.normal(size=40).astype(np.float32)
+    swarm = rng.uniform(-1, 1, (3, d * L + L))
+    out = pso_elm_fitness(swarm, X[:0], T[:0], L, outputs=np.zeros(0, int), n_outputs=2)
+    assert out.shape == (3,) and np.array_equal(out, np.zeros(3))
+    # T'T enters the training error ||T - H beta||^2 = T'T - beta'H'T - alpha||beta||^2:
+    # a float32 T must be summed in float64 (its values are exact there), or the
+    # cancellation shows float32's rounding of T'T.
+    T = (X @ [1.0, -2.0] + 1e3).astype(np.float32)
+    assert np.array_equal(pso_elm_fitness(swarm, X, T, L),
+                          pso_elm_fitness(swarm, X, T.astype(np.float64), L))
+
+
+def test_each_activation_writes_into_out_and_returns_it():
+    # ACTIVATIONS: "name -> S(Z, out) writing into out" (the swarm's fitness reads out).
+    Z = np.linspace(-2, 2, 12).reshape(3, 4)
+    for name, S in elm.ACTIVATIONS.items():
+        out = np.full_like(Z, np.nan)
+        r = S(Z, out)
+        assert r is out, name
+        assert np.array_equal(out, hidden_layer(Z, np.eye(4), np.zeros(4), name)), name
+
+
+def test_an_rbf_node_responds_at_most_1_even_where_the_distance_rounds_below_0():
+    # ||x - a||^2 by the expansion |x|^2 - 2 x.a + |a|^2 can round below 0 for x = a; the
+    # clamp keeps every response S(a, b, x) = exp(-b ||x - a||^2) in [0, 1].
+    rng = np.random.default_rng(3)
+    C = rng.uniform(1e3, 2e3, (4, 50))
+    X = C.T.copy()
+    D = (X * X).sum(1)[:, None] - 2 * X @ C + (C * C).sum(0)[None, :]
+    assert (np.diag(D) < 0).any()  # the case the clamp is for
+    H = elm.rbf_hidden_layer(X, C, np.full(50, 1e3))
+    assert np.all(H <= 1.0) and np.all(H >= 0) and np.all(np.diag(H) > 1 - 1e-5)
+
+
+def test_particle_coding_is_float64_whatever_the_input_dtype():
+    W = np.arange(6, dtype=np.longdouble).reshape(2, 3)
+    b = np.arange(3)
+    for Wi, bi in ((W, b.astype(np.float64)), (W.astype(np.float64), b.astype(np.longdouble))):
+        theta = pack_weights(Wi, bi)
+        assert theta.dtype == np.float64
+        assert np.array_equal(theta, np.r_[np.arange(6), np.arange(3)])
+    W2, b2 = unpack_weights(list(range(9)), 2, 3)
+    assert W2.dtype == np.float64 and b2.dtype == np.float64
+    assert np.array_equal(W2, np.arange(6).reshape(2, 3)) and np.array_equal(b2, [6, 7, 8])
+
+
+def test_the_objective_is_pso_elm_fitness_with_its_defaults_and_dtype():
+    rng = np.random.default_rng(12)
+    d, L = 2, 4
+    X, T = rng.uniform(-1, 1, (25, d)), rng.normal(size=25)
+    Xv, Tv = rng.uniform(-1, 1, (9, d)), rng.normal(size=9)
+    swarm = rng.uniform(-1, 1, (3, d * L + L))
+    obj = make_pso_elm_objective(X, T, None, None, L)
+    assert np.array_equal(obj(swarm), pso_elm_fitness(swarm, X, T, L, 1e-6))
+    obj = make_pso_elm_objective(X, T, Xv, Tv, L, dtype=np.float32)
+    assert np.array_equal(obj(swarm), pso_elm_fitness(swarm, X, T, L, 1e-6, X_val=Xv, T_val=Tv,
+                                                      dtype=np.float32))
