@@ -1052,3 +1052,19 @@ def test_the_objective_is_pso_elm_fitness_with_its_defaults_and_dtype():
     obj = make_pso_elm_objective(X, T, Xv, Tv, L, dtype=np.float32)
     assert np.array_equal(obj(swarm), pso_elm_fitness(swarm, X, T, L, 1e-6, X_val=Xv, T_val=Tv,
                                                       dtype=np.float32))
+
+
+@pytest.mark.xfail(strict=True, reason="issue 20 (m20b): validation rows of an output column "
+                   "with no training rows are counted in the RMSE's denominator but their "
+                   "error (beta column 0: the target itself) is left out; not fixed here, "
+                   "a fix changes the PSO-ELM agent's swarm costs")
+def test_fitness_counts_validation_rows_of_an_output_with_no_training_rows():
+    rng = np.random.default_rng(5)
+    d, L = 3, 5
+    X, Xv = rng.uniform(-1, 1, (30, d)), rng.uniform(-1, 1, (20, d))
+    T, Tv = rng.normal(size=30), rng.normal(size=20)
+    A, Av = rng.integers(0, 2, 30), rng.integers(0, 3, 20)  # output 2: validation rows only
+    swarm = rng.uniform(-1, 1, (3, d * L + L))
+    kw = {"outputs": A, "n_outputs": 3, "X_val": Xv, "T_val": Tv, "outputs_val": Av}
+    np.testing.assert_allclose(pso_elm_fitness(swarm, X, T, L, 1e-3, **kw),
+                               _direct_fitness(swarm, X, T, L, 1e-3, "sigmoid", **kw), rtol=1e-9)
