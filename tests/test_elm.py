@@ -1054,11 +1054,10 @@ def test_the_objective_is_pso_elm_fitness_with_its_defaults_and_dtype():
                                                       dtype=np.float32))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 20 (m20b): validation rows of an output column "
-                   "with no training rows are counted in the RMSE's denominator but their "
-                   "error (beta column 0: the target itself) is left out; not fixed here, "
-                   "a fix changes the PSO-ELM agent's swarm costs")
 def test_fitness_counts_validation_rows_of_an_output_with_no_training_rows():
+    """An output column with validation rows but no training rows has beta = 0 (eq. 6 on no
+    samples), so each of its validation rows' errors is its target (found by the mutation
+    test: their error was left out while they were counted in the mean)."""
     rng = np.random.default_rng(5)
     d, L = 3, 5
     X, Xv = rng.uniform(-1, 1, (30, d)), rng.uniform(-1, 1, (20, d))

@@ -378,7 +378,10 @@ def pso_elm_fitness(positions, X, T, n_hidden, alpha=1e-6, activation="sigmoid",
                         Rv[g][p] = Hvp[va:vz]
         sse = np.zeros(k)
         for g, (a, z) in enumerate(groups):
-            if z <= a:
+            if z <= a:  # no training rows: beta = 0, a validation row's error is its target
+                if validate:
+                    va, vz = vgroups[g]
+                    sse += float(np.sum(Tv[va:vz] * Tv[va:vz]))
                 continue
             Tg = Ts[a:z]
             Gg, Cg = G[g], C[g]
