@@ -430,3 +430,125 @@ def test_each_parameter_check_has_its_boundary_and_its_message():
             inertia=(0.9, 0.6, 0.4))
     ok = ParticleSwarm(n_particles=3, max_iter=1, v_max_fraction=1.0, random_state=0)
     assert ok.minimize(sphere, 1).n_iter == 1  # one dimension, one iteration, the full box
+
+
+# ---------------------------------------------------------------------------
+# issue 20, mutation test of pso.py (m20c): the survivors of its first full run
+# ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["reflect", "clip"])
+def test_a_coordinate_on_the_lower_wall_is_inside_and_keeps_its_velocity(mode):
+    X, V = np.array([[-1.0, 0.0]]), np.array([[-0.5, 0.25]])
+    apply_bounds(X, V, -1.0, 1.0, mode)
+    np.testing.assert_array_equal(X, [[-1.0, 0.0]])
+    np.testing.assert_array_equal(V, [[-0.5, 0.25]])  # [lo, hi] is closed: not past the wall
+
+
+def test_reflection_at_a_lower_wall_other_than_minus_one_is_2lo_minus_x():
+    # x -> 2 lo - x; with lo = -1 the mirror cannot tell 2 lo from 2 / lo, so lo = -2 and 0.5
+    X, V = np.array([[-2.5, 0.25]]), np.array([[-1.0, -1.0]])
+    apply_bounds(X, V, np.array([-2.0, 0.5]), np.array([2.0, 3.0]), "reflect")
+    np.testing.assert_array_equal(X, [[-1.5, 0.75]])
+    np.testing.assert_array_equal(V, [[1.0, 1.0]])
+
+
+def test_the_box_of_a_checkpoint_is_float64_whatever_the_type_of_the_bounds():
+    state = ParticleSwarm(n_particles=2, max_iter=2, bounds=(0, 3), random_state=0).reset(2)
+    st = state.get_state()
+    assert st["lo"].dtype == np.float64 and st["hi"].dtype == np.float64
+    np.testing.assert_array_equal(st["hi"], [3.0, 3.0])
+
+
+def test_a_warm_start_of_the_wrong_shape_is_refused_with_its_shape():
+    swarm = ParticleSwarm(n_particles=3, max_iter=2, random_state=0)
+    for bad in (np.zeros((1, 1)), np.zeros((1, 3)), np.zeros((4, 2))):
+        with pytest.raises(ValueError, match=rf"^init_positions must have shape \(k <= 3, 2\), "
+                                             rf"got \({bad.shape[0]}, {bad.shape[1]}\)$"):
+            swarm.reset(2, init_positions=bad)
+
+
+def test_a_warm_start_above_the_box_is_clipped_to_its_upper_wall():
+    swarm = ParticleSwarm(n_particles=3, bounds=(-1.0, 2.0), max_iter=2, random_state=0)
+    swarm.reset(2, init_positions=[[5.0, -5.0], [1.5, 9.0]])
+    np.testing.assert_array_equal(swarm.ask()[:2], [[2.0, -1.0], [1.5, 2.0]])
+
+
+def test_a_cost_equal_to_the_target_stops_the_swarm():
+    # Step 6: stop once the best cost is <= target_cost
+    res = ParticleSwarm(n_particles=3, max_iter=10, target_cost=0.5,
+                        random_state=0).minimize(lambda X: np.full(len(X), 0.5), 2)
+    assert res.reached_target and res.n_iter == 1
+    assert res.message == "target cost 0.5 reached"
+
+
+def test_tell_decides_on_float64_costs():
+    # a longdouble cost below the personal best by less than float64 resolves is a tie
+    # in float64, and a tie keeps the personal best (the decisions do not depend on
+    # precision beyond float64)
+    if np.finfo(np.longdouble).eps >= np.finfo(np.float64).eps:
+        pytest.skip("longdouble is float64 here")
+    swarm = ParticleSwarm(n_particles=1, max_iter=3, random_state=0).reset(2)
+    swarm.tell([1.0])
+    p0 = swarm.pbest_positions
+    assert not np.array_equal(swarm.ask(), p0)  # the particle has moved
+    swarm.tell(np.array([np.longdouble(1) - np.longdouble(2) ** -60]))
+    np.testing.assert_array_equal(swarm.pbest_positions, p0)
+    assert swarm.pbest_costs[0] == 1.0
+
+
+def test_a_nan_told_directly_is_never_a_best():
+    swarm = ParticleSwarm(n_particles=3, max_iter=3, random_state=0).reset(2)
+    assert swarm.tell([np.nan, 2.0, np.nan]) == 2.0
+    np.testing.assert_array_equal(swarm.pbest_costs, [np.inf, 2.0, np.inf])
+    assert swarm.tell([np.nan, np.nan, np.nan]) == 2.0
+
+
+def test_a_state_saved_before_rtol_existed_resumes_with_exact_comparisons():
+    costs = [[4.0, 3.0, 5.0], [2.0, 2.5, 1.0], [1.5, 0.5, 0.9]]
+    ref = ParticleSwarm(n_particles=3, max_iter=4, random_state=1).reset(2)
+    ref.tell(costs[0])
+    state = ref.get_state()
+    del state["params"]["rtol"]
+    old = ParticleSwarm.__new__(ParticleSwarm).set_state(state)
+    assert not hasattr(old, "rtol")
+    for c in costs[1:]:
+        assert old.tell(c) == ref.tell(c)
+    np.testing.assert_array_equal(old.pbest_costs, [1.5, 0.5, 0.9])  # rtol 0: every drop
+    np.testing.assert_array_equal(old.positions, ref.positions)
+
+
+@pytest.mark.parametrize("boundary", ["reflect", "clip"])
+def test_each_move_is_eq2_and_eq3_written_out(boundary):
+    # Step 5 against its closed form: R1, R2 ~ U(0, 1) per particle and dimension (drawn in
+    # that order), w_u = w_start + (w_end - w_start) u / (U_max - 2), eq. 2, the clamp
+    # |V| <= v_max_fraction (hi - lo), eq. 3, then the walls of `boundary`
+    n, d, U, (ws, we), c1, c2 = 4, 3, 4, (0.7, 0.2), 1.5, 2.5
+    lo, hi = np.array([0.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.5])
+    swarm = ParticleSwarm(n_particles=n, c1=c1, c2=c2, inertia=(ws, we), v_max_fraction=1.0,
+                          bounds=(lo, hi), boundary=boundary, max_iter=U,
+                          random_state=5).reset(d)
+    walls = 0
+    for u in range(U - 1):
+        st = swarm.get_state()
+        X, V = st["X"], st["V"]
+        swarm.tell(sphere(X - 0.3))
+        rs = st["rng_state"]
+        rng = np.random.Generator(getattr(np.random, rs["bit_generator"])())
+        rng.bit_generator.state = rs
+        R1, R2 = rng.random((n, d)), rng.random((n, d))
+        w = ws + (we - ws) * u / (U - 2)
+        Vn = w * V + c1 * R1 * (swarm.pbest_positions - X) + c2 * R2 * (swarm.gbest_position - X)
+        Vn = np.minimum(np.maximum(Vn, -(hi - lo)), hi - lo)
+        Xn = X + Vn
+        out = (Xn < lo) | (Xn > hi)
+        walls += out.sum()
+        if boundary == "reflect":
+            Xn = np.where(Xn < lo, 2 * lo - Xn, np.where(Xn > hi, 2 * hi - Xn, Xn))
+            Vn = np.where(out, -Vn, Vn)
+        else:
+            Vn = np.where(out, 0.0, Vn)
+        Xn = np.minimum(np.maximum(Xn, lo), hi)
+        np.testing.assert_allclose(swarm.positions, Xn, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(swarm.velocities, Vn, rtol=0, atol=1e-15)
+    assert walls > 0  # the walls were exercised
