@@ -26,6 +26,7 @@ class TransitionStore:
         self.E = np.zeros(self.capacity, bool)  # the last transition of its episode
         self.n = 0  # transitions held (<= capacity)
         self.head = 0  # the slot the next one goes to
+        self._earned = None  # earned(): (its key, the returns) until the store changes
 
     def __len__(self):
         return self.n
@@ -33,6 +34,7 @@ class TransitionStore:
     def add(self, x, a, r, x2, terminal, a2) -> int:
         """Store one transition; returns the slot it went to."""
         i = self.head
+        self._earned = None
         self.X[i], self.X2[i], self.A[i], self.R[i], self.T[i] = x, x2, a, r, terminal
         self.A2[i] = -1 if a2 is None else a2
         self.E[i] = False
@@ -44,6 +46,7 @@ class TransitionStore:
         """Mark the newest transition as its episode's last (for lambda-returns)."""
         if self.n:
             self.E[(self.head - 1) % self.capacity] = True
+        self._earned = None
 
     def chronological(self) -> np.ndarray:
         """Slots of the stored transitions, oldest first."""
@@ -66,6 +69,7 @@ class TransitionStore:
         for k in self._ARRAYS:
             getattr(self, k)[...] = state[k]
         self.n, self.head = n, head
+        self._earned = None
 
     def targets(self, Q, Q2, kappa: float, gamma: float, sarsa: bool,
                 trace_lambda: float = 0.0, return_floor: str = "none") -> np.ndarray:
@@ -91,13 +95,23 @@ class TransitionStore:
         else:
             y = eq1_target(q_sa, self.R[:n], q_next, kappa, gamma, self.T[:n])
         if return_floor != "none":
+            y = np.fmax(y, self.earned(gamma, return_floor))  # NaN (unknown) keeps eq. 1's
+        return y
+
+    def earned(self, gamma: float, return_floor: str) -> np.ndarray:
+        """earned_returns of the stored transitions (slot order) under return_floor; kept
+        until the store changes, as a refit's rounds all use the same (they depend on the
+        rewards and episode ends only, not on Q)."""
+        key = (float(gamma), return_floor)
+        if self._earned is None or self._earned[0] != key:
+            n = self.n
+            cut_ok = return_floor == "any" or (return_floor == "auto"
+                                               and not (self.R[:n] < 0).any())
             floor = np.empty(n)
             o = self.chronological()
-            floor[o] = earned_returns(self.R[o], self.T[o], self.E[o], gamma,
-                                      cut_ok=return_floor == "any" or (
-                                          return_floor == "auto" and not (self.R[:n] < 0).any()))
-            y = np.fmax(y, floor)  # fmax: NaN (no known return) keeps the eq. 1 target
-        return y
+            floor[o] = earned_returns(self.R[o], self.T[o], self.E[o], gamma, cut_ok=cut_ok)
+            self._earned = (key, floor)
+        return self._earned[1]
 
 
 def earned_returns(R, T, E, gamma: float, cut_ok: bool = False) -> np.ndarray:
