@@ -118,9 +118,13 @@ def scenarios_dir() -> Path:
 
 
 def shipped_scenarios() -> dict[str, Path]:
-    """Shipped scenario names and their files."""
+    """Shipped scenario names and their files (none where the models folder cannot be read,
+    e.g. a checkout inside a folder this user may not enter: a path still loads)."""
     d = scenarios_dir()
-    return {p.stem: p for p in sorted(d.glob("*.xml"))} if d.is_dir() else {}
+    try:
+        return {p.stem: p for p in sorted(d.glob("*.xml"))} if d.is_dir() else {}
+    except OSError:
+        return {}
 
 
 def resolve(scenario: str | Path) -> Path:
