@@ -74,7 +74,8 @@ Q_OSELM = {
     "trace_lambda": 0.0,  # > 0 (beyond the paper): refit targets are lambda-returns
     # Beyond the paper: refit targets no lower than the return the stored episode earned
     # ("terminal": episodes that ended at a goal or collision; "any": cut ones too; "auto":
-    # "any" while no stored reward is negative, else "terminal").
+    # "any" while no stored reward is negative, else "terminal"; "success": only episodes
+    # that reached the goal, the robot task's success).
     "return_floor": "none",
     # Beyond the paper: > 0 makes the greedy policy follow a Polyak average of the output
     # weights after each refit, B_greedy <- tau B_greedy + (1 - tau) B (0: greedy follows B).
@@ -334,7 +335,7 @@ _CHOICES = {
     "agent.features": ("sectors", "raw"),
     "agent.init": ("ridge", "paper"),
     "agent.ensemble_explore": ("member", "epsilon"),
-    "agent.return_floor": ("none", "terminal", "any", "auto"),
+    "agent.return_floor": ("none", "terminal", "any", "auto", "success"),
 }
 
 
