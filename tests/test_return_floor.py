@@ -116,3 +116,113 @@ def test_auto_floors_cut_episodes_only_while_no_reward_is_negative():
     negative = store_of([0.0, 0.0, 10.0, 2.0, -1.0], 2)  # the cut episode earned 2 - 0.5
     assert negative.targets(zeros, zeros, 0.7, 0.5, False, return_floor="any")[3] == 1.5
     assert negative.targets(zeros, zeros, 0.7, 0.5, False, return_floor="auto")[3] == 0.7 * 2
+
+
+def _two_terminal_episodes(store):
+    """A collision episode (slots 0-1, reward -1 at the end) then a goal episode (2-4)."""
+    for i, r in enumerate([2.0, -1.0]):
+        store.add([i], 0, r, [i + 1], i == 1, None if i == 1 else 0)
+    store.end_episode(success=False)
+    for i, r in enumerate([0.5, 0.5, 0.5]):
+        store.add([i], 1, r, [i + 1], i == 2, None if i == 2 else 1)
+    store.end_episode(success=True)
+
+
+def test_success_floor_uses_only_episodes_that_reached_the_goal():
+    store = TransitionStore(8, 1, track_success=True)
+    _two_terminal_episodes(store)
+    np.testing.assert_array_equal(store.S[:5], [False, False, True, True, True])
+    zeros = np.zeros((5, 2))
+    y = store.targets(zeros, zeros, 0.7, 0.5, False, return_floor="success")
+    terminal = store.targets(zeros, zeros, 0.7, 0.5, False, return_floor="terminal")
+    plain = store.targets(zeros, zeros, 0.7, 0.5, False)
+    np.testing.assert_array_equal(y[:2], plain[:2])  # the collision episode: eq. 1 only
+    assert terminal[0] == pytest.approx(2.0 - 0.5) and y[0] == pytest.approx(0.7 * 2.0)
+    np.testing.assert_allclose(y[2:], [0.875, 0.75, 0.5])  # its earned returns
+    np.testing.assert_array_equal(y[2:], terminal[2:])
+
+
+def test_success_marks_follow_the_ring_buffer_and_only_the_last_episode():
+    store = TransitionStore(4, 1, track_success=True)
+    _two_terminal_episodes(store)  # 5 transitions into 4 slots: the first one is gone
+    assert store.S.sum() == 3 and not store.S[(store.head - 4) % 4]
+    store.add([0], 0, 0.0, [1], False, 0)  # takes the oldest slot: the collision's end
+    assert store.S.sum() == 3
+    store.add([1], 0, 0.0, [2], False, 0)  # then the goal episode's first transition's
+    assert store.S.sum() == 2  # not marked itself
+    store.end_episode(success=False)
+    assert store.S.sum() == 2
+
+
+def test_success_marks_are_in_the_state_only_when_kept():
+    plain = TransitionStore(8, 1)
+    _two_terminal_episodes(plain)
+    assert "S" not in plain.get_state()  # the other floors' state trees are unchanged
+    kept = TransitionStore(8, 1, track_success=True)
+    _two_terminal_episodes(kept)
+    back = TransitionStore(8, 1, track_success=True)
+    back.set_state(kept.get_state())
+    np.testing.assert_array_equal(back.S, kept.S)
+    back.set_state(plain.get_state())  # saved without marks: no episode counts as a goal
+    assert not back.S.any()
+    with pytest.raises(ValueError, match="success"):
+        plain.targets(np.zeros((5, 2)), np.zeros((5, 2)), 0.7, 0.5, False,
+                      return_floor="success")
+
+
+def test_a_q_oselm_with_the_success_floor_learns_from_the_outcome_it_is_told():
+    from qoselm_mj.config import AGENT_DEFAULTS
+
+    cfg = dict(AGENT_DEFAULTS["q-oselm"], return_floor="success", refit_rounds=1)
+    q = {}
+    for outcome in ("success", "collision", None):
+        a = bare_q_oselm(cfg, 2)
+        for t in range(5):
+            a.learn([t / 5, 0.0], 0, 10.0 if t == 4 else 0.0, [(t + 1) / 5, 0.0], t == 4, None)
+        a.set_outcome(outcome)
+        a.end_episode()
+        q[outcome] = a.q_values([0.0, 0.0])[0]
+        assert a._take_outcome() is None  # used once
+    assert q["success"] > q["collision"] + 1.0
+    assert q["collision"] == q[None]
+
+
+def test_success_floor_state_crosses_agents_with_and_without_it():
+    from qoselm_mj.config import AGENT_DEFAULTS
+
+    def trained(floor):
+        a = bare_q_oselm(dict(AGENT_DEFAULTS["q-oselm"], return_floor=floor), 2)
+        for t in range(3):
+            a.learn([t / 3, 0.0], 1, 1.0, [(t + 1) / 3, 0.0], t == 2, None)
+        a.set_outcome("success")
+        a.end_episode()
+        return a
+
+    with_marks, without = trained("success"), trained("none")
+    assert "S" in with_marks.get_state()["memory"]
+    assert "S" not in without.get_state()["memory"]
+    other = trained("none")
+    other.set_state(with_marks.get_state())  # marks dropped
+    assert "S" not in other.get_state()["memory"]
+    again = trained("success")
+    again.set_state(without.get_state())  # marks start unset
+    assert not again.memory.S.any()
+
+
+def test_the_ensemble_tells_every_member_the_outcome():
+    from conftest import NActions, TwoNumbers
+
+    from qoselm_mj.config import AGENT_DEFAULTS
+    from qoselm_mj.learn.agents.q_ensemble import QOSELMEnsembleAgent
+
+    cfg = dict(AGENT_DEFAULTS["q-oselm-ensemble"], return_floor="success", n_members=3)
+    ens = QOSELMEnsembleAgent(cfg, None, 1.0, seed=0, features=TwoNumbers(), actions=NActions(2))
+    for outcome in ("collision", "success"):
+        ens.learn([0.0, 0.0], 0, 1.0, [0.1, 0.0], True, None)
+        ens.set_outcome(outcome)
+        ens.end_episode()
+    for m in ens.members:
+        np.testing.assert_array_equal(m.memory.S[:2], [False, True])
+    ens.set_state(ens.get_state())  # the members' marks round-trip
+    for m in ens.members:
+        np.testing.assert_array_equal(m.memory.S[:2], [False, True])

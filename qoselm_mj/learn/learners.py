@@ -424,6 +424,7 @@ class Learner:
             mem = getattr(agent, "memory", None)  # the stored inputs follow the new scaling
             self.scaler.refresh(() if mem is None or not self.rescale_stored
                                 else (mem.X[:mem.n], mem.X2[:mem.n]))
+        agent.set_outcome(train.outcome)
         stats = agent.end_episode()
         greedy = None
         if self.greedy_eval:

@@ -124,6 +124,17 @@ class Agent:
         self._td_abs += float(d.sum())
         self._td_n += int(d.size)
 
+    def set_outcome(self, outcome: str | None) -> None:
+        """How the training episode about to be closed by end_episode() ended: the robot
+        task's "success" / "collision" / "timeout", None where the task has no such notion
+        (read by return_floor "success"; call it before end_episode)."""
+        self._outcome = outcome
+
+    def _take_outcome(self) -> str | None:
+        """The outcome set_outcome() gave for this episode (None if none), and forget it."""
+        outcome, self._outcome = getattr(self, "_outcome", None), None
+        return outcome
+
     def end_episode(self) -> dict:
         """Close a training episode; returns its statistics (mean |TD error| at least)."""
         self.episode += 1

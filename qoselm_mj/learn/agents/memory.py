@@ -15,7 +15,7 @@ from .base import eq1_target, next_q
 class TransitionStore:
     """A ring buffer of (x, a, r, x', terminal, a') with feature vectors x; the oldest go first."""
 
-    def __init__(self, capacity: int, n_features: int):
+    def __init__(self, capacity: int, n_features: int, track_success: bool = False):
         self.capacity = int(capacity)
         self.X = np.zeros((self.capacity, n_features))
         self.X2 = np.zeros((self.capacity, n_features))
@@ -27,6 +27,19 @@ class TransitionStore:
         self.n = 0  # transitions held (<= capacity)
         self.head = 0  # the slot the next one goes to
         self._earned = None  # earned(): (its key, the returns) until the store changes
+        # return_floor "success" only: S marks the transitions of episodes that reached the
+        # goal (end_episode(success=True)); None otherwise, so the state tree stays as it was.
+        self.S = None
+        self._open = 0  # transitions added since the last end_episode (the running episode)
+        self.track_success(track_success)
+
+    def track_success(self, on: bool) -> None:
+        """Keep (on) or drop the per-transition success marks S; marks start False."""
+        if on and self.S is None:
+            self.S = np.zeros(self.capacity, bool)
+        elif not on:
+            self.S = None
+        self._earned = None
 
     def __len__(self):
         return self.n
@@ -38,14 +51,22 @@ class TransitionStore:
         self.X[i], self.X2[i], self.A[i], self.R[i], self.T[i] = x, x2, a, r, terminal
         self.A2[i] = -1 if a2 is None else a2
         self.E[i] = False
+        if self.S is not None:
+            self.S[i] = False
+        self._open += 1
         self.head = (i + 1) % self.capacity
         self.n = min(self.n + 1, self.capacity)
         return i
 
-    def end_episode(self) -> None:
-        """Mark the newest transition as its episode's last (for lambda-returns)."""
+    def end_episode(self, success: bool = False) -> None:
+        """Mark the newest transition as its episode's last (for lambda-returns) and, when
+        success marks are kept, the episode's stored transitions as reaching the goal."""
         if self.n:
             self.E[(self.head - 1) % self.capacity] = True
+        if self.S is not None and success:
+            k = min(self._open, self.n)
+            self.S[(self.head - 1 - np.arange(k)) % self.capacity] = True
+        self._open = 0
         self._earned = None
 
     def chronological(self) -> np.ndarray:
@@ -58,6 +79,7 @@ class TransitionStore:
 
     def get_state(self) -> dict:
         return {**{k: getattr(self, k).copy() for k in self._ARRAYS},
+                **({} if self.S is None else {"S": self.S.copy()}),
                 "n": int(self.n), "head": int(self.head)}
 
     def set_state(self, state: dict) -> None:
@@ -68,7 +90,10 @@ class TransitionStore:
                              f"a store of {self.capacity}")
         for k in self._ARRAYS:
             getattr(self, k)[...] = state[k]
+        if self.S is not None:
+            self.S[...] = state["S"] if "S" in state else False
         self.n, self.head = n, head
+        self._open = 0
         self._earned = None
 
     def targets(self, Q, Q2, kappa: float, gamma: float, sarsa: bool,
@@ -82,7 +107,8 @@ class TransitionStore:
         (lambda_returns).  return_floor "terminal" or "any" (beyond the paper) raises each
         target to the discounted return its episode earned from there on where that is
         higher (return_floor); "auto" is "any" while no stored reward is negative (a cut
-        episode's return so far is then a lower bound), else "terminal".
+        episode's return so far is then a lower bound), else "terminal"; "success" only
+        episodes that reached the goal (marked by end_episode(success=True)).
         """
         n = self.n
         q_sa = Q[np.arange(n), self.A[:n]]
@@ -110,6 +136,11 @@ class TransitionStore:
             floor = np.empty(n)
             o = self.chronological()
             floor[o] = earned_returns(self.R[o], self.T[o], self.E[o], gamma, cut_ok=cut_ok)
+            if return_floor == "success":
+                if self.S is None:
+                    raise ValueError("return_floor 'success' needs a store that keeps "
+                                     "success marks (track_success)")
+                floor[~self.S[:n]] = np.nan
             self._earned = (key, floor)
         return self._earned[1]
 

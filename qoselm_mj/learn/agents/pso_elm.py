@@ -131,7 +131,7 @@ class PSOELMAgent(QOSELMAgent):
         return self.last_search
 
     def end_episode(self) -> dict:
-        self.memory.end_episode()
+        self.memory.end_episode(success=self._take_outcome() == "success")
         stats = self.search() if self._search_due() else {}
         return {**self._refit_and_close(), **stats}  # the refit, with the chosen hidden layer
 

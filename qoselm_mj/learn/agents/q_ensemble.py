@@ -97,6 +97,10 @@ class QOSELMEnsembleAgent(Agent):
         self._td_n += m._td_n
         m._td_abs, m._td_n = 0.0, 0
 
+    def set_outcome(self, outcome: str | None) -> None:
+        for m in self.members:
+            m.set_outcome(outcome)
+
     def end_episode(self) -> dict:
         for m in self.members:
             m.end_episode()

@@ -69,7 +69,8 @@ class QOSELMAgent(Agent):
                         for k in range(self.n_actions)]
         self.beta_target = np.zeros((L, self.n_actions))
         self._init_buffer = [] if cfg["init"] == "paper" else None
-        self.memory = TransitionStore(cfg["max_samples"], d)
+        self.memory = TransitionStore(cfg["max_samples"], d,
+                                      track_success=self.return_floor == "success")
         self.fit_r2 = None  # training precision of the last refit (R^2 on its samples)
         # greedy_average > 0 (beyond the paper): the greedy policy's output weights, a Polyak
         # average of B after each refit (None until the first refit: greedy follows B).
@@ -170,7 +171,7 @@ class QOSELMAgent(Agent):
         self.sync_target()
 
     def end_episode(self) -> dict:
-        self.memory.end_episode()
+        self.memory.end_episode(success=self._take_outcome() == "success")
         return self._refit_and_close()
 
     def _refit_and_close(self) -> dict:
@@ -264,11 +265,25 @@ class QOSELMAgent(Agent):
         a state saved without one (another run's agent, [train] init_from) starts the
         average afresh at the next refit; one saved with one loses it when this agent does
         not average."""
-        if not isinstance(state, dict) or ("B_greedy" in state) == (self.greedy_average > 0):
+        if not isinstance(state, dict):
+            return state
+        state = self._success_marks_state(state)
+        if ("B_greedy" in state) == (self.greedy_average > 0):
             return state
         if self.greedy_average > 0:
             return {**state, "B_greedy": None}
         return {k: v for k, v in state.items() if k != "B_greedy"}
+
+    def _success_marks_state(self, state: dict) -> dict:
+        """`state` whose stored transitions have success marks exactly when this agent keeps
+        them (return_floor "success"): a state saved without them gets none set (no episode
+        counts as reaching the goal), one saved with them loses them here."""
+        mem = state.get("memory")
+        if not isinstance(mem, dict) or ("S" in mem) == (self.memory.S is not None):
+            return state
+        if self.memory.S is not None:
+            return {**state, "memory": {**mem, "S": np.zeros(self.memory.capacity, bool)}}
+        return {**state, "memory": {k: v for k, v in mem.items() if k != "S"}}
 
     def set_state(self, state: dict) -> None:
         super().set_state(self.greedy_state(state))
@@ -313,6 +328,8 @@ class QOSELMAgent(Agent):
         self.refit_rounds = int(cfg["refit_rounds"])
         self.trace_lambda = float(cfg["trace_lambda"])
         self.return_floor = cfg["return_floor"]
+        if hasattr(self, "memory"):  # apply_config; __init__ builds the store after this
+            self.memory.track_success(self.return_floor == "success")
         tau = float(cfg["greedy_average"])
         if not 0.0 <= tau < 1.0:
             raise ValueError(f"agent.greedy_average: must be in [0, 1), got {tau!r}")
