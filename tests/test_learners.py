@@ -406,3 +406,16 @@ def test_sb3_eval_callback_and_reward_threshold_drive_the_learner(tmp_path):
     assert list(log["timesteps"]) == list(range(250, model.num_timesteps + 1, 250))
     ckpts = sorted((tmp_path / "ckpt").glob("q_*_steps.npz"))
     assert len(ckpts) == model.num_timesteps // 100 >= 5
+
+
+def test_a_nan_reward_of_the_robot_task_stops_learning_with_a_clear_error(monkeypatch):
+    """A NaN reward would make every Q value NaN without a word (the robot's geodesic
+    reward once did); the robot's episode loop checks rewards as a Gymnasium task's are."""
+    from qoselm_mj.learn.envs import LearnerError
+    from qoselm_mj.learn.learners import QOSELM
+    from qoselm_mj.world.task import load
+
+    env = load("paper_fig7")
+    monkeypatch.setattr(type(env.task), "get_reward", lambda self, physics: float("nan"))
+    with pytest.raises(LearnerError, match="reward of nan"):
+        QOSELM(env, seed=0).learn(total_timesteps=5)

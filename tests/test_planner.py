@@ -416,3 +416,62 @@ def test_planning_past_sides_parallel_to_its_segments_warns_nothing():
         res = plan((0.0, 0.0, 4.0, 2.0), [((2.0, 1.2), (0.3, 0.8), 0.0)], (0.5, 1.0),
                    (3.5, 1.0), 0.1, 0.2)
     assert res is not None
+
+
+def test_the_continued_field_is_finite_and_continuous_where_the_model_cannot_hold_the_robot():
+    """The goal reward's geodesic distance (DistanceField.continued): inside a grown box or
+    within the robot's radius of the floor edge the field is inf; two such reads in a row
+    made the reward's progress inf - inf = NaN (it poisoned hand-arena runs).  continued
+    reads |q - p| + d(p) there, p the nearest point the model holds."""
+    from qoselm_mj.world.geometry import inflated_box_polygon
+    from qoselm_mj.world.planner import DistanceField
+
+    bounds, r = (0.0, 0.0, 10.0, 10.0), 0.3
+    boxes = [((5.0, 5.0), (1.0, 1.0), 0.0)]
+    field = DistanceField(_scene(bounds, boxes, (8.0, 8.0), 0.2), radius=r, resolution=0.5)
+    left = 5.0 - 1.0 - r  # the grown box's left side at y = 5
+    xs = left + np.array([-0.2, -0.1, -1e-3, 1e-3, 0.1, 0.2])
+    plain = np.array([field(x, 5.0) for x in xs])
+    cont = np.array([field.continued(x, 5.0) for x in xs])
+    assert np.isfinite(plain[:3]).all() and np.isinf(plain[3:]).all()
+    np.testing.assert_array_equal(cont[:3], plain[:3])  # unchanged where the field is finite
+    edge = field.continued(left + 1e-9, 5.0)
+    np.testing.assert_allclose(cont[3:], edge + xs[3:] - left, rtol=1e-6)  # |q - p| + d(p)
+    assert abs(edge - field(left - 1e-9, 5.0)) < 0.05  # continuous within the grid's error
+    # Off the floor's usable part: the nearest point the disc fits on, plus the distance to it.
+    assert field(0.1, 5.0) == np.inf
+    np.testing.assert_allclose(field.continued(0.1, 5.0), field(r, 5.0) + (r - 0.1), rtol=1e-9)
+    # A corner of the circumscribed polygon: inside it, yet outside the true grown box.
+    poly = inflated_box_polygon(*boxes[0], r)
+    corner = poly[np.argmax(poly[:, 0] + poly[:, 1])] * 0.999 + np.array([5.0, 5.0]) * 0.001
+    assert field(*corner) == np.inf and np.isfinite(field.continued(*corner))
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(-1.0, 11.0, (400, 2))
+    assert np.isfinite([field.continued(*p) for p in pts]).all()
+
+
+def test_a_geodesic_reward_is_finite_on_a_step_inside_a_grown_box():
+    """The step that poisoned a hand-arena run (hand_long_wall, q-oselm-ensemble seed 100,
+    geodesic reward, training episode 6, step 88): the robot had entered the long wall's
+    grown box without touching it, then drove into it; before and after lay inside the grown
+    box, the reward was inf - inf = NaN.  Its state, replayed: the reward is finite."""
+    from qoselm_mj.world.task import load
+
+    qpos = [5.091133306077564, 9.146907049014622, 0.03948889012680772, 0.8595651172230551,
+            0.005757708177112112, 0.009774209136206411, -0.5109003062101503,
+            203.60459997638745, 198.21563086777414]
+    qvel = [0.14680784304014644, -0.2593723154257066, -5.094458771401356e-16,
+            0.033802421168219215, 0.00013267253299401426, -1.489604729611401,
+            11.249681599561482, 3.749921787233213]
+    env = load("hand_long_wall", goal_reward="geodesic", time_limit=120.0)
+    env.reset()
+    ph, task = env.physics, env.task
+    ph.data.qpos[:], ph.data.qvel[:] = qpos, qvel
+    ph.forward()
+    x, y, yaw = ph.robot_pose()
+    task._state = task._measure(ph, x, y, yaw)  # the task's measure of where the robot is
+    assert task._field(x, y) == np.inf  # inside the grown box: the planner's model says no
+    from qoselm_mj.world.actions import ActionSet
+
+    ts = env.step(ActionSet().command(0))
+    assert np.isfinite(ts.reward)

@@ -193,6 +193,7 @@ class RobotDmEnv:
     def step(self, command):
         ts = self.env.step(command)
         last = ts.last()
+        checked_reward(ts.reward)  # a NaN reward would poison the learner silently
         return ts.observation, ts.reward, last and ts.discount == 0.0, last
 
     def outcome(self, terminal: bool, last: bool):

@@ -223,6 +223,61 @@ class DistanceField:
                      + ty * ((1 - tx) * v[1, 0] + tx * v[1, 1]))
 
 
+    def continued(self, x: float, y: float) -> float:
+        """The distance field read at (x, y) (`__call__`), continued where the planner's
+        model cannot hold the robot: a point inside a grown box or within the robot's
+        radius of the floor edge (the grown boxes' circumscribed corners are larger than the
+        true grown shape, and the robot's footprint is not a disc, so the physical robot gets
+        there without touching anything) reads the distance to the nearest point p the model
+        holds plus p's geodesic distance, |q - p| + d(p): finite, and continuous where the
+        point leaves the grown box.  The goal reward reads this (an infinite distance on two
+        steps in a row made its progress inf - inf = NaN, which poisoned every Q value).
+        Infinite only where no point of the floor reaches the goal."""
+        d = self(x, y)
+        if np.isfinite(d):
+            return d
+        q = np.array([x, y], float)
+        p = q.copy()
+        for _ in range(8):  # overlapping grown boxes may take a few projections
+            p = self._onto_floor(p)
+            k = next((k for k, (nrm, off) in enumerate(self.halfplanes)
+                      if np.all(nrm @ p - off < -_TOL)), None)
+            if k is None:
+                d = self(*p)  # read as any point the model holds
+                if np.isfinite(d):
+                    return float(np.hypot(*(p - q))) + d
+                break
+            p = _out_of_polygon(p, self.polys[k])
+        if not len(self.verts):
+            return np.inf
+        # Last resort (p boxed in by overlapping boxes): straight to the nearest way-point.
+        return float(np.min(np.hypot(*(self.verts - q).T) + self.d_verts))
+
+    def _onto_floor(self, p):
+        """p moved into the part of the floor the robot's disc fits on (radius from the edge)."""
+        xmin, ymin, xmax, ymax = self.bounds
+        r = self.radius
+        return np.array([min(max(p[0], xmin + r), xmax - r), min(max(p[1], ymin + r), ymax - r)])
+
+
+def _out_of_polygon(p, poly, push: float = 1e-6):
+    """The point of a convex polygon's boundary nearest to p (inside it), moved `push`
+    metres further out (so it is no longer inside)."""
+    a = np.asarray(poly, float)
+    b = np.roll(a, -1, axis=0)
+    e = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300),
+                0.0, 1.0)
+    c = a + t[:, None] * e
+    dist = np.hypot(*(c - p).T)
+    k = int(np.argmin(dist))
+    away = c[k] - p
+    n = np.hypot(*away)
+    if n < 1e-12:  # on the boundary: out along the edge's outward normal (ccw polygon)
+        away, n = np.array([e[k, 1], -e[k, 0]]), np.hypot(*e[k])
+    return c[k] + away / n * push
+
+
 def _disc_entries(points, goal, goal_radius):
     """Nearest point of the goal disc to each point, and the distance to it."""
     v = points - goal

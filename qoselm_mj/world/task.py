@@ -332,7 +332,7 @@ class Navigation(base.Task):
         collided = off_floor or (clearance < _CONTACT_CHECK_CLEARANCE
                                  and physics.in_collision())
         # The distance the goal reward measures: straight, or along the shortest path.
-        reward_dist = goal_dist if self._field is None else self._field(x, y)
+        reward_dist = goal_dist if self._field is None else self._field.continued(x, y)
         return Measure((x, y, yaw), clearance, goal_dist, collided, reward_dist)
 
     def get_observation(self, physics: Physics):
