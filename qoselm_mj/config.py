@@ -25,7 +25,8 @@ except ModuleNotFoundError:  # Python 3.10
 # a run's [env] is checked by building an EnvOptions (_validate_env).
 from .world.options import ENV_DEFAULTS, EnvOptions  # noqa: F401
 
-ALGOS = ("q-oselm", "pso-elm", "pso-elm-batch", "td", "q-oselm-loo", "q-oselm-ensemble")
+# The algorithms (ALGOS, re-exported here) and their [agent] settings: see AGENT_DEFAULTS.
+from .learn.options import ALGOS, AgentOptions, agent_defaults
 
 
 # A run's config.toml also records the machine and stack it ran on in this table
@@ -38,116 +39,11 @@ class ConfigError(QoselmError, ValueError):
     """A configuration problem (one-line message)."""
 
 
-# Shared by all agents.
-COMMON_AGENT = {
-    "gamma": 0.95,  # discount factor (paper sec. 4.1)
-    "kappa": 0.7,  # learning factor of eq. 1 (paper sec. 4.1)
-    "actions": "arc3",  # discrete action set, see world.actions
-    "epsilon_start": 0.2,
-    "epsilon_end": 0.0,
-    "epsilon_decay_episodes": 10,
-}
-
-# How the ELM learners see an observation (agents.features.FeatureMap).
-ELM_INPUT = {
-    "features": "sectors",  # or "raw": every beam
-    "n_sectors": 5,
-    "sector_span": 180.0,  # degrees of the fan ahead used by "sectors"
-    "near": 1.5,  # metres: proximity scale of "sectors"
-}
-
-Q_OSELM = {
-    **COMMON_AGENT,
-    **ELM_INPUT,
-    "n_hidden": 32,
-    "activation": "sigmoid",
-    "alpha": 0.01,  # ridge start P0 = I / alpha
-    "init": "ridge",  # or "paper": batch start from the first n_hidden samples
-    "weight_scale": 1.0,
-    "rbf_width": 1.0,  # activation "rbf": node widths b_i around this value
-    "forgetting": 1.0,
-    "target": "max",  # or "sarsa" (the paper's Q(s', a') with the next action taken)
-    "target_sync": 100,  # control steps between copies of the frozen target network
-    "q_offset": 0.0,  # prior Q value (0 = the paper); > 0 is optimistic
-    "episode_refit": True,  # re-initialise from the stored transitions after each episode
-    "refit_rounds": 5,
-    "trace_lambda": 0.0,  # > 0 (beyond the paper): refit targets are lambda-returns
-    # Beyond the paper: refit targets no lower than the return the stored episode earned
-    # ("terminal": episodes that ended at a goal or collision; "any": cut ones too; "auto":
-    # "any" while no stored reward is negative, else "terminal"; "success": only episodes
-    # that reached the goal, the robot task's success).
-    "return_floor": "none",
-    # Beyond the paper: > 0 makes the greedy policy follow a Polyak average of the output
-    # weights after each refit, B_greedy <- tau B_greedy + (1 - tau) B (0: greedy follows B).
-    "greedy_average": 0.0,
-    "max_samples": 6000,
-}
-
-# The swarm of sec. 2.2 / 2.6 (eq. 2-3).
-SWARM = {
-    "n_particles": 70,  # paper: 70 (10 obstacles) and 80 (14 obstacles)
-    "pso_iterations": 10,  # U_max per search
-    "c1": 2.0,
-    "c2": 2.0,
-    "inertia_start": 0.9,
-    "inertia_end": 0.4,
-    "weight_bound": 1.0,  # particle coordinates in [-bound, bound]
-}
-
-AGENT_DEFAULTS = {
-    "q-oselm": Q_OSELM,
-    # Q-OSELM's learner whose hidden layer the swarm chooses (sec. 3: "replace the learning
-    # framework of Q-OSELM with PSO-ELM"), fitness on the training samples (Step 3).
-    "pso-elm": {
-        **Q_OSELM,
-        **SWARM,
-        "swarm_every": 1,  # search after every k-th training episode
-        "swarm_patience": 0,  # stop searching after this many searches in a row that changed
-        # nothing (0: never stop)
-        "swarm_tol": 0.0,  # relative RMSE gain the swarm's best needs to replace the layer
-    },
-    # Beyond the paper: Q-OSELM on a large hidden layer whose ridge term is chosen by
-    # closed-form leave-one-out error (PRESS) at every refit (agents.q_loo).
-    "q-oselm-loo": {
-        **Q_OSELM,
-        "n_hidden": 256,
-        "loo_alpha_min": 1e-4,  # the log grid of ridge terms PRESS chooses from
-        "loo_alpha_max": 100.0,
-        "loo_alphas": 13,
-    },
-    # Beyond the paper: an ensemble of Q-OSELMs on different random hidden layers; training
-    # episodes follow one member drawn at random (agents.q_ensemble).
-    "q-oselm-ensemble": {
-        **Q_OSELM,
-        "n_members": 5,
-        "ensemble_explore": "member",  # or "epsilon": epsilon-greedy on the members' mean
-    },
-    # The batch reading: a PSO-optimised batch ELM refitted after each episode.
-    "pso-elm-batch": {
-        **COMMON_AGENT,
-        **ELM_INPUT,
-        **SWARM,
-        "n_hidden": 64,
-        "activation": "sigmoid",
-        "alpha": 0.01,
-        "validation_fraction": 0.3,
-        "max_samples": 6000,
-        "target": "max",
-        "pso_rounds": 2,  # swarm searches per refit (each with fresh eq. 1 targets)
-        "fit_rounds": 0,  # then fitted-Q rounds with the chosen hidden layer (no swarm)
-        "q_offset": 0.0,
-    },
-    "td": {
-        **COMMON_AGENT,
-        "epsilon_start": 0.3,
-        "epsilon_decay_episodes": 60,
-        "target": "max",
-        "bearing_bins": 8,
-        "range_near": 0.45,  # metres: obstacle bins near / mid / far
-        "range_mid": 1.0,
-        "q_init": 0.01,  # Step 1: Q initialised uniformly in [0, q_init]
-    },
-}
+# The [agent] settings of each algorithm, AGENT_DEFAULTS, are the options of
+# qoselm_mj.learn.options: name, default, unit, range, choices and meaning there, and which
+# algorithm reads which, their one source; a run's [agent] is checked by building an
+# AgentOptions (_validate_agent), the same check the agents make of a plain dict.
+AGENT_DEFAULTS = {algo: agent_defaults(algo) for algo in ALGOS}
 
 TRAIN_DEFAULTS = {
     "greedy_eval": True,  # a greedy episode after each training episode
@@ -286,70 +182,22 @@ def resolve(algo=None, config_file=None, sets=None, **run) -> dict:
 
 
 # Value rules: key -> (low, high, low_open, high_open); None is unbounded.  The [env]
-# section's are the options table's (qoselm_mj.world.options), checked by _validate_env.
+# section's are the options table's (qoselm_mj.world.options), checked by _validate_env;
+# the [agent] section's are qoselm_mj.learn.options', checked by _validate_agent.
 _RANGES = {
-    "agent.gamma": (0, 1, True, True),
-    "agent.kappa": (0, 1, True, False),
-    "agent.epsilon_start": (0, 1, False, False),
-    "agent.epsilon_end": (0, 1, False, False),
-    "agent.epsilon_decay_episodes": (0, None, False, False),
-    "agent.n_hidden": (1, 4096, False, False),
-    "agent.n_sectors": (1, 360, False, False),
-    "agent.sector_span": (0, 360, True, False),
-    "agent.near": (0, None, True, False),
-    "agent.alpha": (0, 1e6, False, False),
-    "agent.weight_scale": (0, 1e6, True, False),
-    "agent.rbf_width": (0, 1e6, True, False),
-    "agent.forgetting": (0, 1, True, False),
-    "agent.target_sync": (1, None, False, False),
-    "agent.refit_rounds": (0, None, False, False),
-    "agent.trace_lambda": (0, 1, False, False),
-    "agent.max_samples": (1, 10_000_000, False, False),
-    "agent.n_particles": (1, None, False, False),
-    "agent.pso_iterations": (1, None, False, False),
-    "agent.pso_rounds": (0, None, False, False),
-    "agent.swarm_every": (1, None, False, False),
-    "agent.swarm_patience": (0, None, False, False),
-    "agent.swarm_tol": (0, None, False, False),
-    "agent.fit_rounds": (0, None, False, False),
-    "agent.c1": (0, 100, False, False),
-    "agent.c2": (0, 100, False, False),
-    "agent.inertia_start": (0, 2, False, False),
-    "agent.inertia_end": (0, 2, False, False),
-    "agent.weight_bound": (0, 1e6, True, False),
-    "agent.validation_fraction": (0, 1, False, True),
-    "agent.bearing_bins": (1, 360, False, False),
-    "agent.range_near": (0, None, True, False),
-    "agent.range_mid": (0, None, True, False),
-    "agent.q_init": (0, 1e6, False, False),
-    "agent.loo_alpha_min": (0, 1e6, True, False),
-    "agent.loo_alpha_max": (0, 1e6, True, False),
-    "agent.loo_alphas": (1, 200, False, False),
-    "agent.n_members": (1, 64, False, False),
-    "agent.greedy_average": (0, 1, False, True),
     "train.random_obstacles": (0, 200, False, False),  # what fits a 10 x 10 m arena
     "train.arena_seed": (0, None, False, False),
-}
-_CHOICES = {
-    "agent.target": ("max", "sarsa"),
-    "agent.features": ("sectors", "raw"),
-    "agent.init": ("ridge", "paper"),
-    "agent.ensemble_explore": ("member", "epsilon"),
-    "agent.return_floor": ("none", "terminal", "any", "auto", "success"),
 }
 
 
 def validate(cfg: dict) -> None:
     """Every setting's type was checked on merge; here every value's range and choice."""
-    from .learn.elm import ACTIVATIONS
-    from .world.actions import ACTION_SETS
-
-    a = cfg["agent"]
     if cfg["episodes"] < 1:
         raise ConfigError(f"episodes must be at least 1, got {cfg['episodes']}")
     if cfg["seed"] < 0:
         raise ConfigError(f"seed must be >= 0, got {cfg['seed']}")
     _validate_env(cfg["env"])
+    _validate_agent(cfg["algo"], cfg["agent"])
     for key, (lo, hi, lo_open, hi_open) in _RANGES.items():
         sec, k = key.split(".")
         if k not in cfg[sec]:
@@ -362,24 +210,6 @@ def validate(cfg: dict) -> None:
             right = ")" if hi_open else "]"
             rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
             raise ConfigError(f"{key} must be in {rng}, got {v!r}")
-    choices = dict(_CHOICES, **{"agent.actions": tuple(ACTION_SETS)})
-    activations = tuple(ACTIVATIONS) + (("rbf",) if cfg["algo"] in ("q-oselm", "q-oselm-loo")
-                                        else ())
-    choices["agent.activation"] = activations
-    for key, allowed in choices.items():
-        sec, k = key.split(".")
-        if k in cfg[sec] and cfg[sec][k] not in allowed:
-            raise ConfigError(f"{key} must be one of {', '.join(allowed)}, got {cfg[sec][k]!r}")
-    if cfg["algo"] in ("q-oselm", "pso-elm", "q-oselm-loo", "q-oselm-ensemble") \
-            and a["alpha"] == 0 and a["init"] == "ridge":
-        raise ConfigError("agent.alpha = 0 needs agent.init = 'paper' (the ridge start P0 = "
-                          "I/alpha needs alpha > 0)")
-    if cfg["algo"] == "q-oselm-loo" and a["loo_alpha_max"] < a["loo_alpha_min"]:
-        raise ConfigError("agent.loo_alpha_max must be at least agent.loo_alpha_min")
-    if cfg["algo"] == "q-oselm-ensemble" and a["init"] != "ridge":
-        raise ConfigError("agent.init: q-oselm-ensemble supports 'ridge' only")
-    if cfg["algo"] == "td" and a["range_mid"] <= a["range_near"]:
-        raise ConfigError("agent.range_mid must be larger than agent.range_near")
 
 
 def _validate_env(env: dict) -> None:
@@ -389,6 +219,15 @@ def _validate_env(env: dict) -> None:
         EnvOptions.of(env)
     except ValueError as e:
         raise ConfigError(f"env.{e}") from None
+
+
+def _validate_agent(algo: str, agent: dict) -> None:
+    """[agent] is valid when it builds an AgentOptions of the algorithm (whose messages start
+    with agent.KEY: ranges, choices and the rules that tie two settings together)."""
+    try:
+        AgentOptions(algo, agent)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(str(e)) from None
 
 
 def to_toml(cfg: dict) -> str:

@@ -17,13 +17,13 @@ PKG = Path(qoselm_mj.__file__).parent
 LAYERS = ("world", "learn", "training", "media", "experiments", "studio")
 GROUND = ("config", "statefile", "fileio", "argtypes", "errors")
 ENTRY = ("cli", "__init__", "__main__", "gym")
-# config.validate asks, when it runs, which action sets, activations and physics step
-# exist: the settings name things the layers define.  Nothing at import time.
-CALL_TIME_EXCEPTIONS = {("config", "world.actions"), ("config", "learn.elm"),
-                        ("config", "world.robot")}
-# config's [env] section is the world's options table (world.options), a leaf: it imports
-# nothing of the package at import time (test_world_options_is_a_leaf).
-IMPORT_TIME_EXCEPTIONS = {("config", "world.options")}
+# config's [env] section is the world's options table (world.options) and its [agent]
+# section the learners' (learn.options): two leaves, they import nothing of the package at
+# import time but world.options (test_the_options_are_leaves).  What the settings name that
+# the layers define (action sets, activations, the physics step) they read when they check
+# a value; config itself imports nothing else of the layers.
+CALL_TIME_EXCEPTIONS: set = set()
+IMPORT_TIME_EXCEPTIONS = {("config", "world.options"), ("config", "learn.options")}
 
 
 def _imports(path: Path):
@@ -83,9 +83,12 @@ def test_no_module_imports_a_later_layer():
     assert bad == []
 
 
-def test_world_options_is_a_leaf():
+def test_the_options_are_leaves():
     at_import = [t for t, at_top in _imports(PKG / "world" / "options.py") if at_top]
     assert at_import == []
+    at_import = [t for t, at_top in _imports(PKG / "learn" / "options.py") if at_top]
+    assert at_import == ["world.options"]
+    assert list(_imports(PKG / "learn" / "__init__.py")) == []  # config loads it first
 
 
 def test_every_module_lives_in_a_layer_or_is_ground_or_an_entry_point():
