@@ -17,6 +17,7 @@ import copy
 import numpy as np
 
 from ...world.actions import ActionSet
+from ..options import ALGO_KEYS, check_settings
 
 
 def eq1_target(q_sa, reward, q_next, kappa: float, gamma: float, terminal):
@@ -81,6 +82,7 @@ class Agent:
     algo = "base"
 
     def __init__(self, cfg: dict, seed: int, actions=None):
+        self._check(cfg)
         self.cfg = dict(cfg)
         # actions: another action set (len() and command(i)) for another environment,
         # e.g. the learners' DiscreteActions; default the robot's ActionSet.
@@ -181,8 +183,15 @@ class Agent:
     def apply_config(self, cfg: dict) -> None:
         """Take this configuration's scalar hyper-parameters (after loading another run's
         learned state, e.g. [train] init_from); the learned arrays stay as they are."""
+        self._check(cfg)
         self.cfg = dict(cfg)
         self._take_scalars(cfg)
+
+    def _check(self, cfg) -> None:
+        """ValueError (agent.KEY ...) unless `cfg` passes the [agent] checks of this
+        algorithm (learn.options, the ones config makes: a plain dict is checked too)."""
+        if self.algo in ALGO_KEYS:
+            check_settings(self.algo, cfg)
 
     def _take_scalars(self, cfg: dict) -> None:
         """eq. 1's gamma and kappa, and which a' its target uses (max or SARSA's next)."""

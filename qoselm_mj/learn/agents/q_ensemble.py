@@ -44,11 +44,7 @@ class QOSELMEnsembleAgent(Agent):
 
     def __init__(self, cfg, beam_angles, cutoff, seed, features=None, actions=None):
         super().__init__(cfg, seed, actions)
-        n = int(cfg["n_members"])
-        if n < 1:
-            raise ValueError(f"agent.n_members: need at least 1, got {n}")
-        if cfg["init"] != "ridge":
-            raise ValueError("agent.init: the ensemble supports the ridge start only")
+        n = int(cfg["n_members"])  # n_members >= 1 and init 'ridge': learn.options
         self.members = [QOSELMAgent(cfg, beam_angles, cutoff, s, features, actions)
                         for s in member_seeds(seed, n)]
         self.features = self.members[0].features
@@ -56,10 +52,7 @@ class QOSELMEnsembleAgent(Agent):
 
     def _take_scalars(self, cfg: dict) -> None:
         super()._take_scalars(cfg)
-        explore = cfg["ensemble_explore"]
-        if explore not in ("member", "epsilon"):
-            raise ValueError(f"agent.ensemble_explore: 'member' or 'epsilon', got {explore!r}")
-        self.explore = explore
+        self.explore = cfg["ensemble_explore"]  # 'member' or 'epsilon' (learn.options)
 
     @property
     def fit_r2(self):

@@ -65,10 +65,8 @@ class QOSELMLOOAgent(QOSELMAgent):
 
     def _take_scalars(self, cfg: dict) -> None:
         super()._take_scalars(cfg)
+        # 0 < min <= max and at least one value (learn.options)
         lo, hi, n = float(cfg["loo_alpha_min"]), float(cfg["loo_alpha_max"]), int(cfg["loo_alphas"])
-        if not (0.0 < lo <= hi) or n < 1:
-            raise ValueError(f"agent.loo_alpha_min / loo_alpha_max / loo_alphas: need "
-                             f"0 < min <= max and at least one value, got {lo}, {hi}, {n}")
         self.alpha_grid = np.geomspace(lo, hi, n) if n > 1 else np.array([lo])
 
     def choose_alpha(self, H, H2) -> float:

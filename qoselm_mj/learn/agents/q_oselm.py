@@ -313,9 +313,7 @@ class QOSELMAgent(Agent):
         self.refit_rounds = int(cfg["refit_rounds"])
         self.trace_lambda = float(cfg["trace_lambda"])
         self.return_floor = cfg["return_floor"]
-        tau = float(cfg["greedy_average"])
-        if not 0.0 <= tau < 1.0:
-            raise ValueError(f"agent.greedy_average: must be in [0, 1), got {tau!r}")
+        tau = float(cfg["greedy_average"])  # in [0, 1) (learn.options)
         self.greedy_average = tau
         self.VARIABLE = type(self).VARIABLE + (("B_greedy",) if tau > 0.0 else ())
 
