@@ -1,10 +1,11 @@
 """Run configuration: paper defaults, a TOML file, and `--set section.key=value` flags.
 
 A configuration is a two-level mapping: top-level run keys (algo, scenario, episodes,
-seed) and the sections ``env``, ``agent`` and ``train``.  Defaults below are the paper's
-where it gives a value (gamma 0.95, kappa 0.7, c1 = c2 = 2, 70 / 80 particles) and
-documented choices elsewhere.  Every key and its type is known, so a typo in a file or a
-flag is an error, never silently ignored.
+seed) and the sections ``env``, ``agent`` and ``train``.  Defaults are the paper's where it
+gives a value (gamma 0.95, kappa 0.7, c1 = c2 = 2, 70 / 80 particles) and documented
+choices elsewhere; ``[env]``'s are the options table of `qoselm_mj.world.options`,
+``[agent]``'s that of `qoselm_mj.learn.options`, each with its checks.  Every key and its
+type is known, so a typo in a file or a flag is an error, never silently ignored.
 """
 
 from __future__ import annotations

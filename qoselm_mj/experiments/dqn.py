@@ -22,7 +22,7 @@ DQN configuration (DEFAULT_DQN; override any key through dqn_kwargs), chosen for
 
 * MlpPolicy with two hidden layers of 64 ReLU units (ample for 19 inputs; bigger nets cost
   wall time without a visible gain on tasks of this size).
-* gamma 0.95, the discount all other agents use (config COMMON_AGENT, paper sec. 4.1).
+* gamma 0.95, the discount all other agents use (learn.options, paper sec. 4.1).
 * Adam, learning rate 1e-3; batch 64; one gradient step every 4 env steps (train_freq 4,
   the DQN-paper ratio, keeps the gradient cost per env step low on a CPU).
 * replay buffer 50,000 transitions (about 100 episodes); learning_starts 1,000 (a few

@@ -29,8 +29,9 @@ agents of `qoselm_mj.learn.agents`.  Environments (their specs and adapters:
   the action index).  The learners see the robot's sector features (or the TD table's
   state) as in ``qoselm-mj train``, which runs its episodes through this class.
 
-Hyper-parameters are the ``[agent]`` keys of `qoselm_mj.config` for the algorithm, with
-their defaults and checks; an unknown key or a bad value is a `ConfigError`.  On a
+Hyper-parameters are the ``[agent]`` keys of the algorithm, with their defaults and checks
+(`qoselm_mj.learn.options`, which `qoselm_mj.config` reads); an unknown key or a bad value
+is a `ConfigError`.  On a
 generic env a few defaults differ from the robot's (`BOX_DEFAULTS`: CartPole needs a
 longer horizon and a more nonlinear hidden layer; see README) and the robot's sensing
 keys (`ROBOT_ONLY`) do not apply.
