@@ -1,6 +1,7 @@
 """The agents' options (qoselm_mj.learn.options): one table of the [agent] settings that
 the run configuration, the learners and the agents all read, and one check."""
 
+import copy
 import dataclasses
 import math
 
@@ -188,6 +189,7 @@ def test_the_type_is_frozen_checked_and_converts():
     assert o.replace(n_hidden=32) == AgentOptions("q-oselm", gamma=0.5)
     assert AgentOptions.of("td") == AgentOptions("td") != AgentOptions("q-oselm")
     assert hash(AgentOptions("td")) == hash(AgentOptions("td"))
+    assert copy.deepcopy(o) == copy.copy(o) == o
     with pytest.raises(dataclasses.FrozenInstanceError):
         o.n_hidden = 3
     with pytest.raises(TypeError):

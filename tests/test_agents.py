@@ -107,6 +107,20 @@ def _agent(algo, **overrides):
     return make_agent(algo, cfg, ANGLES, 4.0, seed=0)
 
 
+@pytest.mark.parametrize("algo", ["td", "q-oselm", "q-oselm-ensemble"])
+def test_an_agent_checks_the_plain_dict_it_is_built_from(algo):
+    """The [agent] checks (learn.options.check_settings) on the Python API too, on
+    construction and in apply_config, before anything is taken."""
+    with pytest.raises(ValueError, match=r"^agent\.gamma must be in \(0, 1\), got 1\.0$"):
+        _agent(algo, gamma=1.0)
+    ag = _agent(algo)
+    with pytest.raises(ValueError, match=r"^agent\.kappa must be in \(0, 1\], got 0\.0$"):
+        ag.apply_config(dict(ag.cfg, kappa=0.0))
+    assert ag.kappa == ag.cfg["kappa"] == 0.7
+    ag.apply_config(dict(ag.cfg, kappa=0.5))
+    assert ag.kappa == 0.5
+
+
 def test_td_update_is_eq1():
     ag = _agent("td", epsilon_start=0.0)
     o1, o2 = _obs(bearing=0.0), _obs(bearing=math.pi)

@@ -320,6 +320,9 @@ class AgentOptions(Mapping):
     def __hash__(self):
         return hash((self.algo, tuple(self._values.items())))
 
+    def __reduce__(self):  # copy.copy / deepcopy build it again (its slots are frozen)
+        return (type(self), (self.algo, self._values))
+
     def __repr__(self):
         inner = ", ".join(f"{k}={v!r}" for k, v in self._values.items())
         return f"AgentOptions({self.algo!r}, {inner})"
