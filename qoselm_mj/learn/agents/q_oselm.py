@@ -330,9 +330,7 @@ class QOSELMAgent(Agent):
         self.return_floor = cfg["return_floor"]
         if hasattr(self, "memory"):  # apply_config; __init__ builds the store after this
             self.memory.track_success(self.return_floor == "success")
-        tau = float(cfg["greedy_average"])
-        if not 0.0 <= tau < 1.0:
-            raise ValueError(f"agent.greedy_average: must be in [0, 1), got {tau!r}")
+        tau = float(cfg["greedy_average"])  # in [0, 1) (learn.options)
         self.greedy_average = tau
         self.VARIABLE = type(self).VARIABLE + (("B_greedy",) if tau > 0.0 else ())
 
