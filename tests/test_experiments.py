@@ -216,10 +216,16 @@ def test_reproduce_learners_is_opt_in_and_reports_the_new_learner(tmp_path):
         assert 0 <= t["converged_share"] <= t["succeeded_share"] <= 1
     runs = sorted(p.name for p in (tmp_path / "runs").iterdir())
     assert "learners_pso14_influence_0.3_q-oselm-ensemble_s0" in runs
-    assert RunDir(tmp_path / "runs" / "learners_pso14_influence_0.3_q-oselm-ensemble_s0"
-                  ).load_config()["env"]["influence"] == 0.3
+    ens = RunDir(tmp_path / "runs" / "learners_pso14_influence_0.3_q-oselm-ensemble_s0"
+                 ).load_config()
+    assert ens["env"]["influence"] == 0.3
+    assert ens["agent"]["greedy_average"] == 0.8  # its named setting (NEW_LEARNER_SETTINGS)
+    assert RunDir(tmp_path / "runs" / "learners_pso14_influence_0.3_q-oselm_s0"
+                  ).load_config()["agent"]["greedy_average"] == 0.0  # the paper's Q-OSELM
+    assert res["settings"] == {"q-oselm-ensemble": ["agent.greedy_average=0.8"]}
     md = (tmp_path / "REPORT.md").read_text()
     assert "## Beyond the paper: the new learners beside Q-OSELM" in md
+    assert "q-oselm-ensemble with agent.greedy_average=0.8" in md
     assert "| paper_pso14 (1 seeds, 8 episodes) | influence 0.3 | q-oselm-ensemble |" in md
     doc = json.loads((tmp_path / "results.json").read_text())
     assert doc["cost"]["learners"]["runs"] == len(runs)

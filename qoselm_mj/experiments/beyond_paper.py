@@ -192,6 +192,9 @@ def exp_ablate(out, st, jobs, progress):
 # `reproduce learners` (opt-in, not in `all`): the learners beyond the paper beside the
 # paper's Q-OSELM on the same protocols and seeds.
 NEW_LEARNERS = ("q-oselm-ensemble",)
+# Their named settings (README, "The hand-made arenas, fourth round"): the ensemble's
+# greedy policy follows the Polyak average of its members' weights (chosen on tuning seeds).
+NEW_LEARNER_SETTINGS = {"q-oselm-ensemble": ["agent.greedy_average=0.8"]}
 # pso14's reward readings: the paper's, and the obstacle term's reach cut to 0.3 m (the
 # precision goal's reading, README "What keeps greedy paths long").
 PSO14_REWARDS = {"paper": [], "influence 0.3": ["env.influence=0.3"]}
@@ -209,11 +212,11 @@ def exp_learners(out, st, jobs, progress):
     """Beyond the paper: NEW_LEARNERS and Q-OSELM on Table 1's scenario (paper_fig7,
     qoselm_episodes), on pso14 (pso14_runs seeds, pso_episodes, both PSO14_REWARDS) and on
     the hand-made arenas from scratch (learners_hand_seeds seeds, both TRAP_REWARDS); stop
-    at convergence everywhere."""
+    at convergence everywhere; each new learner with its NEW_LEARNER_SETTINGS."""
     algos = ("q-oselm",) + NEW_LEARNERS
-    stop = ["train.stop_on_convergence=true"]
     cells = []  # (spec, part, reading, algo, arena)
     for algo in algos:
+        stop = NEW_LEARNER_SETTINGS.get(algo, []) + ["train.stop_on_convergence=true"]
         for seed in range(st["table1_runs"]):
             cells.append((make_spec(out, f"learners_fig7_{algo}_s{seed}", algo, "paper_fig7",
                                     st["qoselm_episodes"], seed, stop),
@@ -251,6 +254,7 @@ def exp_learners(out, st, jobs, progress):
             t["converged_share"] = sum(g["converged"] for g in per) / n
             t["succeeded_share"] = sum(g["runs"] - g["never_succeeded"] for g in per) / n
     return {"algos": list(algos), "new_learners": list(NEW_LEARNERS),
+            "settings": {a: list(v) for a, v in NEW_LEARNER_SETTINGS.items()},
             "table1": {"scenario": "paper_fig7", "runs": st["table1_runs"],
                        "episodes": st["qoselm_episodes"], "table": out_t["table1"]},
             "pso14": {"runs": st["pso14_runs"], "episodes": st["pso_episodes"],

@@ -366,7 +366,9 @@ def _settings_section(s: dict) -> list[str]:
 def _learners_section(x: dict) -> list[str]:
     """`reproduce learners`: the learners beyond the paper beside Q-OSELM."""
     L = ["## Beyond the paper: the new learners beside Q-OSELM", "",
-         f"Learners {', '.join(x['algos'])}; stop at convergence; opt / near / sub / fail: "
+         f"Learners {', '.join(x['algos'])}"
+         + "".join(f"; {a} with {', '.join(v)}" for a, v in x.get("settings", {}).items())
+         + "; stop at convergence; opt / near / sub / fail: "
          "path error <= 5 %, <= 20 %, more, not converged.", "",
          "| experiment | reward | learner | opt / near / sub / fail | mean conv. | "
          "median path error [IQR] |", "| --- | --- | --- | --- | --- | --- |"]
