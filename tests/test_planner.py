@@ -475,3 +475,18 @@ def test_a_geodesic_reward_is_finite_on_a_step_inside_a_grown_box():
 
     ts = env.step(ActionSet().command(0))
     assert np.isfinite(ts.reward)
+
+
+def test_the_continued_field_leaves_a_box_at_the_floor_edge_on_its_free_side():
+    """A grown box that reaches over the floor edge: projecting onto its nearest side and
+    back onto the floor goes round in circles; the nearest held point is found directly
+    (DistanceField._nearest_free), on the box's free side."""
+    from qoselm_mj.world.planner import DistanceField
+
+    f = DistanceField(_scene((0.0, 0.0, 10.0, 10.0), [((5.0, 0.35), (1.0, 0.3), 0.0)],
+                             (5.0, 3.0), 0.2), radius=0.3, resolution=0.5)
+    top = 0.35 + 0.3 + 0.3
+    for y in (0.30, 0.32, 0.34, 0.36, 0.40):
+        assert f(5.0, y) == np.inf
+        np.testing.assert_allclose(f.continued(5.0, y), (top - y) + f(5.0, top + 1e-6),
+                                   atol=1e-5)

@@ -226,3 +226,43 @@ def test_the_ensemble_tells_every_member_the_outcome():
     ens.set_state(ens.get_state())  # the members' marks round-trip
     for m in ens.members:
         np.testing.assert_array_equal(m.memory.S[:2], [False, True])
+
+
+@pytest.mark.parametrize("outcome", ["success", "collision"])
+def test_the_learner_tells_the_agent_how_each_training_episode_ended(monkeypatch, outcome):
+    """learners.run_episode passes the episode's outcome to the agent (set_outcome), which
+    is what marks a real run's transitions for return_floor "success"."""
+    from qoselm_mj.learn.envs import RobotDmEnv
+    from qoselm_mj.learn.learners import QOSELM
+    from qoselm_mj.world.task import load
+
+    monkeypatch.setattr(RobotDmEnv, "outcome", lambda self, terminal, last: outcome)
+    learner = QOSELM(load("paper_fig7", time_limit=2.0), seed=0, return_floor="success")
+    learner.run_episode()
+    mem = learner.agent.memory
+    assert mem.n > 0 and mem.S[:mem.n].all() == (outcome == "success")
+    assert mem.S[:mem.n].any() == (outcome == "success")
+
+
+def test_an_ensemble_loads_a_state_saved_with_other_floor_and_average_settings():
+    from conftest import NActions, TwoNumbers
+
+    from qoselm_mj.config import AGENT_DEFAULTS
+    from qoselm_mj.learn.agents.q_ensemble import QOSELMEnsembleAgent
+
+    def trained(**settings):
+        cfg = dict(AGENT_DEFAULTS["q-oselm-ensemble"], n_members=2, **settings)
+        ens = QOSELMEnsembleAgent(cfg, None, 1.0, seed=0, features=TwoNumbers(),
+                                  actions=NActions(2))
+        ens.learn([0.0, 0.0], 0, 1.0, [0.1, 0.0], True, None)
+        ens.set_outcome("success")
+        ens.end_episode()
+        return ens
+
+    plain = trained()
+    marked = trained(return_floor="success", greedy_average=0.5)
+    marked.set_state(plain.get_state())  # no marks, no average saved: both start afresh
+    assert all(not m.memory.S.any() and m.B_greedy is None for m in marked.members)
+    plain.set_state(trained(return_floor="success", greedy_average=0.5).get_state())
+    assert all(m.memory.S is None for m in plain.members)
+    assert "S" not in plain.get_state()["members"]["0"]["memory"]

@@ -226,13 +226,17 @@ class DistanceField:
     def continued(self, x: float, y: float) -> float:
         """The distance field read at (x, y) (`__call__`), continued where the planner's
         model cannot hold the robot: a point inside a grown box or within the robot's
-        radius of the floor edge (the grown boxes' circumscribed corners are larger than the
-        true grown shape, and the robot's footprint is not a disc, so the physical robot gets
-        there without touching anything) reads the distance to the nearest point p the model
-        holds plus p's geodesic distance, |q - p| + d(p): finite, and continuous where the
-        point leaves the grown box.  The goal reward reads this (an infinite distance on two
-        steps in a row made its progress inf - inf = NaN, which poisoned every Q value).
-        Infinite only where no point of the floor reaches the goal."""
+        radius of the floor edge (the grown boxes' circumscribed corners stick out of the
+        true grown shape, about 1.2 cm for the shipped robot at the task's arc step, so the
+        physical robot gets there without touching anything) reads the distance to a
+        nearby point p the model holds plus p's geodesic distance, |q - p| + d(p): finite,
+        and continuous where the point leaves the grown box.  p: the point projected onto
+        the floor's usable part and out of the grown box it is in, repeated while that
+        lands in another one; where that goes round in circles (a grown box at the floor
+        edge, overlapping boxes) the nearest held points found directly (_nearest_free).
+        The goal reward reads this (an infinite distance on two steps in a row made its
+        progress inf - inf = NaN, which poisoned every Q value).  Infinite only where no
+        held point reaches the goal and there are no way-points."""
         d = self(x, y)
         if np.isfinite(d):
             return d
@@ -248,10 +252,57 @@ class DistanceField:
                     return float(np.hypot(*(p - q))) + d
                 break
             p = _out_of_polygon(p, self.polys[k])
+        # The projections went round in circles (a grown box at the floor edge, overlapping
+        # or nearly touching boxes): the nearest held points, found directly.
+        for p in self._nearest_free(q)[:16]:
+            d = self(*p)
+            if np.isfinite(d):
+                return float(np.hypot(*(p - q))) + d
         if not len(self.verts):
             return np.inf
-        # Last resort (p boxed in by overlapping boxes): straight to the nearest way-point.
+        # Last resort (no held point near q reaches the goal): straight to the nearest way-point.
         return float(np.min(np.hypot(*(self.verts - q).T) + self.d_verts))
+
+    def _nearest_free(self, q) -> np.ndarray:
+        """Points the model holds (on the floor's usable part, in no grown box) nearest to q,
+        nearest first.  The nearest such point lies on that region's boundary: q's
+        projection on a grown box's side or a floor line, a polygon vertex or floor corner,
+        or a crossing of two of those segments."""
+        xmin, ymin, xmax, ymax = self.bounds
+        r = self.radius
+        rect = np.array([[xmin + r, ymin + r], [xmax - r, ymin + r], [xmax - r, ymax - r],
+                         [xmin + r, ymax - r]])
+        polys = [np.asarray(p, float) for p in self.polys] + [rect]
+        a = np.concatenate(polys)
+        e = np.concatenate([np.roll(p, -1, axis=0) for p in polys]) - a
+        t = np.clip(np.einsum("ij,ij->i", q - a, e) / np.einsum("ij,ij->i", e, e), 0.0, 1.0)
+        proj = a + t[:, None] * e
+        cand = np.concatenate([proj, a])
+        free = self._holds(cand)
+        reach = np.hypot(*(cand[free] - q).T).min(initial=np.inf)
+        # Crossings: only of segments nearer to q than the nearest candidate so far.
+        near = np.flatnonzero(np.hypot(*(proj - q).T) < reach)
+        if len(near) > 1:
+            i, j = np.triu_indices(len(near), 1)
+            i, j = near[i], near[j]
+            den = e[i, 0] * e[j, 1] - e[i, 1] * e[j, 0]
+            w = a[j] - a[i]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s1 = (w[:, 0] * e[j, 1] - w[:, 1] * e[j, 0]) / den
+                s2 = (w[:, 0] * e[i, 1] - w[:, 1] * e[i, 0]) / den
+            ok = (np.abs(den) > 1e-15) & (s1 >= 0) & (s1 <= 1) & (s2 >= 0) & (s2 <= 1)
+            x = a[i[ok]] + s1[ok, None] * e[i[ok]]
+            cand = np.concatenate([cand[free], x[self._holds(x)]])
+        else:
+            cand = cand[free]
+        return cand[np.argsort(np.hypot(*(cand - q).T), kind="stable")]
+
+    def _holds(self, points) -> np.ndarray:
+        """Mask of points on the floor's usable part and in no grown box."""
+        points = np.atleast_2d(points)
+        return point_in_rect(points, self.bounds, self.radius - _TOL) & \
+            ~_inside_any(points, self.halfplanes, skip=None)
+
 
     def _onto_floor(self, p):
         """p moved into the part of the floor the robot's disc fits on (radius from the edge)."""

@@ -127,9 +127,10 @@ class Agent:
         self._td_n += int(d.size)
 
     def set_outcome(self, outcome: str | None) -> None:
-        """How the training episode about to be closed by end_episode() ended: the robot
-        task's "success" / "collision" / "timeout", None where the task has no such notion
-        (read by return_floor "success"; call it before end_episode)."""
+        """How the training episode about to be closed by end_episode() ended (the
+        episode loop's outcome: the robot task's "success" / "collision" / "timeout"; a
+        Gymnasium task's info["outcome"] or "terminated" / "truncated" / "cut"); read by
+        return_floor "success", which counts "success" only.  Call it before end_episode."""
         self._outcome = outcome
 
     def _take_outcome(self) -> str | None:
@@ -164,10 +165,7 @@ class Agent:
         if state.get("algo") != self.algo:
             raise ValueError(f"agent: the state is of a {state.get('algo')!r} agent, "
                              f"this is {self.algo!r}")
-        template = self.get_state()
-        for k in self.VARIABLE:  # entries whose length varies: the agent checks them
-            template[k] = None
-        check_state(template, state)
+        check_state(self._state_template(), state)
         for k in ("episode", "steps", "td_n"):  # counters: whole numbers, not 1.5 or -5
             v = state[k]
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) \
@@ -184,6 +182,12 @@ class Agent:
         self._set_learned_state(state)
 
     VARIABLE: tuple = ()  # state entries of varying length (None or an array)
+
+    def _state_template(self) -> dict:
+        template = self.get_state()
+        for k in self.VARIABLE:  # entries whose length varies: the agent checks them
+            template[k] = None
+        return template
 
     def _learned_state(self) -> dict:
         raise NotImplementedError

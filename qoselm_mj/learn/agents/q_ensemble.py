@@ -108,6 +108,21 @@ class QOSELMEnsembleAgent(Agent):
                                      **m._learned_state()}
                             for i, m in enumerate(self.members)}}
 
+    def set_state(self, state: dict) -> None:
+        members = state.get("members") if isinstance(state, dict) else None
+        if isinstance(members, dict):
+            names = {str(i): m for i, m in enumerate(self.members)}
+            state = {**state, "members": {k: names[k].greedy_state(v) if k in names else v
+                                          for k, v in members.items()}}
+        super().set_state(state)
+
+    def _state_template(self) -> dict:
+        template = super()._state_template()
+        for i, m in enumerate(self.members):
+            for k in m.VARIABLE:
+                template["members"][str(i)][k] = None
+        return template
+
     def _set_learned_state(self, state: dict) -> None:
         from .base import check_state
 
