@@ -199,8 +199,9 @@ def test_ask_tell_checkpoint_continues_identically():
     resumed = ParticleSwarm().set_state(state)
     pickled = pickle.loads(pickle.dumps(swarm))
     for s in (swarm, resumed, pickled):
-        while not s.done:
+        for _ in range(40 - 15):  # bounded: a tell that never counts must fail, not loop
             s.step(rosenbrock)
+        assert s.done
         r = s.result()
         np.testing.assert_array_equal(r.history, straight.history)
         np.testing.assert_array_equal(r.best_position, straight.best_position)
@@ -358,8 +359,9 @@ def test_the_moves_run_the_inertia_from_w_start_to_w_end():
     swarm = ParticleSwarm(n_particles=4, c1=0.0, c2=0.0, inertia=(ws, we), max_iter=U,
                           bounds=(-10.0, 10.0), random_state=4).reset(3)
     V0 = swarm.get_state()["V"]
-    while not swarm.done:
+    for _ in range(U):  # bounded (step is a no-op once done)
         swarm.step(sphere)
+    assert swarm.done and swarm.iteration == U
     factor = np.prod([ws + (we - ws) * u / (U - 2) for u in range(U - 1)])
     np.testing.assert_allclose(np.abs(swarm.get_state()["V"]), np.abs(V0) * factor, rtol=1e-12)
 
@@ -552,3 +554,15 @@ def test_each_move_is_eq2_and_eq3_written_out(boundary):
         np.testing.assert_allclose(swarm.positions, Xn, rtol=0, atol=1e-15)
         np.testing.assert_allclose(swarm.velocities, Vn, rtol=0, atol=1e-15)
     assert walls > 0  # the walls were exercised
+
+
+def test_tell_counts_each_iteration_and_the_swarm_stops_after_u_max():
+    # Step 6 by hand, a bounded number of ask/tell rounds: a tell that does not count its
+    # iteration (or counts down) fails here instead of looping until mutmut's CPU limit
+    swarm = ParticleSwarm(n_particles=3, max_iter=4, random_state=0).reset(2)
+    for u in range(4):
+        assert not swarm.done and swarm.iteration == u
+        swarm.tell(sphere(swarm.ask()))
+    assert swarm.done and swarm.iteration == 4
+    res = ParticleSwarm(n_particles=3, max_iter=4, random_state=0).minimize(sphere, 2)
+    assert res.n_iter == 4 and len(res.history) == 4 and res.n_evaluations == 12

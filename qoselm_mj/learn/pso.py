@@ -385,9 +385,13 @@ class ParticleSwarm:
 
         ``objective(X)`` maps (n_particles, dims) to (n_particles,) costs.
         ``callback(swarm)`` is called after each iteration; returning True stops.
+        The loop runs at most ``max_iter`` times even if a broken ``tell`` never counted an
+        iteration (the mutation test's looping mutants then fail in seconds).
         """
         self.reset(dims, init_positions)
-        while not self.done:
+        for _ in range(self.max_iter):  # U_max iterations at most, whatever `done` says
+            if self.done:
+                break
             self.step(objective)
             if callback is not None and callback(self):
                 break
