@@ -1,6 +1,7 @@
 """Tests of qoselm_mj.learn.pso: global-best PSO (eq. 2-3, Steps 1-6)."""
 
 import pickle
+import warnings
 
 import numpy as np
 import pytest
@@ -566,3 +567,27 @@ def test_tell_counts_each_iteration_and_the_swarm_stops_after_u_max():
     assert swarm.done and swarm.iteration == 4
     res = ParticleSwarm(n_particles=3, max_iter=4, random_state=0).minimize(sphere, 2)
     assert res.n_iter == 4 and len(res.history) == 4 and res.n_evaluations == 12
+
+
+def test_a_tolerant_comparison_scales_with_the_cost_and_is_made_in_float64():
+    from qoselm_mj.learn.pso import best_index, better
+
+    # cost < than - rtol |than|: the margin is rtol times |than| (1e-9 * 2 here), not rtol / |than|
+    assert not better(2.0 - 1e-9, 2.0, 1e-9) and better(2.0 - 3e-9, 2.0, 1e-9)
+    # both sides float64 whatever they came as: 1 + 2**-60 in long double rounds to 1.0
+    tiny = np.longdouble(2) ** -60
+    assert not better(1.0, np.longdouble(1) + tiny)
+    assert best_index(np.array([np.longdouble(1) + tiny, np.longdouble(1)])) == 0
+    # an infinite best is compared as it is, without a warning (inf - rtol inf is NaN)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert better(5.0, np.inf, 1e-9) and not better(np.inf, np.inf, 1e-9)
+
+
+def test_the_global_best_is_replaced_only_by_a_personal_best_clearly_better():
+    from qoselm_mj.learn.pso import update_global_best
+
+    # Step 4 with rtol: a personal best within rtol below g_best is a tie: g_best stays
+    g, gc = update_global_best(np.array([[1.0]]), np.array([1.0 - 1e-12]), np.array([9.0]), 1.0,
+                               rtol=1e-9)
+    assert g.tolist() == [9.0] and gc == 1.0
