@@ -490,3 +490,54 @@ def test_the_continued_field_leaves_a_box_at_the_floor_edge_on_its_free_side():
         assert f(5.0, y) == np.inf
         np.testing.assert_allclose(f.continued(5.0, y), (top - y) + f(5.0, top + 1e-6),
                                    atol=1e-5)
+
+
+def test_onto_floor_clamps_to_the_part_of_the_floor_the_disc_fits_on():
+    from qoselm_mj.world.planner import DistanceField
+
+    r = 0.3
+    f = DistanceField(_scene((0.0, 1.0, 10.0, 8.0), [], (5.0, 4.0), 0.2), radius=r)
+    cases = {(-1.0, 4.0): (r, 4.0), (11.0, 4.0): (10.0 - r, 4.0), (5.0, 0.0): (5.0, 1.0 + r),
+             (5.0, 9.0): (5.0, 8.0 - r), (-1.0, 9.0): (r, 8.0 - r), (4.0, 5.0): (4.0, 5.0)}
+    for q, want in cases.items():
+        np.testing.assert_array_equal(f._onto_floor(np.array(q)), want)
+
+
+def test_out_of_polygon_is_the_nearest_boundary_point_pushed_out():
+    from qoselm_mj.world.geometry import box_corners, polygon_halfplanes
+    from qoselm_mj.world.planner import _out_of_polygon
+
+    yaw = 0.3
+    poly = box_corners((2.0, 1.0), (1.0, 0.5), yaw)[0]  # counter-clockwise, rotated
+    c, s = np.cos(yaw), np.sin(yaw)
+    u, v = np.array([c, s]), np.array([-s, c])  # the box's axes
+    centre = np.array([2.0, 1.0])
+    nrm, off = polygon_halfplanes(poly)
+    for local, want_local in (((0.6, 0.1), (1.0, 0.1)), ((0.1, 0.3), (0.1, 0.5)),
+                              ((-0.2, -0.35), (-0.2, -0.5)), ((-0.8, 0.05), (-1.0, 0.05))):
+        p = centre + local[0] * u + local[1] * v
+        want = centre + want_local[0] * u + want_local[1] * v
+        out = _out_of_polygon(p, poly, push=1e-6)
+        away = (want - p) / np.linalg.norm(want - p)
+        np.testing.assert_allclose(out, want + 1e-6 * away, atol=1e-12)
+        assert (nrm @ out - off > 0).any()  # outside one side at least: not inside
+    edge = centre + 1.0 * u + 0.2 * v  # on a side: out along its outward normal
+    np.testing.assert_allclose(_out_of_polygon(edge, poly, push=1e-3), edge + 1e-3 * u,
+                               atol=1e-12)
+
+
+def test_continued_falls_back_to_the_nearest_way_point_where_no_held_point_reaches():
+    """A goal inside a closed ring of walls: the floor outside the ring reaches no goal,
+    so a point in a grown box outside reads the last resort, straight to the way-point
+    nearest in |q - v| + d(v) (the ring's inner vertices)."""
+    from qoselm_mj.world.planner import DistanceField
+
+    ring = [((7.5, 5.5), (2.1, 0.1), 0), ((7.5, 9.5), (2.1, 0.1), 0),
+            ((5.5, 7.5), (0.1, 2.1), 0), ((9.5, 7.5), (0.1, 2.1), 0)]
+    inner = [((7.0, 7.0), (0.3, 0.3), 0)]  # its grown corners: way-points inside the ring
+    f = DistanceField(_scene((0.0, 0.0, 10.0, 10.0), ring + inner + [((2.0, 2.0), (0.5, 0.5), 0)],
+                             (8.5, 8.5), 0.2), radius=0.3)
+    q = (2.0, 2.6)  # in the free box's grown polygon, outside the ring
+    assert f(*q) == np.inf and f(2.0, 3.5) == np.inf  # unreachable from there
+    want = float(np.min(np.hypot(*(f.verts - np.array(q)).T) + f.d_verts))
+    assert np.isfinite(want) and f.continued(*q) == want
