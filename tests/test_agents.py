@@ -676,3 +676,20 @@ def test_an_agent_takes_the_action_set_it_is_given():
     ag = make_agent("td", dict(defaults("td")["agent"], actions="arc3"), ANGLES, 4.0, seed=0,
                     actions=arc5)
     assert ag.actions is arc5 and ag.n_actions == 5
+
+
+def test_an_agent_takes_the_outcome_it_was_told_once():
+    """set_outcome / _take_outcome (what return_floor "success" reads at end_episode): the
+    outcome given, then None until told again (also in the mutation test's selection)."""
+    from conftest import bare_q_oselm
+
+    from qoselm_mj.config import AGENT_DEFAULTS
+
+    a = bare_q_oselm(dict(AGENT_DEFAULTS["q-oselm"]), 2)
+    assert a._take_outcome() is None  # never told
+    a.set_outcome("success")
+    assert a._take_outcome() == "success"
+    assert a._take_outcome() is None
+    a.set_outcome("collision")
+    a.set_outcome("timeout")
+    assert a._take_outcome() == "timeout"
