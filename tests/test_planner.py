@@ -541,3 +541,35 @@ def test_continued_falls_back_to_the_nearest_way_point_where_no_held_point_reach
     assert f(*q) == np.inf and f(2.0, 3.5) == np.inf  # unreachable from there
     want = float(np.min(np.hypot(*(f.verts - np.array(q)).T) + f.d_verts))
     assert np.isfinite(want) and f.continued(*q) == want
+
+
+def test_nearest_free_finds_the_nearest_held_point_among_overlapping_and_edge_boxes():
+    """_nearest_free against brute force: for points inside the grown boxes (two that
+    overlap, so the nearest held point may be a crossing of their sides, and one over the
+    floor edge), the first candidate is held and no held point is nearer; the candidates
+    come nearest first."""
+    from qoselm_mj.world.planner import DistanceField
+
+    r = 0.3
+    boxes = [((5.0, 5.0), (1.0, 0.5), 0.0), ((5.8, 5.6), (0.5, 1.0), 0.4),
+             ((2.0, 0.3), (0.8, 0.3), 0.0)]
+    f = DistanceField(_scene((0.0, 0.0, 10.0, 10.0), boxes, (8.0, 8.0), 0.2), radius=r)
+    rng = np.random.default_rng(5)
+    qs = [(5.9, 5.4), (6.4, 4.9), (5.0, 5.55), (4.2, 4.7), (2.0, 0.45), (1.2, 0.2),
+          (6.3, 5.2), (5.35, 5.75)]
+    for q in map(np.array, qs):
+        assert not f._holds(q)[0]
+        cand = f._nearest_free(q)
+        assert len(cand) and f._holds(cand).all()
+        d = np.hypot(*(cand - q).T)
+        assert (np.diff(d) >= 0).all()
+        cloud = q + rng.uniform(-1.5, 1.5, (200_000, 2))  # about 7 mm apart
+        held = cloud[f._holds(cloud)]
+        brute = np.hypot(*(held - q).T).min()
+        assert d[0] <= brute + 1e-12 and brute <= d[0] + 0.02
+    # In the notch where the two grown boxes meet, the nearest held point is where their
+    # sides cross: neither a projection onto one side nor a vertex is held there.
+    notch = np.array([6.0, 4.6])
+    cand = f._nearest_free(notch)
+    sides = [np.min(np.abs(nrm @ cand[0] - off)) for nrm, off in f.halfplanes[:2]]
+    assert max(sides) < 1e-9  # on a side of each
