@@ -573,3 +573,31 @@ def test_nearest_free_finds_the_nearest_held_point_among_overlapping_and_edge_bo
     cand = f._nearest_free(notch)
     sides = [np.min(np.abs(nrm @ cand[0] - off)) for nrm, off in f.halfplanes[:2]]
     assert max(sides) < 1e-9  # on a side of each
+
+
+def test_nearest_free_against_brute_force_everywhere_the_model_cannot_hold_the_robot():
+    """The same check at 40 random points the model cannot hold, all over the floor: in
+    the grown boxes, in their overlaps and within the robot's radius of each of the four
+    floor edges; and the continued field is finite there."""
+    from qoselm_mj.world.planner import DistanceField
+
+    r = 0.3
+    boxes = [((5.0, 5.0), (1.0, 0.5), 0.0), ((5.8, 5.6), (0.5, 1.0), 0.4),
+             ((2.0, 0.3), (0.8, 0.3), 0.0), ((9.7, 3.0), (0.3, 0.6), 0.2),
+             ((3.0, 9.6), (0.6, 0.3), -0.3), ((0.4, 7.0), (0.3, 0.5), 0.0)]
+    f = DistanceField(_scene((0.0, 0.0, 10.0, 10.0), boxes, (8.0, 8.0), 0.2), radius=r,
+                      resolution=0.25)
+    rng = np.random.default_rng(11)
+    pts = rng.uniform(-0.2, 10.2, (20_000, 2))
+    qs = pts[~f._holds(pts)][:40]
+    assert len(qs) == 40 and (qs[:, 0] < r).any() and (qs[:, 0] > 10 - r).any() \
+        and (qs[:, 1] < r).any() and (qs[:, 1] > 10 - r).any()  # near all four edges
+    for q in qs:
+        cand = f._nearest_free(q)
+        assert len(cand) and f._holds(cand).all()
+        d = np.hypot(*(cand - q).T)
+        cloud = q + rng.uniform(-1.0, 1.0, (120_000, 2))
+        held = cloud[f._holds(cloud)]
+        brute = np.hypot(*(held - q).T).min()
+        assert d[0] <= brute + 1e-12 and brute <= d[0] + 0.02
+        assert np.isfinite(f.continued(*q))
