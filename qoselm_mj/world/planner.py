@@ -188,9 +188,7 @@ class DistanceField:
         """Geodesic distance of each point (K, 2); inf inside a grown box or off the floor."""
         q = np.atleast_2d(np.asarray(points, float))
         out = np.full(len(q), np.inf)
-        ok = point_in_rect(q, self.bounds, self.radius - _TOL) & \
-            ~_inside_any(q, self.halfplanes, skip=None)
-        idx = np.flatnonzero(ok)
+        idx = np.flatnonzero(self._holds(q))
         if not len(idx):
             return out
         entry, to_goal = _disc_entries(q[idx], self.goal, self.goal_radius)
@@ -275,8 +273,7 @@ class DistanceField:
         polys = [np.asarray(p, float) for p in self.polys] + [rect]
         a = np.concatenate(polys)
         e = np.concatenate([np.roll(p, -1, axis=0) for p in polys]) - a
-        t = np.clip(np.einsum("ij,ij->i", q - a, e) / np.einsum("ij,ij->i", e, e), 0.0, 1.0)
-        proj = a + t[:, None] * e
+        proj = _nearest_on_segments(q, a, e)
         cand = np.concatenate([proj, a])
         free = self._holds(cand)
         reach = np.hypot(*(cand[free] - q).T).min(initial=np.inf)
@@ -311,15 +308,19 @@ class DistanceField:
         return np.array([min(max(p[0], xmin + r), xmax - r), min(max(p[1], ymin + r), ymax - r)])
 
 
+def _nearest_on_segments(q, a, e):
+    """The point of each segment a + t e (t in [0, 1]; rows of a and e) nearest to q."""
+    t = np.clip(np.einsum("ij,ij->i", q - a, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300),
+                0.0, 1.0)
+    return a + t[:, None] * e
+
+
 def _out_of_polygon(p, poly, push: float = 1e-6):
     """The point of a convex polygon's boundary nearest to p (inside it), moved `push`
     metres further out (so it is no longer inside)."""
     a = np.asarray(poly, float)
-    b = np.roll(a, -1, axis=0)
-    e = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, e) / np.maximum(np.einsum("ij,ij->i", e, e), 1e-300),
-                0.0, 1.0)
-    c = a + t[:, None] * e
+    e = np.roll(a, -1, axis=0) - a
+    c = _nearest_on_segments(p, a, e)
     dist = np.hypot(*(c - p).T)
     k = int(np.argmin(dist))
     away = c[k] - p

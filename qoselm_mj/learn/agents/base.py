@@ -84,6 +84,7 @@ class Agent:
     def __init__(self, cfg: dict, seed: int, actions=None):
         self._check(cfg)
         self.cfg = dict(cfg)
+        self._outcome = None  # set_outcome(): how the running training episode ended
         # actions: another action set (len() and command(i)) for another environment,
         # e.g. the learners' DiscreteActions; default the robot's ActionSet.
         self.actions = actions if actions is not None else ActionSet(cfg["actions"])
@@ -135,7 +136,7 @@ class Agent:
 
     def _take_outcome(self) -> str | None:
         """The outcome set_outcome() gave for this episode (None if none), and forget it."""
-        outcome, self._outcome = getattr(self, "_outcome", None), None
+        outcome, self._outcome = self._outcome, None
         return outcome
 
     def end_episode(self) -> dict:
