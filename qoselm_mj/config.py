@@ -54,6 +54,9 @@ TRAIN_DEFAULTS = {
     "random_obstacles": 0,  # > 0: a new random arena with this many boxes every episode
     "arena_seed": 0,  # episode k uses arena seed arena_seed + k
     "tensorboard": "",  # a folder: TensorBoard event files in FOLDER/<run name> (tblog)
+    # beyond the paper: the run's model is the last agent whose greedy evaluation reached the
+    # goal; a failing evaluation is replaced by that model's (training.hold)
+    "hold_greedy": False,
 }
 
 RUN_DEFAULTS = {"algo": "q-oselm", "scenario": "paper_fig7", "episodes": 60, "seed": 0}
@@ -199,6 +202,7 @@ def validate(cfg: dict) -> None:
         raise ConfigError(f"seed must be >= 0, got {cfg['seed']}")
     _validate_env(cfg["env"])
     _validate_agent(cfg["algo"], cfg["agent"])
+    _validate_hold(cfg["train"])
     for key, (lo, hi, lo_open, hi_open) in _RANGES.items():
         sec, k = key.split(".")
         if k not in cfg[sec]:
@@ -211,6 +215,19 @@ def validate(cfg: dict) -> None:
             right = ")" if hi_open else "]"
             rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
             raise ConfigError(f"{key} must be in {rng}, got {v!r}")
+
+
+def _validate_hold(train: dict) -> None:
+    """train.hold_greedy picks its model by the greedy evaluations of one arena."""
+    if not train.get("hold_greedy"):
+        return
+    if not train["greedy_eval"]:
+        raise ConfigError("train.hold_greedy needs train.greedy_eval = true (the held model "
+                          "is chosen by the greedy evaluations)")
+    if train["random_obstacles"]:
+        raise ConfigError("train.hold_greedy does not combine with train.random_obstacles > 0 "
+                          "(each episode has another arena: a success in one says nothing "
+                          "about the next)")
 
 
 def _validate_env(env: dict) -> None:

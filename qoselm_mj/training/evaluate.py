@@ -41,6 +41,10 @@ class SavedAgent:
                            f"episode)")
         check_checkpoint(self.run, self.cfg, state)
         self.agent = restore_agent(self.cfg, state, self.run.checkpoint_file)
+        held = state.get("held_agent")  # [train] hold_greedy: the run's model is the held one
+        self.held = held is not None
+        if self.held:
+            self.agent = restore_agent(self.cfg, {"agent": held}, self.run.checkpoint_file)
         check_progress(self.run, state)
         self.trained_episodes = len(state["rows"])
 

@@ -18,8 +18,18 @@ METRIC_FIELDS = (
     "greedy_collision", "greedy_path_length", "greedy_path_error", "epsilon", "td_error",
     "fit_r2", "wall_s",
 )
+# Columns written only by runs whose setting produces them ([train] hold_greedy: greedy_held,
+# 1 where the episode's greedy columns are the held model's), after METRIC_FIELDS.
+OPTIONAL_FIELDS = ("greedy_held",)
+ALL_FIELDS = METRIC_FIELDS + OPTIONAL_FIELDS
 _INT_FIELDS = {"episode", "steps", "greedy_steps"}
-_BOOL_FIELDS = {"success", "collision", "timeout", "greedy_success", "greedy_collision"}
+_BOOL_FIELDS = {"success", "collision", "timeout", "greedy_success", "greedy_collision",
+                "greedy_held"}
+
+
+def fields_of(rows: list[dict]) -> tuple:
+    """metrics.csv's columns for these rows: METRIC_FIELDS, then the optional ones a row has."""
+    return METRIC_FIELDS + tuple(k for k in OPTIONAL_FIELDS if any(k in r for r in rows))
 
 
 class RunMetrics:
@@ -31,10 +41,11 @@ class RunMetrics:
         """sync=False: no fsync (fileio.write_bytes), for the per-episode rewrite that a
         --resume rebuilds from the checkpoint."""
         buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=METRIC_FIELDS, lineterminator="\n")
+        fields = fields_of(rows)
+        w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
         w.writeheader()
         for row in rows:
-            w.writerow({k: format_cell(row.get(k)) for k in METRIC_FIELDS})
+            w.writerow({k: format_cell(row.get(k)) for k in fields})
         self.records.put(self.layout.metrics_path, buf.getvalue().encode("utf-8"), sync=sync)
 
     def read(self) -> list[dict]:
@@ -89,7 +100,7 @@ def _parse_metrics(p, text: str) -> list[dict]:
         header = next(reader, None)
         if header is None:
             raise RunError(f"{p}: damaged: empty file (no header)")
-        unknown = [h for h in header if h not in METRIC_FIELDS]
+        unknown = [h for h in header if h not in ALL_FIELDS]
         if unknown or "episode" not in header or len(set(header)) != len(header):
             raise RunError(f"{p}: damaged: the header is not metrics.csv's "
                            f"({', '.join(header[:4])[:80]}...)")
@@ -114,7 +125,7 @@ def row_problem(row, episode: int) -> str | None:
     if not isinstance(row, dict):
         return f"not a table ({type(row).__name__})"
     for k, v in row.items():
-        if k not in METRIC_FIELDS:
+        if k not in ALL_FIELDS:
             return f"unknown column {str(k)[:40]!r}"
         if v is None:
             continue

@@ -46,7 +46,7 @@ from .run_config import RunConfig
 from .run_episodes import MAX_EPISODE_BYTES, OUTCOMES, RunEpisodes
 from .run_layout import MANIFEST, MAX_TEXT_BYTES, RunError, RunLayout, one_line
 from .run_lock import WriterLock
-from .run_metrics import METRIC_FIELDS, RunMetrics, format_cell
+from .run_metrics import ALL_FIELDS, METRIC_FIELDS, RunMetrics, format_cell
 from .run_records import MANIFEST_FORMAT, Records
 from .run_scenario import RunScenario
 
@@ -201,7 +201,7 @@ class RunDir(RunLayout):
                            f"{len(rows)} and {self.status_path.name} {done}: not one run's "
                            f"records (another run's or an edited file)")
         for i, (a, b) in enumerate(zip(rows, ck)):
-            k = next((k for k in METRIC_FIELDS
+            k = next((k for k in ALL_FIELDS
                       if format_cell(a.get(k)) != format_cell(b.get(k))), None)
             if k is not None:
                 raise RunError(f"{self.metrics_path}: episode {i + 1}: {k} = {a.get(k)!r}, "

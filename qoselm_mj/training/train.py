@@ -116,20 +116,27 @@ class ArenaSequence:
         return self.run.load_arena(episode)
 
 
-def _episode(learner, scenario, episode: int):
+def _episode(learner, scenario, episode: int, hold=None, env=None):
     """One training episode and its greedy evaluation (learner.run_episode, the loop of
-    the Python API's learn()), recorded: (metrics row, rollouts)."""
+    the Python API's learn()), recorded: (metrics row, rollouts).  hold: the run's
+    GreedyHold ([train] hold_greedy; env: the run's dm_env), which may replace the greedy
+    evaluation by the held model's."""
     t0 = time.perf_counter()
     shortest = scenario.shortest.length
     info = learner.run_episode(recorder=Rollout)
     train_ro = info.train.record
     greedy_ro = info.greedy.record if info.greedy is not None else None
+    held = None
+    if hold is not None and info.greedy is not None:
+        greedy_ro, held = hold.evaluation(learner, env, info.greedy)
     stats = info.stats
     row = {"episode": episode, "shortest_length": shortest, "epsilon": info.epsilon,
            "td_error": stats.get("td_error"), "fit_r2": stats.get("fit_r2")}
     row.update(episode_metrics(train_ro, shortest))
     if greedy_ro is not None:
         row.update(episode_metrics(greedy_ro, shortest, "greedy_"))
+    if held is not None:
+        row["greedy_held"] = int(held)
     row["wall_s"] = time.perf_counter() - t0
     return row, {"train": train_ro, "greedy": greedy_ro}
 
@@ -264,6 +271,7 @@ class _Opened:
     scenario: object  # world.scenario.Scenario: the run's own copy
     state: dict | None = None  # the checkpoint resumed from (checked whole)
     agent: object | None = None  # its agent, restored
+    held: object | None = None  # [train] hold_greedy: its held model, restored
 
 
 def _open_run(run: RunDir, plan: _Plan) -> _Opened:
@@ -274,10 +282,12 @@ def _open_run(run: RunDir, plan: _Plan) -> _Opened:
         run.create(cfg, force=plan.force)
         return _Opened(run.keep_scenario(cfg["scenario"], plan.scenario_file))
     state = run.load_checkpoint()
-    restored = None
+    restored = held = None
     if state is not None:  # checked whole before anything is written
         check_checkpoint(run, cfg, state)
         restored = restore_agent(cfg, state, run.checkpoint_file)
+        if cfg["train"]["hold_greedy"] and state.get("held_agent") is not None:
+            held = restore_agent(cfg, {"agent": state["held_agent"]}, run.checkpoint_file)
         check_progress(run, state)
     if run.scenario_info() is None:  # a run from before runs kept their scenario
         run.keep_scenario(cfg["scenario"], plan.scenario_file)
@@ -287,7 +297,7 @@ def _open_run(run: RunDir, plan: _Plan) -> _Opened:
     warning = note_resume(run, len(state["rows"]) if state else 0)
     if warning:  # resumed on another machine or stack: said, and recorded
         print(warning, file=sys.stderr)
-    return _Opened(scenario, state, restored)
+    return _Opened(scenario, state, restored, held)
 
 
 def _train_locked(run: RunDir, plan: _Plan, opened: _Opened) -> RunDir:
@@ -298,6 +308,7 @@ def _train_locked(run: RunDir, plan: _Plan, opened: _Opened) -> RunDir:
     agent, rows = _agent_and_rows(run, plan, opened, env)
     start = len(rows)
     learner = from_config(cfg, env, agent)
+    hold = _hold(cfg, opened)
     total = cfg["episodes"]
     with run.recording():  # (one write of the run's records for both)
         run.write_metrics(rows)
@@ -316,9 +327,9 @@ def _train_locked(run: RunDir, plan: _Plan, opened: _Opened) -> RunDir:
                 sc = arenas.scenario(episode)
                 env = make_env(cfg, sc)
                 learner.set_env(env)
-            row, rollouts = _episode(learner, sc, episode)
+            row, rollouts = _episode(learner, sc, episode, hold, env)
             rows.append(row)
-            _store_episode(run, plan, agent, env, rows, rollouts, digest)
+            _store_episode(run, plan, agent, env, rows, rollouts, digest, hold)
             if log is not None:
                 log(row)
             _show_progress(bar, rows, rollouts)
@@ -353,14 +364,26 @@ def _agent_and_rows(run: RunDir, plan: _Plan, opened: _Opened, env):
     return opened.agent, rows
 
 
-def _store_episode(run: RunDir, plan: _Plan, agent, env, rows, rollouts, digest) -> None:
+def _hold(cfg: dict, opened: _Opened):
+    """The run's GreedyHold ([train] hold_greedy), holding a resumed run's held model; None
+    without the option."""
+    if not cfg["train"]["hold_greedy"]:
+        return None
+    from .hold import GreedyHold
+
+    return GreedyHold(opened.held)
+
+
+def _store_episode(run: RunDir, plan: _Plan, agent, env, rows, rollouts, digest,
+                   hold=None) -> None:
     """The episode's files, landing together: trajectories, checkpoint, metrics, status."""
     with deferred_interrupt(), run.recording():
         if plan.cfg["train"]["save_trajectories"]:
             run.save_episode(len(rows), rollouts)
         run.save_checkpoint({"agent": agent.get_state(), "rows": rows,
                              "task_random": env.task.random.get_state(legacy=False),
-                             "config": plan.cfg, "scenario_sha256": digest})
+                             "config": plan.cfg, "scenario_sha256": digest,
+                             **(hold.state() if hold is not None else {})})
         # the checkpoint (synced) is the truth; --resume rebuilds these from it
         run.write_metrics(rows, sync=False)
         run.write_status(len(rows), plan.cfg["episodes"], sync=False)
