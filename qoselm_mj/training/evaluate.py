@@ -22,7 +22,8 @@ from .train import TrainError
 
 class SavedAgent:
     """The agent saved in a run's checkpoint (checked: written by this run, fitting its
-    configuration), for greedy episodes: no exploration, no learning.
+    configuration), for greedy episodes: no exploration, no learning.  A run trained with
+    [train] hold_greedy is driven by its held model (training.hold; `held` says so).
 
         saved = SavedAgent("runs/q-oselm_paper_fig7_s0")
         ro = saved.rollout(saved.env(load_scenario("paper_pso10"), start_noise=0.1))
@@ -42,7 +43,8 @@ class SavedAgent:
         check_checkpoint(self.run, self.cfg, state)
         self.agent = restore_agent(self.cfg, state, self.run.checkpoint_file)
         held = state.get("held_agent")  # [train] hold_greedy: the run's model is the held one
-        self.held = held is not None
+        train = self.cfg.get("train")
+        self.held = held is not None and isinstance(train, dict) and train.get("hold_greedy") is True
         if self.held:
             self.agent = restore_agent(self.cfg, {"agent": held}, self.run.checkpoint_file)
         check_progress(self.run, state)
