@@ -44,7 +44,8 @@ class SavedAgent:
         self.agent = restore_agent(self.cfg, state, self.run.checkpoint_file)
         held = state.get("held_agent")  # [train] hold_greedy: the run's model is the held one
         train = self.cfg.get("train")
-        self.held = held is not None and isinstance(train, dict) and train.get("hold_greedy") is True
+        self.held = (held is not None and isinstance(train, dict)
+                     and train.get("hold_greedy") is True)
         if self.held:
             self.agent = restore_agent(self.cfg, {"agent": held}, self.run.checkpoint_file)
         check_progress(self.run, state)
