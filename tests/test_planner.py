@@ -601,3 +601,77 @@ def test_nearest_free_against_brute_force_everywhere_the_model_cannot_hold_the_r
         brute = np.hypot(*(held - q).T).min()
         assert d[0] <= brute + 1e-12 and brute <= d[0] + 0.02
         assert np.isfinite(f.continued(*q))
+
+
+def test_nearest_on_segments_is_the_foot_of_the_perpendicular_clamped_to_the_segment():
+    from qoselm_mj.world.planner import _nearest_on_segments
+
+    a = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, -1.0]])  # three segments a + t e, t in [0, 1]
+    e = np.array([[2.0, 0.0], [0.0, 2.0], [1.0, 1.0]])
+    cases = {(-1.0, 0.5): [(0.0, 0.0), (1.0, 1.0), (2.0, -1.0)],  # before every start
+             (3.0, 4.0): [(2.0, 0.0), (1.0, 3.0), (3.0, 0.0)],  # beyond every end
+             (1.5, -2.0): [(1.5, 0.0), (1.0, 1.0), (2.0, -1.0)],
+             (3.0, -1.0): [(2.0, 0.0), (1.0, 1.0), (2.5, -0.5)]}  # within the third
+    for q, want in cases.items():
+        np.testing.assert_allclose(_nearest_on_segments(np.array(q), a, e), want, atol=1e-15)
+
+
+def test_nearest_free_and_continued_do_not_depend_on_where_the_floor_is():
+    """Translating the whole scene (floor, boxes, goal) translates the nearest held points
+    and leaves the continued field's values: here so that the origin lies between the
+    query points and their nearest held points (the crossing in the notch of two grown
+    boxes among them)."""
+    from qoselm_mj.world.planner import DistanceField
+
+    r = 0.3
+    boxes = [((5.0, 5.0), (1.0, 0.5), 0.0), ((5.8, 5.6), (0.5, 1.0), 0.4)]
+    f = DistanceField(_scene((0.0, 0.0, 10.0, 10.0), boxes, (8.0, 8.0), 0.2), radius=r)
+    notch = np.array([6.0, 4.6])
+    t = -(notch + f._nearest_free(notch)[0]) / 2
+    moved = DistanceField(_scene((t[0], t[1], 10.0 + t[0], 10.0 + t[1]),
+                                 [(np.add(c, t), h, y) for c, h, y in boxes], (8.0, 8.0) + t,
+                                 0.2), radius=r)
+    for q in map(np.array, [notch, (5.9, 5.4), (6.4, 4.9), (5.0, 5.55), (4.2, 4.7),
+                            (6.3, 5.2), (5.35, 5.75)]):
+        np.testing.assert_allclose(moved._nearest_free(q + t)[0], f._nearest_free(q)[0] + t,
+                                   atol=1e-9)
+        assert moved.continued(*(q + t)) == pytest.approx(f.continued(*q), abs=1e-9)
+
+
+def test_nearest_free_and_continued_warn_nothing_next_to_parallel_or_collinear_sides():
+    """Sides nearer to q than its nearest held candidate are crossed with each other:
+    parallel ones (a grown box's bottom and the floor's edge line) have no crossing, and
+    collinear ones (the tops of two equal grown boxes under a third) none either; neither
+    may warn (a 0/0 or x/0 of the crossing's parameters)."""
+    import warnings
+
+    from qoselm_mj.world.planner import DistanceField
+
+    r = 0.3
+    edge = DistanceField(_scene((0.0, 0.0, 10.0, 10.0), [((5.0, 0.35), (1.0, 0.3), 0.0)],
+                                (5.0, 3.0), 0.2), radius=r, resolution=0.5)
+    boxes = [((3.0, 5.0), (1.0, 1.0), 0.0), ((7.0, 5.0), (1.0, 1.0), 0.0),
+             ((5.0, 6.3), (2.0, 1.0), 0.0)]  # the third covers the gap between the others' tops
+    under = DistanceField(_scene((0.0, 0.0, 10.0, 10.0), boxes, (5.0, 9.0), 0.2), radius=r)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        near_edge = edge._nearest_free(np.array([5.0, 0.3]))[0]
+        near_gap = under._nearest_free(np.array([5.0, 6.35]))[0]
+        values = edge.continued(5.0, 0.3), under.continued(5.0, 6.35)
+    np.testing.assert_allclose(near_edge, (5.0, 0.35 + 0.3 + r), atol=1e-12)  # the top side
+    np.testing.assert_allclose(near_gap, (5.0, 6.3 + 1.0 + r), atol=1e-12)  # the third's top
+    assert np.isfinite(values).all()
+
+
+def test_a_floor_all_under_a_grown_box_holds_no_point_and_the_continued_field_is_inf():
+    """The continued field is infinite only where no held point reaches the goal and there
+    are no way-points: here none at all (the box covers the floor, its grown corners lie
+    off it)."""
+    from qoselm_mj.world.planner import DistanceField
+
+    f = DistanceField(_scene((0.0, 0.0, 4.0, 3.0), [((2.0, 1.5), (2.5, 2.0), 0.0)], (3.0, 2.0),
+                             0.2), radius=0.3)
+    assert len(f.verts) == 0
+    for q in [(1.0, 1.0), (0.1, 2.9), (-1.0, 5.0)]:
+        assert f._nearest_free(np.array(q)).shape == (0, 2)
+        assert f.continued(*q) == np.inf
