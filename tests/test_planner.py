@@ -675,3 +675,42 @@ def test_a_floor_all_under_a_grown_box_holds_no_point_and_the_continued_field_is
     for q in [(1.0, 1.0), (0.1, 2.9), (-1.0, 5.0)]:
         assert f._nearest_free(np.array(q)).shape == (0, 2)
         assert f.continued(*q) == np.inf
+
+
+def test_continued_projects_out_of_overlapping_grown_boxes_one_after_the_other():
+    """continued's p (its docstring): q projected out of the grown box it is in, repeated
+    while that lands in another one.  At the corner where the two walls of hand_pocket's
+    pocket meet, out of the south wall's grown top into the west wall, then out of that:
+    into the pocket at their crossing (6.4, 6.5), or out of the west wall's left side
+    (6.0, 6.5); not simply q's nearest held point, which can lie on the other side of the
+    wall and read a way 2 m longer.  (The scene is moved by s off the grid's lines, so
+    that p and the point 1e-6 m beyond it read the same grid cell.)"""
+    from qoselm_mj.world.planner import DistanceField
+
+    s = np.array([0.033, 0.047])
+    walls = [((7.0, 6.3) + s, (0.85, 0.05), 0.0), ((6.2, 7.0) + s, (0.05, 0.75), 0.0)]
+    f = DistanceField(_scene((0.0, 0.0, 10.0, 10.0), walls, (7.0, 7.0) + s, 0.3), radius=0.15)
+    for q, p in (((6.21, 6.40), (6.4, 6.5)), ((6.17, 6.45), (6.0, 6.5))):
+        q, p = np.array(q) + s, np.array(p) + s
+        assert f(*q) == np.inf
+        want = np.hypot(*(p - q)) + f(*p)
+        assert f.continued(*q) == pytest.approx(want, abs=1e-5)
+    q = np.array([6.21, 6.40]) + s
+    nearest = f._nearest_free(q)[0]  # (6.0, 6.4) + s: outside the pocket
+    np.testing.assert_allclose(nearest, (6.0, 6.4) + s, atol=1e-9)
+    assert np.hypot(*(nearest - q)) + f(*nearest) > f.continued(*q) + 2.0
+
+
+def test_continued_off_the_floor_of_a_walled_arena_is_the_floor_projections_value():
+    """Off the floor's usable part the continued field is the distance to it plus the
+    field where it lands, as in a bare arena (test above), also where the arena's walls
+    are boxes whose grown sides lie on that edge (every shipped arena): a point on a
+    grown side is held (touching is allowed), not pushed further."""
+    from qoselm_mj.world.planner import DistanceField
+
+    sc = load_scenario("hand_pocket")
+    f = DistanceField(sc)
+    r = f.radius
+    for q, p in (((0.05, 0.5), (r, 0.5)), ((3.0, -0.2), (3.0, r)), ((10.1, 9.0), (10.0 - r, 9.0))):
+        assert f(*q) == np.inf and np.isfinite(f(*p))
+        assert f.continued(*q) == pytest.approx(np.hypot(*np.subtract(p, q)) + f(*p), rel=1e-12)
