@@ -29,17 +29,20 @@ class GreedyHold:
 
     def __init__(self, agent=None):
         self.agent = agent
+        self._state = None  # the held model's get_state(), taken once per held model
 
-    def evaluation(self, learner, env, candidate):
+    def evaluation(self, learner, candidate):
         """The episode's greedy evaluation: (its rollout, whether the held model drove it).
 
         candidate: the learning agent's greedy Episode (learner.run_episode's info.greedy),
-        played right after the end-of-episode refit on `env`, the run's dm_env."""
+        played right after the end-of-episode refit on learner.env, the run's dm_env."""
         if candidate.outcome == "success":
             self.agent = copy.deepcopy(learner.agent)
+            self._state = None
             return candidate.record, False
         if self.agent is None:
             return candidate.record, False
+        env = learner.env
         random = env.task.random
         before = random.get_state()
         held = play_episode(RobotDmEnv(env), self.agent, learn=False, greedy=True,
@@ -48,5 +51,11 @@ class GreedyHold:
         return held.record, True
 
     def state(self) -> dict:
-        """The checkpoint's entries for the held model (none while nothing is held)."""
-        return {} if self.agent is None else {"held_agent": self.agent.get_state()}
+        """The checkpoint's entries for the held model (none while nothing is held).  A held
+        model only drives greedy episodes, which change no state, so its state is taken
+        once, not at every episode's checkpoint."""
+        if self.agent is None:
+            return {}
+        if self._state is None:
+            self._state = {"held_agent": self.agent.get_state()}
+        return self._state

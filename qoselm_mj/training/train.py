@@ -116,11 +116,11 @@ class ArenaSequence:
         return self.run.load_arena(episode)
 
 
-def _episode(learner, scenario, episode: int, hold=None, env=None):
+def _episode(learner, scenario, episode: int, hold=None):
     """One training episode and its greedy evaluation (learner.run_episode, the loop of
     the Python API's learn()), recorded: (metrics row, rollouts).  hold: the run's
-    GreedyHold ([train] hold_greedy; env: the run's dm_env), which may replace the greedy
-    evaluation by the held model's."""
+    GreedyHold ([train] hold_greedy), which may replace the greedy evaluation by the held
+    model's."""
     t0 = time.perf_counter()
     shortest = scenario.shortest.length
     info = learner.run_episode(recorder=Rollout)
@@ -128,7 +128,7 @@ def _episode(learner, scenario, episode: int, hold=None, env=None):
     greedy_ro = info.greedy.record if info.greedy is not None else None
     held = None
     if hold is not None and info.greedy is not None:
-        greedy_ro, held = hold.evaluation(learner, env, info.greedy)
+        greedy_ro, held = hold.evaluation(learner, info.greedy)
     stats = info.stats
     row = {"episode": episode, "shortest_length": shortest, "epsilon": info.epsilon,
            "td_error": stats.get("td_error"), "fit_r2": stats.get("fit_r2")}
@@ -327,7 +327,7 @@ def _train_locked(run: RunDir, plan: _Plan, opened: _Opened) -> RunDir:
                 sc = arenas.scenario(episode)
                 env = make_env(cfg, sc)
                 learner.set_env(env)
-            row, rollouts = _episode(learner, sc, episode, hold, env)
+            row, rollouts = _episode(learner, sc, episode, hold)
             rows.append(row)
             _store_episode(run, plan, agent, env, rows, rollouts, digest, hold)
             if log is not None:

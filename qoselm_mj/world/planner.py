@@ -300,7 +300,6 @@ class DistanceField:
         return point_in_rect(points, self.bounds, self.radius - _TOL) & \
             ~_inside_any(points, self.halfplanes, skip=None)
 
-
     def _onto_floor(self, p):
         """p moved into the part of the floor the robot's disc fits on (radius from the edge)."""
         xmin, ymin, xmax, ymax = self.bounds
