@@ -84,6 +84,19 @@ def test_resume_holds_the_same_model(tmp_path):
     assert {**a, "run": ""} == {**b, "run": ""}
 
 
+def test_resume_rewrites_a_damaged_episode_of_a_held_evaluation(tmp_path, capsys):
+    # episode 2 of seed 111 is a held evaluation: the replay that rewrites a damaged episode
+    # file must hold its models as the run did, or it would not reproduce the row
+    run = train(_cfg(111, 2, True), tmp_path / "r", quiet=True)
+    good = run.load_episode(2)
+    (run.path / "episodes" / "000002.npz").write_bytes(b"PK\x03\x04 not a zip")
+    train(_cfg(111, 3, True), tmp_path / "r", quiet=True, resume=True)
+    assert "rewrote damaged episode file(s) 2" in capsys.readouterr().err
+    again = run.load_episode(2)
+    assert good.keys() == again.keys()
+    assert all(np.array_equal(good[k], again[k]) for k in good)
+
+
 def test_without_the_option_nothing_changes(tmp_path):
     run = train(_cfg(111, 2, False), tmp_path / "r", quiet=True)
     with open(run.path / "metrics.csv", newline="") as f:

@@ -161,12 +161,13 @@ def _repair_episodes(run: RunDir, cfg: dict, rows: list, scenario, arenas, sourc
         agent.set_state(source)
         agent.apply_config(cfg["agent"])
     learner = from_config(cfg, make_env(cfg, scenario) if arenas is None else None, agent)
+    hold = _hold(cfg, _Opened(scenario))  # the replay holds its models as the run did
     for k in range(1, max(bad) + 1):
         sc = scenario
         if arenas is not None:
             sc = arenas.scenario(k)
             learner.set_env(make_env(cfg, sc))
-        row, rollouts = _episode(learner, sc, k)
+        row, rollouts = _episode(learner, sc, k, hold)
         if not _same_row(row, rows[k - 1]):
             print(f"qoselm-mj: warning: {run.episode_path(bad[0])} is damaged and a replay "
                   f"does not reproduce episode {k} (another machine or version?); left as "
