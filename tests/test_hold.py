@@ -119,3 +119,24 @@ def test_refused_where_it_has_no_meaning(tmp_path, capsys, sets, word):
     err = capsys.readouterr().err.strip()
     assert "train.hold_greedy" in err and word in err and len(err.splitlines()) == 1
     assert not out.exists()
+
+
+@pytest.mark.parametrize("held,words", [
+    ("x", "its held_agent does not fit"),
+    ({"W": np.zeros((3, 3))}, "its held_agent does not fit"),
+])
+def test_a_crafted_held_model_is_refused_in_one_line(tmp_path, capsys, held, words):
+    from qoselm_mj import statefile
+
+    run = train(_cfg(111, 2, True), tmp_path / "r", quiet=True)
+    state = run.load_checkpoint()
+    state["held_agent"] = held if isinstance(held, str) else {**state["held_agent"], **held}
+    statefile.save(run.path / "checkpoint.npz", state)
+    (run.path / "manifest.json").unlink()  # (a manifest would refuse the edit first)
+    metrics = (run.path / "metrics.csv").read_bytes()
+    for argv in (["evaluate", str(run.path)],
+                 ["train", "--out", str(run.path), "--resume", "--episodes", "3", "--quiet"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert words in err and len(err.splitlines()) == 1
+    assert (run.path / "metrics.csv").read_bytes() == metrics

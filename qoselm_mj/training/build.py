@@ -32,14 +32,16 @@ STRUCTURAL = {
 }
 
 
-def restore_agent(cfg: dict, state: dict, where):
-    """A fresh agent for `cfg` holding a checkpoint's agent state (RunError if it does not
-    fit: another algorithm, other structural settings or array shapes)."""
+def restore_agent(cfg: dict, state: dict, where, key: str = "agent"):
+    """A fresh agent for `cfg` holding a checkpoint's agent state, state[key] ("agent", or
+    "held_agent": [train] hold_greedy's held model); RunError if it does not fit: another
+    algorithm, other structural settings or array shapes."""
     agent = build_agent(cfg)
     try:
-        agent.set_state(state["agent"])
+        agent.set_state(state[key])
     except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError) as e:
-        raise RunError(f"{where}: its agent does not fit this run's configuration: "
+        what = "agent" if key == "agent" else key
+        raise RunError(f"{where}: its {what} does not fit this run's configuration: "
                        f"{' '.join(str(e).split())[:240]}") from None
     return agent
 

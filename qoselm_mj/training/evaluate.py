@@ -47,7 +47,7 @@ class SavedAgent:
         self.held = (held is not None and isinstance(train, dict)
                      and train.get("hold_greedy") is True)
         if self.held:
-            self.agent = restore_agent(self.cfg, {"agent": held}, self.run.checkpoint_file)
+            self.agent = restore_agent(self.cfg, state, self.run.checkpoint_file, "held_agent")
         check_progress(self.run, state)
         self.trained_episodes = len(state["rows"])
 

@@ -288,7 +288,7 @@ def _open_run(run: RunDir, plan: _Plan) -> _Opened:
         check_checkpoint(run, cfg, state)
         restored = restore_agent(cfg, state, run.checkpoint_file)
         if cfg["train"]["hold_greedy"] and state.get("held_agent") is not None:
-            held = restore_agent(cfg, {"agent": state["held_agent"]}, run.checkpoint_file)
+            held = restore_agent(cfg, state, run.checkpoint_file, "held_agent")
         check_progress(run, state)
     if run.scenario_info() is None:  # a run from before runs kept their scenario
         run.keep_scenario(cfg["scenario"], plan.scenario_file)
