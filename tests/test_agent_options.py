@@ -38,7 +38,8 @@ _SWARM = {"n_particles": 70, "pso_iterations": 10, "c1": 2.0, "c2": 2.0, "inerti
           "inertia_end": 0.4, "weight_bound": 1.0}
 OLD_AGENT_DEFAULTS = {
     "q-oselm": _Q_OSELM,
-    "pso-elm": {**_Q_OSELM, **_SWARM, "swarm_every": 1, "swarm_patience": 0, "swarm_tol": 0.0},
+    "pso-elm": {**_Q_OSELM, **_SWARM, "swarm_every": 1, "swarm_patience": 0, "swarm_tol": 0.0,
+                "swarm_samples": 0},
     "q-oselm-loo": {**_Q_OSELM, "n_hidden": 256, "loo_alpha_min": 1e-4, "loo_alpha_max": 100.0,
                     "loo_alphas": 13},
     "q-oselm-ensemble": {**_Q_OSELM, "n_members": 5, "ensemble_explore": "member"},

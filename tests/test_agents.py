@@ -319,6 +319,52 @@ def test_pso_elm_keeps_its_layer_when_the_swarm_gains_less_than_swarm_tol():
     assert np.array_equal(ag.W, W0) and np.array_equal(ag.b, b0) and ag.stalls == 1
 
 
+def test_fitness_rows_are_all_or_evenly_spaced():
+    from qoselm_mj.learn.agents.pso_elm import fitness_rows
+
+    assert fitness_rows(120, 0) is None and fitness_rows(120, 120) is None
+    assert fitness_rows(120, 500) is None
+    assert fitness_rows(10, 4).tolist() == [0, 2, 5, 7]  # floor(i * 10 / 4)
+    rows = fitness_rows(6000, 1000)
+    assert len(rows) == 1000 and rows[0] == 0 and rows[-1] == 5994
+    assert np.all(np.diff(rows) == 6)
+
+
+def test_pso_elm_swarm_samples_measures_the_fitness_on_those_rows():
+    """swarm_samples = k < n: Step 3's RMSE on the k evenly spaced rows of the store (the
+    search's fitness_before, computed here from the layer the episode ended with); k >= n:
+    the search of the default (every row), bit for bit."""
+    from qoselm_mj.learn.agents.pso_elm import fitness_rows
+    from qoselm_mj.learn.elm import pack_weights, pso_elm_fitness
+
+    def run(**kw):
+        ag = _agent("pso-elm", n_particles=12, pso_iterations=4, n_hidden=8, refit_rounds=0,
+                    **kw)
+        _terminal_experience(ag)
+        W0, b0 = ag.W.copy(), ag.b.copy()
+        mem = ag.memory
+        q_sa = ag._q_batch(mem.X[:mem.n])[np.arange(mem.n), mem.A[:mem.n]]
+        y = q_sa + 0.7 * (mem.R[:mem.n] - q_sa)  # eq. 1 on terminal transitions
+        return ag, ag.end_episode(), (W0, b0), y
+
+    full, s_full, _, _ = run()
+    same, s_same, _, _ = run(swarm_samples=120)
+    assert s_same == s_full and np.array_equal(same.W, full.W) and np.array_equal(same.B, full.B)
+    sub, s_sub, (W0, b0), y = run(swarm_samples=30)
+    mem = sub.memory
+    rows = fitness_rows(mem.n, 30)
+    before = pso_elm_fitness(pack_weights(W0, b0)[None], mem.X[:mem.n][rows], y[rows], 8, 0.01,
+                             outputs=mem.A[:mem.n][rows], n_outputs=3)[0]
+    everything = pso_elm_fitness(pack_weights(W0, b0)[None], mem.X[:mem.n], y, 8, 0.01,
+                                 outputs=mem.A[:mem.n], n_outputs=3)[0]
+    assert s_sub["fitness_before"] == pytest.approx(before, rel=1e-9)
+    assert s_sub["fitness_before"] != pytest.approx(everything, rel=1e-6)
+    if s_sub["adopted"]:  # the adopted layer's cost is measured on the same rows
+        cost = pso_elm_fitness(pack_weights(sub.W, sub.b)[None], mem.X[:mem.n][rows], y[rows],
+                               8, 0.01, outputs=mem.A[:mem.n][rows], n_outputs=3)[0]
+        assert cost == pytest.approx(s_sub["fitness_after"], rel=1e-9)
+
+
 def test_pso_elm_swarm_patience_stops_the_search():
     ag = _agent("pso-elm", n_particles=4, pso_iterations=2, n_hidden=8, swarm_patience=2,
                 swarm_tol=10.0)  # no search can gain 1000 %: every one is a stall

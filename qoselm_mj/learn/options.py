@@ -120,6 +120,9 @@ AGENT_OPTIONS: dict[str, AgentOption] = {o.name: o for o in (
        "nothing (0: never stop)", "searches", low=0),
     _o("swarm_tol", 0.0, "relative RMSE gain the swarm's best needs to replace the layer",
        low=0),
+    _o("swarm_samples", 0, "beyond the paper: the swarm's fitness on at most this many "
+       "stored transitions, evenly spaced over the store (0: all of them, Step 3)",
+       "transitions", low=0),
     _o("fit_rounds", 0, "pso-elm-batch: fitted-Q rounds after the searches, with the chosen "
        "hidden layer (no swarm)", "rounds", low=0),
     _o("c1", 2.0, "cognitive coefficient of eq. 2 (paper: 2)", low=0, high=100),
@@ -183,7 +186,8 @@ ALGO_KEYS: dict[str, tuple[str, ...]] = {
     "q-oselm": _Q_OSELM,
     # Q-OSELM's learner whose hidden layer the swarm chooses (sec. 3: "replace the learning
     # framework of Q-OSELM with PSO-ELM"), fitness on the training samples (Step 3).
-    "pso-elm": _Q_OSELM + _SWARM + ("swarm_every", "swarm_patience", "swarm_tol"),
+    "pso-elm": _Q_OSELM + _SWARM + ("swarm_every", "swarm_patience", "swarm_tol",
+                                       "swarm_samples"),
     # The batch reading: a PSO-optimised batch ELM refitted after each episode.
     "pso-elm-batch": _COMMON + _ELM_INPUT + _SWARM + (
         "n_hidden", "activation", "alpha", "validation_fraction", "max_samples", "target",

@@ -16,7 +16,8 @@ Two readings of the paper, both here:
   the previous search's personal bests.  The swarm's best replaces the current layer only
   when it fits the samples at least `swarm_tol` (relative RMSE) better; `swarm_every` and
   `swarm_patience` (stop after that many searches in a row that changed nothing) say when
-  it searches.
+  it searches, and `swarm_samples` (beyond the paper) on how many of the stored
+  transitions its fitness is measured.
 * ``pso-elm-batch``: a batch ELM refitted after each episode, no online updates; the fitness
   is the RMSE on a held-out 30 % of the transitions; `pso_rounds` searches per episode, then
   `fit_rounds` rounds of fitted Q iteration with the chosen hidden layer.  This was the
@@ -69,6 +70,18 @@ def swarm_search(cfg: dict, rng, objective, W, b, previous=None):
     return W2.copy(), b2.copy(), float(res.best_cost), swarm.pbest_positions
 
 
+def fitness_rows(n: int, limit: int):
+    """The rows of an n-transition store that the swarm's fitness reads: all of them
+    (None) when `limit` is 0 or at least n -- Step 3 of sec. 2.6, "the output matrix of
+    the training samples" --, else `limit` rows evenly spaced over the store, floor(i n /
+    limit) for i < limit (beyond the paper, `agent.swarm_samples`: a search costs about
+    limit / n of one on every row).  No random draw: the agent's random stream is that of
+    the run without the option, and the same store gives the same rows."""
+    if limit <= 0 or n <= limit:
+        return None
+    return (np.arange(limit, dtype=np.int64) * n) // limit
+
+
 class PSOELMAgent(QOSELMAgent):
     """Q-OSELM's learner with a swarm-chosen hidden layer (sec. 3 with sec. 2.6)."""
 
@@ -83,13 +96,17 @@ class PSOELMAgent(QOSELMAgent):
         self.stalls = 0  # consecutive searches that improved the fitness by < swarm_tol
         self.last_search = {}
 
-    def fitness(self, positions, targets) -> np.ndarray:
-        """Step 3: training-sample RMSE of each particle's ridge ELM on the stored transitions."""
+    def fitness(self, positions, targets, rows=None) -> np.ndarray:
+        """Step 3: training-sample RMSE of each particle's ridge ELM on the stored transitions
+        (`rows`: on those rows of the store only, `fitness_rows`)."""
         mem = self.memory
         n = mem.n
-        objective = make_pso_elm_objective(mem.X[:n], targets, None, None, self.n_hidden,
+        X, A = mem.X[:n], mem.A[:n]
+        if rows is not None:
+            X, A, targets = X[rows], A[rows], targets[rows]
+        objective = make_pso_elm_objective(X, targets, None, None, self.n_hidden,
                                            self.activation, self.outputs[0].alpha,
-                                           outputs_train=mem.A[:n], n_outputs=self.n_actions)
+                                           outputs_train=A, n_outputs=self.n_actions)
         return objective(positions)
 
     def _search_due(self) -> bool:
@@ -105,9 +122,10 @@ class PSOELMAgent(QOSELMAgent):
         mem = self.memory
         n = mem.n
         y = self.stored_targets(self.hidden(mem.X[:n]), self.hidden(mem.X2[:n]))
+        rows = fitness_rows(n, int(self.cfg["swarm_samples"]))
 
         def objective(positions):
-            return self.fitness(positions, y)
+            return self.fitness(positions, y, rows)
 
         before = float(objective(pack_weights(self.W, self.b)[None])[0])
         W, b, best, self.swarm_positions = swarm_search(self.cfg, self.rng, objective, self.W,
@@ -288,4 +306,4 @@ class PSOELMBatchAgent(Agent):
             self.last_fit["fit_r2"] = None if np.isnan(r2) else r2
 
 
-__all__ = ["PSOELMAgent", "PSOELMBatchAgent", "swarm_search"]
+__all__ = ["PSOELMAgent", "PSOELMBatchAgent", "fitness_rows", "swarm_search"]
