@@ -28,6 +28,8 @@ from .world.options import ENV_DEFAULTS, EnvOptions  # noqa: F401
 
 # The algorithms (ALGOS, re-exported here) and their [agent] settings: see AGENT_DEFAULTS.
 from .learn.options import ALGOS, AgentOptions, agent_defaults
+from .training.options import TRAIN_DEFAULTS as _TRAIN_DEFAULTS
+from .training.options import check_train
 
 
 # A run's config.toml also records the machine and stack it ran on in this table
@@ -46,18 +48,10 @@ class ConfigError(QoselmError, ValueError):
 # AgentOptions (_validate_agent), the same check the agents make of a plain dict.
 AGENT_DEFAULTS = {algo: agent_defaults(algo) for algo in ALGOS}
 
-TRAIN_DEFAULTS = {
-    "greedy_eval": True,  # a greedy episode after each training episode
-    "save_trajectories": True,
-    "stop_on_convergence": False,  # end the run once 5 greedy successes in a row happened
-    "init_from": "",  # a run directory whose trained agent to start from
-    "random_obstacles": 0,  # > 0: a new random arena with this many boxes every episode
-    "arena_seed": 0,  # episode k uses arena seed arena_seed + k
-    "tensorboard": "",  # a folder: TensorBoard event files in FOLDER/<run name> (tblog)
-    # beyond the paper: the run's model is the last agent whose greedy evaluation reached the
-    # goal; a failing evaluation is replaced by that model's (training.hold)
-    "hold_greedy": False,
-}
+# The [train] settings, TRAIN_DEFAULTS, are the options of qoselm_mj.training.options
+# (name, default, unit, range and meaning there); a run's [train] is checked by its
+# check_train (_validate_train).
+TRAIN_DEFAULTS = dict(_TRAIN_DEFAULTS)
 
 RUN_DEFAULTS = {"algo": "q-oselm", "scenario": "paper_fig7", "episodes": 60, "seed": 0}
 
@@ -185,15 +179,6 @@ def resolve(algo=None, config_file=None, sets=None, **run) -> dict:
     return cfg
 
 
-# Value rules: key -> (low, high, low_open, high_open); None is unbounded.  The [env]
-# section's are the options table's (qoselm_mj.world.options), checked by _validate_env;
-# the [agent] section's are qoselm_mj.learn.options', checked by _validate_agent.
-_RANGES = {
-    "train.random_obstacles": (0, 200, False, False),  # what fits a 10 x 10 m arena
-    "train.arena_seed": (0, None, False, False),
-}
-
-
 def validate(cfg: dict) -> None:
     """Every setting's type was checked on merge; here every value's range and choice."""
     if cfg["episodes"] < 1:
@@ -202,32 +187,16 @@ def validate(cfg: dict) -> None:
         raise ConfigError(f"seed must be >= 0, got {cfg['seed']}")
     _validate_env(cfg["env"])
     _validate_agent(cfg["algo"], cfg["agent"])
-    _validate_hold(cfg["train"])
-    for key, (lo, hi, lo_open, hi_open) in _RANGES.items():
-        sec, k = key.split(".")
-        if k not in cfg[sec]:
-            continue
-        v = cfg[sec][k]
-        bad = ((lo is not None and (v <= lo if lo_open else v < lo))
-               or (hi is not None and (v >= hi if hi_open else v > hi)))
-        if bad:
-            left = "(" if lo_open else "["
-            right = ")" if hi_open else "]"
-            rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}{right}"
-            raise ConfigError(f"{key} must be in {rng}, got {v!r}")
+    _validate_train(cfg["train"])
 
 
-def _validate_hold(train: dict) -> None:
-    """train.hold_greedy picks its model by the greedy evaluations of one arena."""
-    if not train.get("hold_greedy"):
-        return
-    if not train["greedy_eval"]:
-        raise ConfigError("train.hold_greedy needs train.greedy_eval = true (the held model "
-                          "is chosen by the greedy evaluations)")
-    if train["random_obstacles"]:
-        raise ConfigError("train.hold_greedy does not combine with train.random_obstacles > 0 "
-                          "(each episode has another arena: a success in one says nothing "
-                          "about the next)")
+def _validate_train(train: dict) -> None:
+    """[train] is valid when check_train (qoselm_mj.training.options) accepts it: the ranges
+    and the hold rule, messages starting with train.KEY."""
+    try:
+        check_train(train)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
 
 
 def _validate_env(env: dict) -> None:

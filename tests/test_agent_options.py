@@ -69,7 +69,7 @@ def test_the_defaults_are_the_old_table(algo):
 def test_every_key_has_one_row_and_config_no_second_table():
     assert ALGOS == config.ALGOS == OLD_ALGOS
     assert set(AGENT_OPTIONS) == set().union(*map(set, OLD_AGENT_DEFAULTS.values()))
-    assert not any(k.startswith("agent.") for k in config._RANGES)
+    assert not hasattr(config, "_RANGES")
     assert not hasattr(config, "_CHOICES")
     for o in AGENT_OPTIONS.values():
         assert o.doc, o.name

@@ -17,13 +17,15 @@ PKG = Path(qoselm_mj.__file__).parent
 LAYERS = ("world", "learn", "training", "media", "experiments", "studio")
 GROUND = ("config", "statefile", "fileio", "argtypes", "errors")
 ENTRY = ("cli", "__init__", "__main__", "gym")
-# config's [env] section is the world's options table (world.options) and its [agent]
-# section the learners' (learn.options): two leaves, they import nothing of the package at
-# import time but world.options (test_the_options_are_leaves).  What the settings name that
+# config's [env] section is the world's options table (world.options), its [agent]
+# section the learners' (learn.options) and its [train] section the training loop's
+# (training.options): three leaves, they import nothing of the package at import time but
+# world.options (test_the_options_are_leaves).  What the settings name that
 # the layers define (action sets, activations, the physics step) they read when they check
 # a value; config itself imports nothing else of the layers.
 CALL_TIME_EXCEPTIONS: set = set()
-IMPORT_TIME_EXCEPTIONS = {("config", "world.options"), ("config", "learn.options")}
+IMPORT_TIME_EXCEPTIONS = {("config", "world.options"), ("config", "learn.options"),
+                          ("config", "training.options")}
 
 
 def _imports(path: Path):
@@ -89,6 +91,8 @@ def test_the_options_are_leaves():
     at_import = [t for t, at_top in _imports(PKG / "learn" / "options.py") if at_top]
     assert at_import == ["world.options"]
     assert list(_imports(PKG / "learn" / "__init__.py")) == []  # config loads it first
+    assert list(_imports(PKG / "training" / "options.py")) == []
+    assert list(_imports(PKG / "training" / "__init__.py")) == []
 
 
 def test_every_module_lives_in_a_layer_or_is_ground_or_an_entry_point():

@@ -19,7 +19,7 @@ def test_the_table_is_the_type_and_the_config_defaults():
     assert [f.name for f in dataclasses.fields(EnvOptions)] == list(ENV_OPTIONS)
     assert EnvOptions().as_dict() == ENV_DEFAULTS == config.ENV_DEFAULTS
     assert resolve("td")["env"] == ENV_DEFAULTS
-    assert not any(k.startswith("env.") for k in config._RANGES)  # no second table
+    assert not hasattr(config, "_RANGES")  # no second table (of any section)
     for o in ENV_OPTIONS.values():
         assert o.doc and (o.unit or o.choices), o.name
         assert o.problem(o.default) is None, o.name
