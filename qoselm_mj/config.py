@@ -4,7 +4,8 @@ A configuration is a two-level mapping: top-level run keys (algo, scenario, epis
 seed) and the sections ``env``, ``agent`` and ``train``.  Defaults are the paper's where it
 gives a value (gamma 0.95, kappa 0.7, c1 = c2 = 2, 70 / 80 particles) and documented
 choices elsewhere; ``[env]``'s are the options table of `qoselm_mj.world.options`,
-``[agent]``'s that of `qoselm_mj.learn.options`, each with its checks.  Every key and its
+``[agent]``'s that of `qoselm_mj.learn.options`, ``[train]``'s that of
+`qoselm_mj.training.options`, each with its checks.  Every key and its
 type is known, so a typo in a file or a flag is an error, never silently ignored.
 """
 
@@ -28,8 +29,11 @@ from .world.options import ENV_DEFAULTS, EnvOptions  # noqa: F401
 
 # The algorithms (ALGOS, re-exported here) and their [agent] settings: see AGENT_DEFAULTS.
 from .learn.options import ALGOS, AgentOptions, agent_defaults
-from .training.options import TRAIN_DEFAULTS as _TRAIN_DEFAULTS
-from .training.options import check_train
+
+# The [train] settings, TRAIN_DEFAULTS (re-exported here), are the options of
+# qoselm_mj.training.options (name, default, unit, range and meaning there); a run's
+# [train] is checked by its check_train (_validate_train).
+from .training.options import TRAIN_DEFAULTS, check_train  # noqa: F401
 
 
 # A run's config.toml also records the machine and stack it ran on in this table
@@ -47,11 +51,6 @@ class ConfigError(QoselmError, ValueError):
 # algorithm reads which, their one source; a run's [agent] is checked by building an
 # AgentOptions (_validate_agent), the same check the agents make of a plain dict.
 AGENT_DEFAULTS = {algo: agent_defaults(algo) for algo in ALGOS}
-
-# The [train] settings, TRAIN_DEFAULTS, are the options of qoselm_mj.training.options
-# (name, default, unit, range and meaning there); a run's [train] is checked by its
-# check_train (_validate_train).
-TRAIN_DEFAULTS = dict(_TRAIN_DEFAULTS)
 
 RUN_DEFAULTS = {"algo": "q-oselm", "scenario": "paper_fig7", "episodes": 60, "seed": 0}
 

@@ -91,7 +91,8 @@ def test_the_options_are_leaves():
     at_import = [t for t, at_top in _imports(PKG / "learn" / "options.py") if at_top]
     assert at_import == ["world.options"]
     assert list(_imports(PKG / "learn" / "__init__.py")) == []  # config loads it first
-    assert list(_imports(PKG / "training" / "options.py")) == []
+    at_import = [t for t, at_top in _imports(PKG / "training" / "options.py") if at_top]
+    assert at_import == ["world.options"]
     assert list(_imports(PKG / "training" / "__init__.py")) == []
 
 

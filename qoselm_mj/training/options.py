@@ -6,7 +6,8 @@ file or flag is merged) and checks a run's `[train]` with `check_train`: the ran
 the one rule that ties two settings together (`hold_greedy`).  The training loop reads the
 values by name from the run's configuration.
 
-This module imports nothing from the package (`config`, a ground module, imports it).
+This module imports only the world's options table (`world.options`, a leaf) at import
+time (`config`, a ground module, imports it).
 """
 
 from __future__ import annotations
@@ -14,48 +15,43 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..world.options import Option
+
 
 @dataclass(frozen=True)
-class TrainOption:
-    """One `[train]` option: its default (whose type is the option's), unit, meaning and,
-    for a number, the closed range it must lie in."""
-
-    name: str
-    default: bool | int | str
-    unit: str
-    doc: str
-    low: float = -math.inf
-    high: float = math.inf
+class TrainOption(Option):
+    """One `[train]` option: `world.options.Option` (default, unit, meaning; a number's
+    range) with the configuration's wording (``train.KEY must be in [0, 200], got 300``:
+    closed ends, an unbounded one printed as inf) and true / false and free-text settings,
+    whose type (checked when a file or flag is merged) is all there is to check."""
 
     def range_text(self) -> str:
-        """'[0, 200]', '[0, inf]' (the messages of the configuration's range check)."""
         return f"[{self.low:g}, {self.high:g}]"
 
     def problem(self, value) -> str | None:
-        """What is wrong with a value of the option's type (a phrase after its name), or
-        None; only numbers have a range."""
         if isinstance(self.default, (bool, str)):
             return None
-        if not self.low <= value <= self.high:
-            return f"must be in {self.range_text()}, got {value!r}"
-        return None
+        return super().problem(value)
+
+
+def _t(name, default, doc, unit="", low=-math.inf, high=math.inf):
+    return TrainOption(name, default, unit, doc, low=low, high=high)
 
 
 TRAIN_OPTIONS: dict[str, TrainOption] = {o.name: o for o in (
-    TrainOption("greedy_eval", True, "", "a greedy episode after each training episode"),
-    TrainOption("save_trajectories", True, "", "keep each episode's trajectory "
-                "(RUN/episodes/), which render and trace read"),
-    TrainOption("stop_on_convergence", False, "", "end the run once 5 greedy successes in a "
-                "row happened"),
-    TrainOption("init_from", "", "", "a run directory whose trained agent to start from"),
-    TrainOption("random_obstacles", 0, "boxes", "> 0: a new random arena with this many boxes "
-                "every episode (what fits a 10 x 10 m arena)", low=0, high=200),
-    TrainOption("arena_seed", 0, "", "episode k uses arena seed arena_seed + k", low=0),
-    TrainOption("tensorboard", "", "", "a folder: TensorBoard event files in FOLDER/<run "
-                "name> (tblog)"),
-    TrainOption("hold_greedy", False, "", "beyond the paper: the run's model is the last "
-                "agent whose greedy evaluation reached the goal; a failing evaluation is "
-                "replaced by that model's (training.hold)"),
+    _t("greedy_eval", True, "a greedy episode after each training episode"),
+    _t("save_trajectories", True, "keep each episode's trajectory (RUN/episodes/), which "
+       "render and trace read"),
+    _t("stop_on_convergence", False, "end the run once 5 greedy successes in a row "
+       "happened"),
+    _t("init_from", "", "a run directory whose trained agent to start from"),
+    _t("random_obstacles", 0, "> 0: a new random arena with this many boxes every episode "
+       "(what fits a 10 x 10 m arena)", "boxes", low=0, high=200),
+    _t("arena_seed", 0, "episode k uses arena seed arena_seed + k", low=0),
+    _t("tensorboard", "", "a folder: TensorBoard event files in FOLDER/<run name> (tblog)"),
+    _t("hold_greedy", False, "beyond the paper: the run's model is the last agent whose "
+       "greedy evaluation reached the goal; a failing evaluation is replaced by that "
+       "model's (training.hold)"),
 )}
 
 TRAIN_DEFAULTS: dict = {name: o.default for name, o in TRAIN_OPTIONS.items()}
