@@ -1,7 +1,8 @@
 """Issue 17's CartPole stability measurements (the README's "Keeping what it learned").
 
-    python tools/cartpole_stability.py run SEED [JSON-HYPER] [--save MODEL]
-        QOSELM(gymnasium.make("CartPole-v1"), seed=SEED, **hyper).learn(50_000); every
+    python tools/cartpole_stability.py run SEED [JSON-HYPER] [--save MODEL] [--learner NAME]
+        QOSELM(gymnasium.make("CartPole-v1"), seed=SEED, **hyper).learn(50_000) (NAME: another
+        learner class of qoselm_mj.learn.learners, e.g. QOSELMLOO, QOSELMEnsemble); every
         10,000 steps and at the end: the mean of 20 greedy episodes on environments seeded
         10,000-10,019 (bench cartpole's evaluation) and how each ended (T: the 500-step
         limit, a: the pole's angle, x: the cart's position).  One JSON line.
@@ -19,7 +20,10 @@ import gymnasium
 import numpy as np
 
 from qoselm_mj.experiments.bench_gym import EVAL_SEED
+from qoselm_mj.learn import learners
 from qoselm_mj.learn.learners import QOSELM
+
+LEARNERS = ("QOSELM", "QOSELMLOO", "QOSELMEnsemble", "PSOELM")
 
 
 def evaluate(model, episodes=20, seed=EVAL_SEED):
@@ -39,8 +43,8 @@ def evaluate(model, episodes=20, seed=EVAL_SEED):
     return float(ret.mean()), "".join(why)
 
 
-def run(seed, hyper, save=None, every=10_000):
-    m = QOSELM(gymnasium.make("CartPole-v1"), seed=seed, **hyper)
+def run(seed, hyper, save=None, every=10_000, learner="QOSELM"):
+    m = getattr(learners, learner)(gymnasium.make("CartPole-v1"), seed=seed, **hyper)
     nxt, curve, lens = [every], [], []
 
     def cb(model, info):
@@ -55,7 +59,7 @@ def run(seed, hyper, save=None, every=10_000):
     final, why = evaluate(m)
     if save:
         m.save(save)
-    return {"seed": seed, "hyper": hyper, "final": final, "why": why, "curve": curve,
+    return {"seed": seed, "learner": learner, "hyper": hyper, "final": final, "why": why, "curve": curve,
             "episodes": len(lens), "last_lens": lens[-10:]}
 
 
@@ -91,8 +95,12 @@ if __name__ == "__main__":
     a = sys.argv[1:]
     if a[:1] == ["run"]:
         save = a[a.index("--save") + 1] if "--save" in a else None
-        rest = [x for x in a[1:] if x != "--save" and x != save]
-        print(json.dumps(run(int(rest[0]), json.loads(rest[1]) if len(rest) > 1 else {}, save)))
+        learner = a[a.index("--learner") + 1] if "--learner" in a else "QOSELM"
+        if learner not in LEARNERS:
+            sys.exit(f"--learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
+        rest = [x for x in a[1:] if x not in ("--save", save, "--learner", learner)]
+        print(json.dumps(run(int(rest[0]), json.loads(rest[1]) if len(rest) > 1 else {}, save,
+                             learner=learner)))
     elif a[:1] == ["refit"] and len(a) == 2:
         refit(a[1])
     else:
