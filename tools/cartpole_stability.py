@@ -1,8 +1,12 @@
 """Issue 17's CartPole stability measurements (the README's "Keeping what it learned").
 
     python tools/cartpole_stability.py run SEED [JSON-HYPER] [--save MODEL] [--learner NAME]
+                                          [--x-bounds X]
         QOSELM(gymnasium.make("CartPole-v1"), seed=SEED, **hyper).learn(50_000) (NAME: another
-        learner class of qoselm_mj.learn.learners, e.g. QOSELMLOO, QOSELMEnsemble); every
+        learner class of qoselm_mj.learn.learners, e.g. QOSELMLOO, QOSELMEnsemble; X: the
+        training env's observation space declares the cart position's bounds as +-X instead
+        of Gymnasium's +-4.8, the observations unchanged: the control of the cart-off-track
+        mode, the input scaler maps a bounded input from its declared bounds); every
         10,000 steps and at the end: the mean of 20 greedy episodes on environments seeded
         10,000-10,019 (bench cartpole's evaluation) and how each ended (T: the 500-step
         limit, a: the pole's angle, x: the cart's position).  One JSON line.
@@ -43,8 +47,26 @@ def evaluate(model, episodes=20, seed=EVAL_SEED):
     return float(ret.mean()), "".join(why)
 
 
-def run(seed, hyper, save=None, every=10_000, learner="QOSELM"):
-    m = getattr(learners, learner)(gymnasium.make("CartPole-v1"), seed=seed, **hyper)
+class DeclaredXBounds(gymnasium.ObservationWrapper):
+    """CartPole with the cart position's declared bounds +-x_bound (the observations are
+    unchanged; only what the learner's input scaler reads changes)."""
+
+    def __init__(self, env, x_bound):
+        super().__init__(env)
+        low, high = env.observation_space.low.copy(), env.observation_space.high.copy()
+        low[0], high[0] = -x_bound, x_bound
+        self.observation_space = gymnasium.spaces.Box(low, high,
+                                                      dtype=env.observation_space.dtype)
+
+    def observation(self, obs):
+        return obs
+
+
+def run(seed, hyper, save=None, every=10_000, learner="QOSELM", x_bound=None):
+    env = gymnasium.make("CartPole-v1")
+    if x_bound is not None:
+        env = DeclaredXBounds(env, x_bound)
+    m = getattr(learners, learner)(env, seed=seed, **hyper)
     nxt, curve, lens = [every], [], []
 
     def cb(model, info):
@@ -59,7 +81,8 @@ def run(seed, hyper, save=None, every=10_000, learner="QOSELM"):
     final, why = evaluate(m)
     if save:
         m.save(save)
-    return {"seed": seed, "learner": learner, "hyper": hyper, "final": final, "why": why, "curve": curve,
+    return {"seed": seed, "learner": learner, "x_bound": x_bound, "hyper": hyper,
+            "final": final, "why": why, "curve": curve,
             "episodes": len(lens), "last_lens": lens[-10:]}
 
 
@@ -98,9 +121,11 @@ if __name__ == "__main__":
         learner = a[a.index("--learner") + 1] if "--learner" in a else "QOSELM"
         if learner not in LEARNERS:
             sys.exit(f"--learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
-        rest = [x for x in a[1:] if x not in ("--save", save, "--learner", learner)]
+        xb = a[a.index("--x-bounds") + 1] if "--x-bounds" in a else None
+        rest = [x for x in a[1:] if x not in ("--save", save, "--learner", learner,
+                                               "--x-bounds", xb)]
         print(json.dumps(run(int(rest[0]), json.loads(rest[1]) if len(rest) > 1 else {}, save,
-                             learner=learner)))
+                             learner=learner, x_bound=None if xb is None else float(xb))))
     elif a[:1] == ["refit"] and len(a) == 2:
         refit(a[1])
     else:
