@@ -96,18 +96,18 @@ class PSOELMAgent(QOSELMAgent):
         self.stalls = 0  # consecutive searches that improved the fitness by < swarm_tol
         self.last_search = {}
 
-    def fitness(self, positions, targets, rows=None) -> np.ndarray:
-        """Step 3: training-sample RMSE of each particle's ridge ELM on the stored transitions
-        (`rows`: on those rows of the store only, `fitness_rows`)."""
+    def fitness(self, targets, rows=None):
+        """Step 3 as the swarm's objective, positions -> costs: the training-sample RMSE of
+        each particle's ridge ELM on the stored transitions and their `targets` (`rows`: on
+        those rows of the store only, `fitness_rows`; taken once, for every iteration)."""
         mem = self.memory
         n = mem.n
         X, A = mem.X[:n], mem.A[:n]
         if rows is not None:
             X, A, targets = X[rows], A[rows], targets[rows]
-        objective = make_pso_elm_objective(X, targets, None, None, self.n_hidden,
-                                           self.activation, self.outputs[0].alpha,
-                                           outputs_train=A, n_outputs=self.n_actions)
-        return objective(positions)
+        return make_pso_elm_objective(X, targets, None, None, self.n_hidden, self.activation,
+                                      self.outputs[0].alpha, outputs_train=A,
+                                      n_outputs=self.n_actions)
 
     def _search_due(self) -> bool:
         c = self.cfg
@@ -122,11 +122,7 @@ class PSOELMAgent(QOSELMAgent):
         mem = self.memory
         n = mem.n
         y = self.stored_targets(self.hidden(mem.X[:n]), self.hidden(mem.X2[:n]))
-        rows = fitness_rows(n, int(self.cfg["swarm_samples"]))
-
-        def objective(positions):
-            return self.fitness(positions, y, rows)
-
+        objective = self.fitness(y, fitness_rows(n, int(self.cfg["swarm_samples"])))
         before = float(objective(pack_weights(self.W, self.b)[None])[0])
         W, b, best, self.swarm_positions = swarm_search(self.cfg, self.rng, objective, self.W,
                                                         self.b, self.swarm_positions)
