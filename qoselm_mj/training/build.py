@@ -40,8 +40,7 @@ def restore_agent(cfg: dict, state: dict, where, key: str = "agent"):
     try:
         agent.set_state(state[key])
     except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError) as e:
-        what = "agent" if key == "agent" else key
-        raise RunError(f"{where}: its {what} does not fit this run's configuration: "
+        raise RunError(f"{where}: its {key} does not fit this run's configuration: "
                        f"{' '.join(str(e).split())[:240]}") from None
     return agent
 
